@@ -1,0 +1,112 @@
+"""The ``nestedtag`` command line: a thin layer, one library call per subcommand.
+
+Every subcommand builds a config from its flags and calls one function. Errors
+the user can fix (:class:`nestedtag.errors.NestedtagError`) print one line and
+exit with status 2; anything else is a bug and keeps its traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from collections.abc import Callable
+
+from .errors import NestedtagError
+
+__all__ = ["main", "build_parser"]
+
+_COMMANDS: dict[str, tuple[str, str, Callable, Callable[[argparse.Namespace], int]]] = {}
+
+
+def command(name: str, help: str, example: str, add_args: Callable[[argparse.ArgumentParser], None]):
+    """Register the decorated runner as subcommand ``name``; ``add_args`` adds its flags."""
+
+    def wrap(run):
+        _COMMANDS[name] = (help, example, add_args, run)
+        return run
+
+    return wrap
+
+
+# --- pad
+
+
+def _pad_args(p):
+    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--size", type=float, default=0.8, help="printed width of the outer tag, m (default 0.8)")
+    p.add_argument("--ids", type=int, nargs="+", default=[0, 1, 2],
+                   help="tag ids, outermost first (default 0 1 2); one per layer")
+    p.add_argument("--dpi", type=int, default=300, help="resolution of pad.png (default 300)")
+    p.add_argument("--paper", choices=["a4", "a3", "letter", "none"], default="none",
+                   help="also tile the pad over sheets of this size into pad_tiles.pdf")
+
+
+@command("pad", "write a printable nested pad: pad.svg, pad.pdf, pad.png, pad.yaml",
+         "nestedtag pad --out pad/ --size 0.8 --ids 0 1 2 --paper a4", _pad_args)
+def _pad(a) -> int:
+    from .generate import png_size_px, write_pad
+    from .pad import PadSpec
+
+    spec = PadSpec.nested(a.size, a.ids)
+    out = write_pad(spec, a.out, dpi=a.dpi, paper=a.paper)
+    for layer in spec.layers:
+        print(f"layer id {layer.tag_id}: {layer.total_width_m * 100:g} cm printed, "
+              f"tag size {layer.tag_size_m * 100:g} cm")
+    files = [out.svg, out.pdf, out.png, out.yaml] + ([out.tiles] if out.tiles else [])
+    print(f"wrote {', '.join(str(f) for f in files)} (png {png_size_px(spec.size_m, a.dpi)} px square)")
+    return 0
+
+
+# --- demo
+
+
+def _demo_args(p):
+    p.add_argument("--out", default="out", help="output folder (default out/)")
+
+
+@command("demo", "the main job on built-in defaults (what `make demo` runs)", "nestedtag demo --out out/",
+         _demo_args)
+def _demo(a) -> int:
+    from .demo import run_demo
+
+    return run_demo(a.out)
+
+
+# --- entry point
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from . import __version__
+
+    parser = argparse.ArgumentParser(
+        prog="nestedtag",
+        description="Land a multirotor on a moving boat with a printed nested AprilTag pad.",
+    )
+    parser.add_argument("--version", action="version", version=f"nestedtag {__version__}")
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    for name, (help, example, add_args, run) in _COMMANDS.items():
+        p = sub.add_parser(name, help=help, description=f"{help}\n\nexample:\n  {example}",
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
+        add_args(p)
+        p.set_defaults(_run=run, _command=name)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    a = parser.parse_args(argv)
+    if not hasattr(a, "_run"):
+        parser.print_help()
+        return 2
+    try:
+        return int(a._run(a) or 0)
+    except NestedtagError as exc:
+        print(f"nestedtag {a._command}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("nestedtag: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

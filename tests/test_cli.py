@@ -1,0 +1,32 @@
+"""The thin CLI: files written, user errors as one line and exit 2, python -m works."""
+
+import subprocess
+import sys
+
+from nestedtag.cli import main
+
+
+def test_pad_command_writes_everything(tmp_path, capsys):
+    assert main(["pad", "--out", str(tmp_path), "--size", "0.4", "--dpi", "50", "--paper", "a3"]) == 0
+    names = sorted(p.name for p in tmp_path.iterdir())
+    assert names == ["pad.pdf", "pad.png", "pad.svg", "pad.yaml", "pad_tiles.pdf"]
+    assert "tag size 24 cm" in capsys.readouterr().out
+
+
+def test_user_error_is_one_line_exit_2(tmp_path, capsys):
+    assert main(["pad", "--out", str(tmp_path), "--ids", "3", "3"]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("nestedtag pad: error: tag id 3 is used twice")
+    assert err.count("\n") == 1
+
+
+def test_python_dash_m():
+    r = subprocess.run([sys.executable, "-m", "nestedtag", "--help"], capture_output=True, text=True)
+    assert r.returncode == 0 and "pad" in r.stdout
+
+
+def test_flight_side_imports_without_torch():
+    code = ("import sys, nestedtag, nestedtag.cli, nestedtag.pad, nestedtag.apriltag, nestedtag.generate;"
+            "assert 'torch' not in sys.modules and 'albumentations' not in sys.modules, 'torch imported'")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
