@@ -9,11 +9,20 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
+from .camera import Camera, CameraError, Mount
+from .detect import Detector, DetectorConfig, FrameResult, Pose
 from .errors import ConfigError, NestedtagError, SourceError
 from .pad import Layer, PadSpec, PadSpecError
 
 __all__ = [
+    "Camera",
+    "CameraError",
     "ConfigError",
+    "Detector",
+    "DetectorConfig",
+    "FrameResult",
+    "Mount",
+    "Pose",
     "Layer",
     "NestedtagError",
     "PadSpec",

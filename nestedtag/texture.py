@@ -2,9 +2,8 @@
 
 Every raster of the pad (the printed PNG, the renderer's texture) comes from
 :func:`pad_image`, which gives each pixel the exact share of white inside it.
-The pad is piecewise constant on a grid of the innermost layer's cells, so its
-2-D integral is bilinear inside every grid cell; sampling that integral at the
-pixel edges and differencing is exact at any resolution, with no supersampling.
+The pad is piecewise constant on a grid of the innermost layer's cells, so the
+pixel box filter is separable and exact at any resolution, with no supersampling.
 """
 
 from __future__ import annotations
@@ -39,30 +38,49 @@ def pad_cells(spec: PadSpec) -> np.ndarray:
     return grid
 
 
+def _coverage(n: int, npix: int) -> tuple[np.ndarray, np.ndarray]:
+    """1-D box filter from n cells to npix pixels: (npix, k) cell indices and weights.
+
+    Pixel p covers cells [p c, (p + 1) c) with c = n / npix; weights are the
+    overlap lengths / c, so each row sums to 1.
+    """
+    c = n / npix
+    k = int(np.ceil(c)) + 1
+    lo = np.arange(npix) * c
+    first = np.floor(lo).astype(int)
+    idx = first[:, None] + np.arange(k)[None, :]
+    overlap = np.minimum(idx + 1, lo[:, None] + c) - np.maximum(idx, lo[:, None])
+    w = np.clip(overlap, 0.0, None) / c
+    return np.minimum(idx, n - 1), w.astype(np.float32)
+
+
 def pad_image(spec: PadSpec, npix: int, rows: slice | None = None) -> np.ndarray:
     """Area-averaged raster of the pad alone, (npix, npix) float32 in [0, 1].
 
     Pixel (r, c) covers [c, c+1] x [r, r+1] of the pad's width scaled to npix.
+    The pad is constant on each cell of :func:`pad_cells`, so the box filter is
+    separable and exact: filter the cell grid along x, then along y.
     ``rows`` renders only a band of rows (large prints are made in bands).
     """
     if npix < 1:
         raise ValueError(f"npix must be >= 1, got {npix}")
-    cells = pad_cells(spec).astype(np.float64)
+    cells = pad_cells(spec)
     n = cells.shape[0]
-    integral = np.zeros((n + 1, n + 1))
-    integral[1:, 1:] = cells.cumsum(0).cumsum(1)  # in units of one fine cell's area
-    edges = np.linspace(0.0, n, npix + 1)
-    i0 = np.minimum(np.floor(edges).astype(int), n - 1)
-    f = edges - i0
+    idx, w = _coverage(n, npix)
     rows = rows or slice(0, npix)
-    r_idx = np.arange(npix + 1)[rows.start:rows.stop + 1]
-    # F(y, x) is bilinear inside each fine cell: interpolate along y, then x
-    fy = f[r_idx][:, None]
-    along_y = (1 - fy) * integral[i0[r_idx]] + fy * integral[i0[r_idx] + 1]
-    F = along_y[:, i0] * (1 - f) + along_y[:, i0 + 1] * f
-    area = (n / npix) ** 2
-    out = np.diff(np.diff(F, axis=0), axis=1) / area
-    return np.clip(out, 0.0, 1.0).astype(np.float32)
+    ridx, rw = idx[rows], w[rows]
+    # only the cell rows these pixel rows touch
+    used = np.unique(ridx[rw > 0])
+    remap = np.zeros(n, int)
+    remap[used] = np.arange(used.size)
+    sub = cells[used]
+    along_x = np.zeros((used.size, npix), np.float32)
+    for j in range(idx.shape[1]):
+        along_x += sub[:, idx[:, j]] * w[:, j]
+    out = np.zeros((ridx.shape[0], npix), np.float32)
+    for j in range(ridx.shape[1]):
+        out += along_x[remap[ridx[:, j]]] * rw[:, j:j + 1]
+    return np.clip(out, 0.0, 1.0)
 
 
 def pixels_from_pad(points_m: np.ndarray, size_m: float, npix: int) -> np.ndarray:

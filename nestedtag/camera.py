@@ -1,0 +1,255 @@
+"""Camera model: intrinsics K (28), distortion, image size, and the camera-to-body mount.
+
+Files: ROS ``camera_info`` YAML (as ``camera_calibration`` writes it) and OpenCV
+FileStorage YAML (``camera_matrix``/``distortion_coefficients`` as ``!!opencv-matrix``)
+are read; ROS ``camera_info`` is written.
+
+Frames: camera C is OpenCV's (x right, y down, z along the optical axis). Body
+B is FRD. The default mount looks straight down with the image top toward the
+nose: x_c = right = +y_b, y_c = image down = backward = -x_b, z_c = down = +z_b.
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from .errors import ConfigError
+from .io import atomic_write_text
+
+__all__ = ["Camera", "CameraError", "Mount", "R_BC_DOWNWARD"]
+
+R_BC_DOWNWARD = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])
+"""Rotation camera -> body (x_b = R_bc x_c) of a camera looking straight down, image top forward."""
+
+
+class CameraError(ConfigError):
+    """A camera file or camera parameter that can't be used."""
+
+
+@dataclass(frozen=True, eq=False)
+class Mount:
+    """Where the camera sits on the drone: x_b = R_bc x_c + t_bc_m."""
+
+    R_bc: np.ndarray = field(default_factory=lambda: R_BC_DOWNWARD.copy())
+    t_bc_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def __post_init__(self) -> None:
+        R = np.asarray(self.R_bc, float)
+        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+            raise CameraError(f"mount R_bc must be a 3x3 rotation matrix, got {R.tolist()}")
+        t = np.asarray(self.t_bc_m, float).reshape(-1)
+        if t.shape != (3,):
+            raise CameraError(f"mount t_bc_m must have 3 values (metres, FRD), got {t.tolist()}")
+        object.__setattr__(self, "R_bc", R)
+        object.__setattr__(self, "t_bc_m", t)
+
+
+@dataclass(frozen=True, eq=False)
+class Camera:
+    """A pinhole camera with OpenCV distortion.
+
+    K : (3, 3) intrinsics, eq. (28). dist : (n,) OpenCV coefficients
+    (k1, k2, p1, p2[, k3...]) for ``plumb_bob``/``rational_polynomial``,
+    (k1..k4) for ``equidistant`` (fisheye). width, height : pixels.
+    """
+
+    K: np.ndarray
+    width: int
+    height: int
+    dist: np.ndarray = field(default_factory=lambda: np.zeros(5))
+    distortion_model: str = "plumb_bob"
+    name: str = "camera"
+    mount: Mount = field(default_factory=Mount)
+
+    def __post_init__(self) -> None:
+        K = np.asarray(self.K, float)
+        if K.shape != (3, 3):
+            raise CameraError(f"camera_matrix must be 3x3, got shape {K.shape}")
+        if not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1 and K[1, 0] == K[2, 0] == K[2, 1] == 0):
+            raise CameraError(
+                f"camera_matrix must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, "
+                f"got {K.tolist()}"
+            )
+        if int(self.width) <= 0 or int(self.height) <= 0:
+            raise CameraError(f"image size must be positive, got {self.width}x{self.height}")
+        models = ("plumb_bob", "rational_polynomial", "equidistant")
+        if self.distortion_model not in models:
+            raise CameraError(
+                f"distortion_model {self.distortion_model!r} is not supported; use one of {', '.join(models)}"
+            )
+        dist = np.asarray(self.dist, float).reshape(-1)
+        if self.distortion_model == "equidistant" and dist.size != 4:
+            raise CameraError(f"equidistant (fisheye) distortion needs 4 coefficients, got {dist.size}")
+        if self.distortion_model != "equidistant" and dist.size not in (4, 5, 8, 12, 14):
+            raise CameraError(f"distortion needs 4, 5, 8, 12 or 14 coefficients, got {dist.size}")
+        object.__setattr__(self, "K", K)
+        object.__setattr__(self, "dist", dist)
+        object.__setattr__(self, "width", int(self.width))
+        object.__setattr__(self, "height", int(self.height))
+
+    # -- construction
+
+    @classmethod
+    def default(cls) -> "Camera":
+        """The paper's DJI Zenmuse Z3 at 1280x720 (section IV-B), no distortion."""
+        return cls.load(Path(__file__).parent / "data" / "zenmuse_z3_1280x720.yaml")
+
+    @classmethod
+    def from_intrinsics(cls, fx, fy, cx, cy, width, height, **kw) -> "Camera":
+        return cls(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]), width, height, **kw)
+
+    @property
+    def fx(self) -> float:
+        return float(self.K[0, 0])
+
+    @property
+    def fy(self) -> float:
+        return float(self.K[1, 1])
+
+    @property
+    def has_distortion(self) -> bool:
+        return bool(np.any(self.dist != 0))
+
+    def scaled_to(self, width: int, height: int) -> "Camera":
+        """The same camera for frames of another size (K rescaled; distortion is scale-free)."""
+        if (width, height) == (self.width, self.height):
+            return self
+        sx, sy = width / self.width, height / self.height
+        if abs(sx - sy) > 0.01:
+            warnings.warn(
+                f"{self.name}: frames are {width}x{height} but the calibration is "
+                f"{self.width}x{self.height} with another aspect ratio; the frames are probably "
+                "cropped and the rescaled K is wrong: calibrate at this size",
+                stacklevel=2,
+            )
+        K = self.K.copy()
+        # pixel centres at integers: x' = (x + 0.5) * s - 0.5
+        K[0, 0] *= sx
+        K[0, 1] *= sx
+        K[0, 2] = (K[0, 2] + 0.5) * sx - 0.5
+        K[1, 1] *= sy
+        K[1, 2] = (K[1, 2] + 0.5) * sy - 0.5
+        return replace(self, K=K, width=width, height=height)
+
+    # -- geometry
+
+    def project(self, points_c: np.ndarray) -> np.ndarray:
+        """(N, 3) points in the camera frame -> (N, 2) pixels, eq. (27), with distortion."""
+        import cv2
+
+        pts = np.asarray(points_c, float).reshape(-1, 1, 3)
+        if self.distortion_model == "equidistant":
+            px, _ = cv2.fisheye.projectPoints(pts, np.zeros(3), np.zeros(3), self.K, self.dist)
+        else:
+            px, _ = cv2.projectPoints(pts, np.zeros(3), np.zeros(3), self.K, self.dist)
+        return px.reshape(-1, 2)
+
+    def undistort_pixels(self, pixels: np.ndarray) -> np.ndarray:
+        """(N, 2) distorted pixels -> (N, 2) pixels of the ideal pinhole camera with the same K."""
+        import cv2
+
+        px = np.asarray(pixels, float).reshape(-1, 1, 2)
+        if not self.has_distortion:
+            return px.reshape(-1, 2).copy()
+        if self.distortion_model == "equidistant":
+            out = cv2.fisheye.undistortPoints(px, self.K, self.dist, P=self.K)
+        else:
+            out = cv2.undistortPoints(px, self.K, self.dist, P=self.K,
+                                      criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10))
+        return out.reshape(-1, 2)
+
+    # -- files
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "Camera":
+        """Read a ROS ``camera_info`` YAML or an OpenCV FileStorage YAML."""
+        path = Path(path)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise CameraError(
+                f"can't read camera file {path}: {exc.strerror}; calibrate one with "
+                "`nestedtag calibrate` or omit --camera for the built-in Zenmuse Z3"
+            ) from None
+        if text.lstrip().startswith("%YAML") or "!!opencv-matrix" in text:
+            return cls._load_opencv(path)
+        import yaml
+
+        try:
+            d = yaml.safe_load(text)
+        except yaml.YAMLError as exc:
+            raise CameraError(f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+        if not isinstance(d, dict):
+            raise CameraError(f"{path}: expected a camera_info mapping, got {type(d).__name__}")
+        missing = [k for k in ("image_width", "image_height", "camera_matrix") if k not in d]
+        if missing:
+            raise CameraError(f"{path} is missing {', '.join(missing)} (ROS camera_info format expected)")
+        try:
+            K = _matrix(d["camera_matrix"], 3, 3)
+            dist = (np.asarray(d["distortion_coefficients"]["data"], float)
+                    if "distortion_coefficients" in d else np.zeros(5))
+            cam = cls(K, int(d["image_width"]), int(d["image_height"]), dist,
+                      d.get("distortion_model", "plumb_bob"), str(d.get("camera_name", path.stem)))
+        except CameraError as exc:
+            raise CameraError(f"{path}: {exc}") from None
+        except (KeyError, TypeError, ValueError) as exc:
+            raise CameraError(f"{path}: malformed camera_info field ({exc})") from None
+        if "mount" in d:
+            try:
+                m = d["mount"]
+                cam = replace(cam, mount=Mount(_matrix(m["R_bc"], 3, 3), np.asarray(m["t_bc_m"], float)))
+            except (KeyError, TypeError, ValueError) as exc:
+                raise CameraError(f"{path}: malformed mount ({exc}); need R_bc and t_bc_m") from None
+        return cam
+
+    @classmethod
+    def _load_opencv(cls, path: Path) -> "Camera":
+        import cv2
+
+        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+        try:
+            if not fs.isOpened():
+                raise CameraError(f"{path}: OpenCV can't parse this FileStorage YAML")
+            K = fs.getNode("camera_matrix").mat()
+            if K is None:
+                raise CameraError(f"{path}: no camera_matrix node")
+            D = fs.getNode("distortion_coefficients").mat()
+            w = fs.getNode("image_width").real()
+            h = fs.getNode("image_height").real()
+            if not w or not h:
+                raise CameraError(f"{path}: image_width and image_height are required")
+            return cls(K, int(w), int(h), np.zeros(5) if D is None else D.reshape(-1), name=path.stem)
+        finally:
+            fs.release()
+
+    def to_camera_info(self) -> dict:
+        P = np.hstack([self.K, np.zeros((3, 1))])
+        return {
+            "image_width": self.width,
+            "image_height": self.height,
+            "camera_name": self.name,
+            "camera_matrix": {"rows": 3, "cols": 3, "data": self.K.reshape(-1).tolist()},
+            "distortion_model": self.distortion_model,
+            "distortion_coefficients": {"rows": 1, "cols": int(self.dist.size), "data": self.dist.tolist()},
+            "rectification_matrix": {"rows": 3, "cols": 3, "data": np.eye(3).reshape(-1).tolist()},
+            "projection_matrix": {"rows": 3, "cols": 4, "data": P.reshape(-1).tolist()},
+            "mount": {"R_bc": self.mount.R_bc.tolist(), "t_bc_m": self.mount.t_bc_m.tolist()},
+        }
+
+    def save(self, path: str | os.PathLike) -> None:
+        import yaml
+
+        atomic_write_text(path, yaml.safe_dump(self.to_camera_info(), sort_keys=False))
+
+
+def _matrix(node, rows: int, cols: int) -> np.ndarray:
+    data = node["data"] if isinstance(node, dict) else node
+    a = np.asarray(data, float)
+    if a.size != rows * cols:
+        raise CameraError(f"expected a {rows}x{cols} matrix, got {a.size} values")
+    return a.reshape(rows, cols)

@@ -1,0 +1,55 @@
+"""Stage 1: decoded tags from libapriltag, mapped to pad layers by id."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..apriltag import AprilTagDetector, DetectorParams
+from ..pad import PadSpec
+
+__all__ = ["LayerDetection", "Decoder"]
+
+
+@dataclass(frozen=True, eq=False)
+class LayerDetection:
+    """One pad layer found in a frame.
+
+    corners : (4, 2) float pixels as seen (distorted), libapriltag's order
+        (bottom-left, bottom-right, top-right, top-left as printed).
+    decoded : read by libapriltag; otherwise accepted by the verifier CNN.
+    score : libapriltag's decision margin for decoded layers, the verifier's
+        probability for verified ones.
+    """
+
+    tag_id: int
+    layer: int
+    corners: np.ndarray
+    decoded: bool
+    score: float
+    hamming: int = 0
+
+    def to_json(self) -> dict:
+        return {"id": self.tag_id, "layer": self.layer, "corners": np.round(self.corners, 3).tolist(),
+                "decoded": self.decoded, "score": round(float(self.score), 4)}
+
+
+class Decoder:
+    """libapriltag on a frame; detections of ids not on the pad are dropped."""
+
+    def __init__(self, pad: PadSpec, params: DetectorParams) -> None:
+        self.pad = pad
+        self._det = AprilTagDetector(params)
+        self._layer_of = {layer.tag_id: k for k, layer in enumerate(pad.layers)}
+
+    def __call__(self, gray: np.ndarray) -> list[LayerDetection]:
+        out = []
+        for d in self._det.detect(gray):
+            k = self._layer_of.get(d.id)
+            if k is not None:
+                out.append(LayerDetection(d.id, k, d.corners, True, d.decision_margin, d.hamming))
+        return out
+
+    def close(self) -> None:
+        self._det.close()

@@ -1,0 +1,70 @@
+"""Stage 4: the nested-geometry check. Accepted layers must agree with each other.
+
+Each layer's four corners give a homography from the pad plane to the image;
+the outer layer's homography predicts where every inner layer must be (same
+centre, 1/5 the scale, same orientation). The largest mutually consistent set
+of layers is kept (decoded before verified, then by score); the rest are
+reported as outliers and never reach the pose.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from ..pad import PadSpec
+from .decode import LayerDetection
+
+__all__ = ["consistent_layers", "prediction_error"]
+
+
+def _homography(obj_xy: np.ndarray, img: np.ndarray) -> np.ndarray:
+    import cv2
+
+    return cv2.getPerspectiveTransform(obj_xy.astype(np.float32), img.astype(np.float32))
+
+
+def prediction_error(pad: PadSpec, outer: LayerDetection, inner: LayerDetection,
+                     outer_px: np.ndarray, inner_px: np.ndarray) -> float:
+    """Where ``outer``'s homography puts ``inner``'s corners, off by this fraction of inner's size.
+
+    outer_px, inner_px : (4, 2) undistorted corners.
+    """
+    H = _homography(pad.layers[outer.layer].corners_m[:, :2], outer_px)
+    obj = pad.layers[inner.layer].corners_m[:, :2]
+    p = np.hstack([obj, np.ones((4, 1))]) @ H.T
+    pred = p[:, :2] / p[:, 2:3]
+    size = float(np.mean(np.linalg.norm(inner_px - np.roll(inner_px, 1, axis=0), axis=1)))
+    return float(np.linalg.norm(pred - inner_px, axis=1).max()) / max(size, 1e-9)
+
+
+def consistent_layers(pad: PadSpec, dets: list[LayerDetection], undistorted: list[np.ndarray],
+                      tol: float = 0.2) -> tuple[list[int], list[int]]:
+    """Indices into ``dets`` of the kept and of the rejected detections.
+
+    One detection per layer survives (decoded first, then the higher score); a
+    set is consistent when every pair passes :func:`prediction_error` < tol,
+    predicting the smaller layer from the larger.
+    """
+    best_per_layer: dict[int, int] = {}
+    for i, d in enumerate(dets):
+        j = best_per_layer.get(d.layer)
+        if j is None or (d.decoded, d.score) > (dets[j].decoded, dets[j].score):
+            best_per_layer[d.layer] = i
+    cand = sorted(best_per_layer.values(), key=lambda i: dets[i].layer)
+    ok_pair: dict[tuple[int, int], bool] = {}
+    for a, b in itertools.combinations(cand, 2):  # layers sorted: a is the outer one
+        ok_pair[(a, b)] = prediction_error(pad, dets[a], dets[b], undistorted[a], undistorted[b]) < tol
+    best: tuple = ()
+    best_key = (-1,)
+    for size in range(len(cand), 0, -1):
+        for subset in itertools.combinations(cand, size):
+            if all(ok_pair[p] for p in itertools.combinations(subset, 2)):
+                key = (size, sum(dets[i].decoded for i in subset), sum(dets[i].score for i in subset))
+                if key > best_key:
+                    best, best_key = subset, key
+        if best:
+            break
+    kept = list(best)
+    return kept, [i for i in range(len(dets)) if i not in kept]

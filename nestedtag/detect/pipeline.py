@@ -1,0 +1,208 @@
+"""The detector: a frame in, every visible layer and the pad's pose out.
+
+Stages (Algorithm 1 steps 1-3), each in its own module:
+decode (libapriltag) -> candidates (edges) -> verify (CNN hook) -> layer check
+(nested geometry) -> corner refinement -> PnP over all kept layers (eqs. 31-35).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..apriltag import DetectorParams, as_gray_u8
+from ..camera import Camera
+from ..pad import PadSpec
+from ..pnp import PnPConfig, PnPResult, solve_pnp
+from .candidates import CandidateConfig, find_candidates, quad_overlaps
+from .decode import Decoder, LayerDetection
+from .layers import consistent_layers
+from .refine import refine_corners
+from .verify import Verifier
+
+__all__ = ["Detector", "DetectorConfig", "FrameResult", "Pose"]
+
+
+@dataclass(frozen=True)
+class DetectorConfig:
+    """Settings of every stage.
+
+    refine_corners: edge-based sub-pixel refinement of each kept layer's corners.
+    layer_tol: nested-geometry tolerance, as a fraction of the inner layer's size.
+    prior_timeout_s: how long the previous pose may break planar ambiguity.
+    min_layer_px: layers whose border square is smaller are not used for pose.
+    """
+
+    apriltag: DetectorParams = field(default_factory=DetectorParams)
+    candidates: CandidateConfig = field(default_factory=CandidateConfig)
+    pnp: PnPConfig = field(default_factory=PnPConfig)
+    refine_corners: bool = True
+    layer_tol: float = 0.2
+    prior_timeout_s: float = 0.5
+    min_layer_px: float = 8.0
+    verifier_threshold: float = 0.5
+
+    def __post_init__(self) -> None:
+        if not 0 < self.layer_tol < 1:
+            raise ValueError(f"layer_tol must be in (0, 1), got {self.layer_tol}")
+        if not 0 <= self.verifier_threshold <= 1:
+            raise ValueError(f"verifier_threshold must be in [0, 1], got {self.verifier_threshold}")
+
+
+@dataclass(frozen=True, eq=False)
+class Pose:
+    """The pad in the camera: x_c = R x_p + t (t in metres, the pad origin in the camera frame).
+
+    cov: (6, 6) over (rotation vector [rad], t [m]). layers: indices of the layers used.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    reproj_px: float
+    cov: np.ndarray
+    ambiguity: float
+    layers: tuple[int, ...]
+
+    @property
+    def range_m(self) -> float:
+        return float(np.linalg.norm(self.t))
+
+    def to_json(self) -> dict:
+        return {"R": np.round(self.R, 6).tolist(), "t": np.round(self.t, 5).tolist(),
+                "reproj_px": round(self.reproj_px, 4), "cov": self.cov.tolist(),
+                "ambiguity": None if not np.isfinite(self.ambiguity) else round(self.ambiguity, 3),
+                "layers": list(self.layers)}
+
+
+@dataclass(frozen=True, eq=False)
+class FrameResult:
+    """Everything the detector found in one frame. ``t``: capture time (s) if given."""
+
+    t: float | None
+    layers: tuple[LayerDetection, ...]
+    pose: Pose | None
+    candidates: tuple[np.ndarray, ...] = ()
+    rejected: tuple[LayerDetection, ...] = ()
+    timings_ms: dict = field(default_factory=dict)
+
+    def layer(self, index: int) -> LayerDetection | None:
+        for d in self.layers:
+            if d.layer == index:
+                return d
+        return None
+
+    def to_json(self, frame: int | None = None) -> dict:
+        out = {"frame": frame, "t": self.t, "layers": [d.to_json() for d in self.layers],
+               "pose": None if self.pose is None else self.pose.to_json()}
+        return out
+
+
+class Detector:
+    """Finds the nested pad in frames and solves its pose.
+
+    >>> det = Detector(PadSpec.load("pad.yaml"), Camera.default())   # doctest: +SKIP
+    >>> res = det.detect(frame, t=0.033)                              # doctest: +SKIP
+    >>> res.pose.t                                                    # doctest: +SKIP
+    """
+
+    def __init__(self, pad: PadSpec, camera: Camera | None = None, config: DetectorConfig = DetectorConfig(),
+                 verifier: Verifier | None = None) -> None:
+        self.pad = pad
+        self.camera = camera or Camera.default()
+        self.config = config
+        self.verifier = verifier
+        self._decoder = Decoder(pad, config.apriltag)
+        self._cams: dict[tuple[int, int], Camera] = {}
+        self._prior: tuple[float | None, np.ndarray] | None = None
+
+    def _camera_for(self, w: int, h: int) -> Camera:
+        cam = self._cams.get((w, h))
+        if cam is None:
+            if (w, h) != (self.camera.width, self.camera.height):
+                warnings.warn(f"frames are {w}x{h} but camera {self.camera.name!r} is calibrated at "
+                              f"{self.camera.width}x{self.camera.height}: rescaling K", stacklevel=3)
+            cam = self._cams[(w, h)] = self.camera.scaled_to(w, h)
+        return cam
+
+    def detect(self, image: np.ndarray, t: float | None = None) -> FrameResult:
+        """Detect the pad in a gray, BGR or BGRA uint8 frame captured at time ``t`` (s)."""
+        cfg = self.config
+        timings: dict[str, float] = {}
+        t0 = time.perf_counter()
+        gray = as_gray_u8(image)
+        cam = self._camera_for(gray.shape[1], gray.shape[0])
+        dets = self._decoder(gray)
+        t1 = time.perf_counter()
+        timings["decode"] = (t1 - t0) * 1e3
+
+        quads: list[np.ndarray] = []
+        if cfg.candidates.enabled and len(dets) < len(self.pad.layers):
+            quads = find_candidates(gray, cfg.candidates, exclude=[d.corners for d in dets])
+        t2 = time.perf_counter()
+        timings["candidates"] = (t2 - t1) * 1e3
+
+        if self.verifier is not None and quads:
+            for verdict in self.verifier(gray, quads):
+                if (verdict.layer is not None and verdict.corners is not None
+                        and verdict.score >= cfg.verifier_threshold and 0 <= verdict.layer < len(self.pad.layers)
+                        and not any(quad_overlaps(verdict.corners, d.corners) for d in dets)):
+                    dets.append(LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
+                                               np.asarray(verdict.corners, float), False, verdict.score))
+        t3 = time.perf_counter()
+        timings["verify"] = (t3 - t2) * 1e3
+
+        if cfg.refine_corners:
+            dets = [LayerDetection(d.tag_id, d.layer, refine_corners(gray, d.corners), d.decoded, d.score,
+                                   d.hamming) for d in dets]
+        und = [cam.undistort_pixels(d.corners) for d in dets]
+        kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol)
+        t4 = time.perf_counter()
+        timings["layers"] = (t4 - t3) * 1e3
+
+        pose = None
+        use = [i for i in kept if _size_px(und[i]) >= cfg.min_layer_px]
+        if use:
+            obj = np.concatenate([self.pad.layers[dets[i].layer].corners_m for i in use])
+            img = np.concatenate([und[i] for i in use])
+            prior_R = self._prior_R(t)
+            try:
+                res: PnPResult = solve_pnp(obj, img, cam.K, cfg.pnp, prior_R)
+            except ValueError:
+                res = None
+            if res is not None and res.t[2] > 0:
+                pose = Pose(res.R, res.t, res.reproj_px, res.cov, res.ambiguity,
+                            tuple(sorted(dets[i].layer for i in use)))
+                self._prior = (t, res.R)
+        timings["pnp"] = (time.perf_counter() - t4) * 1e3
+        timings["total"] = (time.perf_counter() - t0) * 1e3
+        kept_sorted = sorted(kept, key=lambda i: dets[i].layer)
+        return FrameResult(t, tuple(dets[i] for i in kept_sorted), pose, tuple(quads),
+                           tuple(dets[i] for i in rejected), timings)
+
+    def _prior_R(self, t: float | None) -> np.ndarray | None:
+        if self._prior is None:
+            return None
+        t_prev, R = self._prior
+        if t is None or t_prev is None or 0 <= t - t_prev <= self.config.prior_timeout_s:
+            return R
+        return None
+
+    def reset(self) -> None:
+        """Forget the previous pose (a new video, a cut)."""
+        self._prior = None
+
+    def close(self) -> None:
+        self._decoder.close()
+
+    def __enter__(self) -> "Detector":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _size_px(q: np.ndarray) -> float:
+    return float(np.mean(np.linalg.norm(q - np.roll(q, 1, axis=0), axis=1)))

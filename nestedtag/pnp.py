@@ -1,0 +1,289 @@
+"""Neurodynamic PnP over every visible layer, eqs. (29)-(37).
+
+The pose (chi, phi) of the pad in the camera minimises the reprojection error
+(31)/(33) over all corners of all accepted layers jointly; R = exp(psi(chi)) (35).
+It is found by integrating a gradient flow (34)
+
+    eps * d/dt (chi, phi) = -M(chi, phi)^-1 grad V(chi, phi)
+
+with one of two metrics M:
+
+- ``flow="gradient"``: M = I, the paper's plain flow (34), integrated by
+  explicit Euler or RK4 with step ``dt``. Faithful but slow: V is badly
+  conditioned (rotation about the optical axis vs. range), so the stable step
+  is small and thousands of steps are needed.
+- ``flow="gauss-newton"`` (default): M = J^T J + mu I, the Gauss-Newton metric.
+  An Euler step with dt = eps is a damped Gauss-Newton step; it converges in
+  2-4 steps to the same minimum (a test checks both against each other and
+  against ``cv2.solvePnP`` ITERATIVE).
+
+The residuals and the Jacobian d(projection)/d(chi, phi) come from
+``cv2.projectPoints``, whose rotation vector is exactly chi (Rodrigues = exp psi).
+
+Planar ambiguity: a planar target has two poses of nearly equal error when
+seen almost head-on. Both IPPE solutions (``cv2.solvePnPGeneric`` with
+SOLVEPNP_IPPE, on all corners) seed the flow; the lower-error result wins,
+unless the two are within ``ambiguity_ratio`` and a previous pose is given, in
+which case the one closer to it wins. The error ratio is reported.
+
+Inputs are undistorted pixels (see :meth:`nestedtag.camera.Camera.undistort_pixels`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .so3 import angle_between
+
+__all__ = ["PnPConfig", "PnPResult", "solve_pnp", "refine_pose", "camera_position_in_pad",
+           "reprojection_rms"]
+
+
+@dataclass(frozen=True)
+class PnPConfig:
+    """Settings of the flow (34).
+
+    flow: "gauss-newton" (default) or "gradient" (plain, the paper's).
+    eps: time constant epsilon of (34); convergence time is proportional to it.
+    dt: integration step; None = eps for Gauss-Newton, and 0.9 * eps / lambda_max(J^T J)
+        (the stable limit of explicit Euler) for the plain flow.
+    integrator: "euler" or "rk4".
+    max_steps: stop after this many steps.
+    tol_step: stop when the next step in (chi [rad], phi [m]) is shorter than this
+        (1e-5 moves a corner by about 0.01 px at f = 1000 px and 1 m; the RMS error,
+        quadratic near the minimum, by far less).
+    tol_grad: stop when |grad V| (px^2 per unit) is below this.
+    final_step: Gauss-Newton only: once a step is below this (and one step was
+        taken), take it as the last without re-evaluating V (its change is then
+        below 1e-6 of V; V is updated by the quadratic model).
+    damping: mu of the Gauss-Newton metric (Levenberg-Marquardt style).
+    pixel_sigma: prior corner noise (px) for the covariance when there are few corners.
+    ambiguity_ratio: treat the two planar solutions as ambiguous below this error ratio.
+    """
+
+    flow: str = "gauss-newton"
+    eps: float = 1.0
+    dt: float | None = None
+    integrator: str = "euler"
+    max_steps: int = 20
+    tol_step: float = 1e-5
+    tol_grad: float = 1e-12
+    final_step: float = 1e-3
+    damping: float = 1e-9
+    pixel_sigma: float = 0.5
+    ambiguity_ratio: float = 3.0
+
+    def __post_init__(self) -> None:
+        if self.flow not in ("gauss-newton", "gradient"):
+            raise ValueError(f"flow must be 'gauss-newton' or 'gradient', got {self.flow!r}")
+        if self.integrator not in ("euler", "rk4"):
+            raise ValueError(f"integrator must be 'euler' or 'rk4', got {self.integrator!r}")
+        if not self.eps > 0:
+            raise ValueError(f"eps must be > 0, got {self.eps}")
+        if self.dt is not None and not self.dt > 0:
+            raise ValueError(f"dt must be > 0 or None (automatic), got {self.dt}")
+        if self.max_steps < 1:
+            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+        if not self.pixel_sigma > 0:
+            raise ValueError(f"pixel_sigma must be > 0, got {self.pixel_sigma}")
+
+
+@dataclass(frozen=True, eq=False)
+class PnPResult:
+    """Pose of the pad in the camera: x_c = R x_p + t.
+
+    R : (3, 3); t : (3,) metres; rotvec : (3,) chi.
+    reproj_px : RMS reprojection error over all corners.
+    cov : (6, 6) covariance of (chi [rad], t [m]) from the Jacobian.
+    ambiguity : error of the rejected planar solution / error of the kept one (inf if none).
+    steps : flow steps taken for the kept solution; converged : a stopping rule fired.
+    """
+
+    R: np.ndarray
+    t: np.ndarray
+    rotvec: np.ndarray
+    reproj_px: float
+    cov: np.ndarray
+    ambiguity: float
+    steps: int
+    converged: bool
+    n_points: int
+
+
+def _residuals_jacobian(obj, img, K, rvec, tvec):
+    """r = mu - pi(K(R s + phi)) (2N,), and J = d pi / d(chi, phi) (2N, 6)."""
+    import cv2
+
+    proj, jac = cv2.projectPoints(obj, rvec, tvec, K, None)
+    return img.reshape(-1) - proj.reshape(-1), jac[:, :6]
+
+
+def reprojection_rms(obj, img, K, R, t) -> float:
+    """RMS pixel error of pose (R, t) over (N, 3) object and (N, 2) image points."""
+    import cv2
+
+    rvec, _ = cv2.Rodrigues(np.asarray(R, float))
+    r, _ = _residuals_jacobian(obj, img, K, rvec, np.asarray(t, float).reshape(3, 1))
+    return float(np.sqrt(np.mean(r.reshape(-1, 2) ** 2) * 2))
+
+
+def _evaluate(obj, img_flat, K, x, cfg: PnPConfig):
+    """At x = (chi, phi): V (31), the flow direction of (34) without 1/eps, and J^T J.
+
+    One product of [J | r] with itself gives J^T J, J^T r = -grad V and 2V.
+    """
+    import cv2
+
+    proj, jac = cv2.projectPoints(obj, x[:3], x[3:], K, None)
+    A = np.empty((jac.shape[0], 7))
+    A[:, :6] = jac[:, :6]
+    A[:, 6] = img_flat - proj.reshape(-1)
+    M = A.T @ A
+    H, g, V = M[:6, :6], M[:6, 6], 0.5 * M[6, 6]
+    if cfg.flow == "gradient":
+        return V, g.copy(), H
+    Hd = H.copy()
+    diag = Hd.reshape(-1)[::7]  # a view on the diagonal
+    diag += cfg.damping * (1.0 + diag)
+    ok, d = cv2.solve(Hd, g.reshape(6, 1), flags=cv2.DECOMP_CHOLESKY)
+    if not ok:  # degenerate geometry: fall back to the pseudo-inverse
+        d = np.linalg.pinv(Hd) @ g
+    return V, d.reshape(6), H
+
+
+def refine_pose(obj: np.ndarray, img: np.ndarray, K: np.ndarray, rvec0: np.ndarray, tvec0: np.ndarray,
+                cfg: PnPConfig = PnPConfig()):
+    """Integrate the flow (34) from (rvec0, tvec0). Returns (x, V, J^T J, steps, converged).
+
+    Stopping rule: the next step is below tol_step, the gradient below tol_grad,
+    V no longer decreases (Gauss-Newton: at the floating-point floor), or max_steps.
+    """
+    img_flat = np.ascontiguousarray(img, dtype=np.float64).reshape(-1)
+    x = np.concatenate([np.ravel(rvec0), np.ravel(tvec0)]).astype(float)
+    V, d, H = _evaluate(obj, img_flat, K, x, cfg)
+    if cfg.dt is not None:
+        h = cfg.dt / cfg.eps
+    elif cfg.flow == "gauss-newton":
+        h = 1.0
+    else:  # stable limit of explicit Euler for the plain flow
+        h = 0.9 / float(np.linalg.eigvalsh(H)[-1])
+    steps = 0
+    while steps < cfg.max_steps:
+        if cfg.flow == "gauss-newton":
+            dmax = float(np.abs(d).max())
+            if dmax < cfg.tol_step:
+                return x, V, H, steps, True
+            if dmax < cfg.final_step and steps:
+                # inside the quadratic region: take the last step without re-evaluating;
+                # V drops by the model's prediction, g^T d / 2 (J^T J barely changes)
+                g = H @ d
+                return x + d, V - 0.5 * float(g @ d), H, steps + 1, True
+        steps += 1
+        if cfg.integrator == "rk4":
+            k2 = _evaluate(obj, img_flat, K, x + 0.5 * h * d, cfg)[1]
+            k3 = _evaluate(obj, img_flat, K, x + 0.5 * h * k2, cfg)[1]
+            k4 = _evaluate(obj, img_flat, K, x + h * k3, cfg)[1]
+            step = h / 6 * (d + 2 * k2 + 2 * k3 + k4)
+        else:
+            step = h * d
+        x_new = x + step
+        V_new, d_new, H_new = _evaluate(obj, img_flat, K, x_new, cfg)
+        if cfg.flow == "gauss-newton" and V_new >= V:
+            if V_new <= V * (1 + 1e-9) + 1e-20:
+                return x, V, H, steps, True  # no further decrease: at the minimum
+            h *= 0.5  # a damped GN step that went uphill: halve it (keeps the flow a descent)
+            continue
+        x, V, d, H = x_new, V_new, d_new, H_new
+        if float(np.abs(step).max()) < cfg.tol_step:
+            return x, V, H, steps, True
+        if cfg.flow == "gradient" and float(np.abs(d).max()) < cfg.tol_grad:
+            return x, V, H, steps, True
+    return x, V, H, steps, False
+
+
+_SQUARE_IPPE = np.array([[-1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [1.0, -1.0, 0.0], [-1.0, -1.0, 0.0]])
+
+
+def _planar_seeds(obj, img, K):
+    """Both IPPE solutions as (rvec, tvec, V), best first (IPPE sorts them by its own RMS).
+
+    Four corners of one square layer use the faster IPPE_SQUARE.
+    """
+    import cv2
+
+    n_pts = obj.shape[0]
+    if n_pts == 4:
+        (x0, y0, _), (x1, y1, _), (x2, y2, _), (x3, y3, _) = obj.tolist()
+        half = (x1 - x0) / 2
+        tol = 1e-9 * abs(half)
+        if (half > 0 and abs(y1 - y0) < tol and abs(x2 - x1) < tol and abs(y3 - y2) < tol
+                and abs(x3 - x0) < tol and abs((y3 - y0) - 2 * half) < tol):
+            cx, cy = (x0 + x2) / 2, (y0 + y2) / 2
+            # IPPE_SQUARE wants TL, TR, BR, BL (our BL, BR, TR, TL reversed), centred at the origin
+            n, rvecs, tvecs, errs = cv2.solvePnPGeneric(half * _SQUARE_IPPE, img[::-1], K, None,
+                                                        flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            V = n_pts * errs.reshape(-1) ** 2  # errs: RMS over the 2N coordinates; V = sum r^2 / 2
+            if cx == 0 and cy == 0:
+                return [(rvecs[k], tvecs[k], V[k]) for k in range(n)]
+            return [(rvecs[k], tvecs[k].reshape(3) - cv2.Rodrigues(rvecs[k])[0] @ np.array([cx, cy, 0.0]),
+                     V[k]) for k in range(n)]
+    n, rvecs, tvecs, errs = cv2.solvePnPGeneric(obj, img, K, None, flags=cv2.SOLVEPNP_IPPE)
+    V = n_pts * errs.reshape(-1) ** 2
+    return [(rvecs[k], tvecs[k], V[k]) for k in range(n)]
+
+
+def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = PnPConfig(),
+              prior_R: np.ndarray | None = None) -> PnPResult:
+    """Pose of a planar target (z = 0 in its frame) from N >= 4 corners.
+
+    obj : (N, 3) pad-frame points with z = 0; img : (N, 2) undistorted pixels;
+    K : (3, 3). prior_R breaks planar ambiguity (the previous frame's R).
+    """
+    import cv2
+
+    obj = np.ascontiguousarray(obj, dtype=np.float64).reshape(-1, 3)
+    img = np.ascontiguousarray(img, dtype=np.float64).reshape(-1, 2)
+    if obj.shape[0] != img.shape[0] or obj.shape[0] < 4:
+        raise ValueError(f"need N >= 4 matching points, got {obj.shape[0]} object and {img.shape[0]} image")
+    if np.abs(obj[:, 2]).max() > 1e-9:
+        raise ValueError("object points must be planar with z = 0 (pad frame)")
+    seeds = _planar_seeds(obj, img, K)
+    if not seeds:
+        raise ValueError("IPPE found no pose: the corners are degenerate (collinear or repeated)")
+    sols = []
+    for rv, tv, V0 in seeds:
+        if sols and V0 > 4 * cfg.ambiguity_ratio * seeds[0][2] + 1e-18:
+            # clearly the wrong one: its seed error already rules it out; report that ratio
+            sols.append((V0, None, None, 0, False))
+            continue
+        x, V, H, steps, conv = refine_pose(obj, img, K, rv, tv, cfg)
+        sols.append((V, x, H, steps, conv))
+    sols.sort(key=lambda s: s[0])
+    ratio = sols[1][0] / max(sols[0][0], 1e-18) if len(sols) > 1 else float("inf")
+    best = sols[0]
+    if len(sols) > 1 and ratio < cfg.ambiguity_ratio and prior_R is not None and sols[1][1] is not None:
+        Rs = [cv2.Rodrigues(s[1][:3])[0] for s in sols[:2]]
+        if angle_between(prior_R, Rs[1]) < angle_between(prior_R, Rs[0]):
+            best = sols[1]
+            ratio = 1.0 / ratio
+    V, x, H, steps, conv = best
+    R = cv2.Rodrigues(x[:3])[0]
+    npts = obj.shape[0]
+    dof = 2 * npts - 6
+    # noise variance: residuals blended with the prior, which dominates with few corners
+    s2 = (2 * V + 4 * cfg.pixel_sigma**2) / (dof + 4)
+    _, H_inv = cv2.invert(H, flags=cv2.DECOMP_SVD)
+    cov = s2 * H_inv
+    return PnPResult(R=R, t=x[3:].copy(), rotvec=x[:3].copy(),
+                     reproj_px=float(np.sqrt(2 * V / npts)), cov=cov, ambiguity=float(ratio),
+                     steps=steps, converged=conv, n_points=npts)
+
+
+def camera_position_in_pad(R_cp: np.ndarray, t_cp: np.ndarray) -> np.ndarray:
+    """Eqs. (36)-(37): tau_c = T^-1 [0, 0, 0, 1]^T with T = [[R, phi], [0, 1]] -> -R^T phi."""
+    T = np.eye(4)
+    T[:3, :3] = R_cp
+    T[:3, 3] = np.ravel(t_cp)
+    return (np.linalg.inv(T) @ np.array([0.0, 0.0, 0.0, 1.0]))[:3]

@@ -1,0 +1,63 @@
+"""Rotations: the map psi (32), its exponential (35), logarithm and left Jacobian.
+
+Pure functions on numpy arrays. chi is a rotation vector (axis x angle, rad).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["hat", "rotation_from_rotvec", "rotvec_from_rotation", "left_jacobian", "angle_between"]
+
+_SMALL = 1e-8
+
+
+def hat(chi: np.ndarray) -> np.ndarray:
+    """psi(chi), eq. (32): (3,) -> (3, 3) skew-symmetric, hat(a) @ b == cross(a, b)."""
+    x, y, z = chi
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def rotation_from_rotvec(chi: np.ndarray) -> np.ndarray:
+    """R = exp(psi(chi)), eqs. (33), (35), by Rodrigues' formula. (3,) -> (3, 3)."""
+    chi = np.asarray(chi, float)
+    theta = float(np.sqrt(chi @ chi))
+    K = hat(chi)
+    if theta < _SMALL:
+        return np.eye(3) + K + 0.5 * K @ K
+    return np.eye(3) + (np.sin(theta) / theta) * K + ((1 - np.cos(theta)) / theta**2) * (K @ K)
+
+
+def rotvec_from_rotation(R: np.ndarray) -> np.ndarray:
+    """log map: (3, 3) rotation -> (3,) rotation vector with angle in [0, pi]."""
+    R = np.asarray(R, float)
+    c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
+    theta = float(np.arccos(c))
+    w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    if theta < 1e-6:
+        return 0.5 * w
+    if np.pi - theta < 1e-4:  # near pi: axis from the symmetric part
+        B = (R + np.eye(3)) / 2
+        axis = B[:, int(np.argmax(np.diag(B)))]
+        axis = axis / np.linalg.norm(axis)
+        if w @ axis < 0:
+            axis = -axis
+        return theta * axis
+    return theta / (2 * np.sin(theta)) * w
+
+
+def left_jacobian(chi: np.ndarray) -> np.ndarray:
+    """J_l(chi): exp(psi(chi + d)) = exp(psi(J_l d)) exp(psi(chi)) to first order in d."""
+    chi = np.asarray(chi, float)
+    theta = float(np.sqrt(chi @ chi))
+    K = hat(chi)
+    if theta < 1e-5:
+        return np.eye(3) + 0.5 * K + K @ K / 6
+    return (np.eye(3) + ((1 - np.cos(theta)) / theta**2) * K
+            + ((theta - np.sin(theta)) / theta**3) * (K @ K))
+
+
+def angle_between(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    """Angle (rad) of the rotation Ra^T Rb."""
+    c = (np.trace(Ra.T @ Rb) - 1) / 2
+    return float(np.arccos(np.clip(c, -1.0, 1.0)))
