@@ -57,6 +57,72 @@ def _pad(a) -> int:
     return 0
 
 
+# --- detect
+
+
+def _detect_args(p):
+    p.add_argument("source", help="video file, image folder or glob, or a camera (0, /dev/video0)")
+    p.add_argument("--pad", required=True, help="pad spec YAML (from `nestedtag pad`)")
+    p.add_argument("--camera", help="camera_info YAML (default: the bundled Zenmuse Z3 1280x720)")
+    p.add_argument("--out", help="write one JSON line per frame here")
+    p.add_argument("--video", help="write an annotated video here (.mp4)")
+    p.add_argument("--max-frames", type=int, help="stop after N frames")
+    p.add_argument("--no-verifier", action="store_true", help="decoder only: candidates never reach the pose")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def load_camera(path: str | None):
+    from .camera import Camera
+
+    return Camera.load(path) if path else Camera.default()
+
+
+def load_verifier(disabled: bool):
+    """The bundled ONNX verifier, unless disabled or not shipped in this install."""
+    if disabled:
+        return None
+    try:
+        from .detect.onnx_verifier import load_default_verifier
+    except ImportError:
+        return None
+    return load_default_verifier()
+
+
+@command("detect", "detect the pad in a video, image folder or live camera; JSONL + annotated video",
+         "nestedtag detect flight.mp4 --pad pad/pad.yaml --out det.jsonl --video annotated.mp4", _detect_args)
+def _detect(a) -> int:
+    from .detect_run import format_summary, run_detection
+    from .pad import PadSpec
+
+    pad = PadSpec.load(a.pad)
+    cam = load_camera(a.camera)
+    run = run_detection(a.source, pad, cam, a.out, a.video, a.max_frames,
+                        verifier=load_verifier(a.no_verifier), progress=not a.quiet)
+    print(format_summary(run, pad))
+    return 130 if run.interrupted else 0
+
+
+# --- bench
+
+
+def _bench_args(p):
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.add_argument("--frames", type=int, default=160, help="seeded frames to render (default 160)")
+    p.add_argument("--seed", type=int, default=7)
+
+
+@command("bench", "measure the detector against raw libapriltag and cv2.solvePnP on the same frames",
+         "nestedtag bench --json > bench.json", _bench_args)
+def _bench(a) -> int:
+    import json
+
+    from .bench import BenchConfig, format_report, run_bench
+
+    r = run_bench(BenchConfig(frames=a.frames, seed=a.seed), progress=not a.json)
+    print(json.dumps(r) if a.json else format_report(r))
+    return 0
+
+
 # --- demo
 
 

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .so3 import angle_between
+from .so3 import angle_between, left_jacobian
 
 __all__ = ["PnPConfig", "PnPResult", "solve_pnp", "refine_pose", "camera_position_in_pad",
            "reprojection_rms"]
@@ -96,7 +96,8 @@ class PnPResult:
 
     R : (3, 3); t : (3,) metres; rotvec : (3,) chi.
     reproj_px : RMS reprojection error over all corners.
-    cov : (6, 6) covariance of (chi [rad], t [m]) from the Jacobian.
+    cov : (6, 6) covariance from the Jacobian of (d [rad], t [m]), d the rotation error
+        in the camera frame (R = exp(psi(d)) R_hat).
     ambiguity : error of the rejected planar solution / error of the kept one (inf if none).
     steps : flow steps taken for the kept solution; converged : a stopping rule fired.
     """
@@ -275,7 +276,11 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
     # noise variance: residuals blended with the prior, which dominates with few corners
     s2 = (2 * V + 4 * cfg.pixel_sigma**2) / (dof + 4)
     _, H_inv = cv2.invert(H, flags=cv2.DECOMP_SVD)
-    cov = s2 * H_inv
+    # from chi coordinates to a rotation error in the camera frame, R = exp(psi(d)) R_hat,
+    # which stays well-behaved where chi wraps (views from above are rotations near pi)
+    G = np.eye(6)
+    G[:3, :3] = left_jacobian(x[:3])
+    cov = s2 * (G @ H_inv @ G.T)
     return PnPResult(R=R, t=x[3:].copy(), rotvec=x[:3].copy(),
                      reproj_px=float(np.sqrt(2 * V / npts)), cov=cov, ambiguity=float(ratio),
                      steps=steps, converged=conv, n_points=npts)

@@ -63,7 +63,7 @@ def look_at(camera_pos_p: np.ndarray, target_p=(0.0, 0.0, 0.0), up_p=(0.0, 1.0, 
     z = np.asarray(target_p, float) - c
     z /= np.linalg.norm(z)
     up = np.asarray(up_p, float)
-    x = np.cross(z, -up)  # image x (right) is perpendicular to the viewing direction and "down"
+    x = np.cross(z, up)  # image y (down) ~ -up, so image x = y cross z = z cross up
     if np.linalg.norm(x) < 1e-9:
         x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
     x /= np.linalg.norm(x)

@@ -38,8 +38,9 @@ def find_candidates(gray: np.ndarray, cfg: CandidateConfig = CandidateConfig(),
                     exclude: list[np.ndarray] = ()) -> list[np.ndarray]:
     """Convex dark-bordered quads in a uint8 gray frame, largest first.
 
-    Returns (4, 2) float pixel arrays (full resolution), counter-clockwise in the
-    image like libapriltag's corners, starting at an arbitrary corner.
+    Returns (4, 2) float pixel arrays (full resolution), in the same rotational
+    sense as libapriltag's corners (counter-clockwise as seen on screen, i.e. a
+    negative oriented area in image coordinates), starting at an arbitrary corner.
     ``exclude`` holds quads already explained (decoded layers).
     """
     import cv2
@@ -62,32 +63,42 @@ def find_candidates(gray: np.ndarray, cfg: CandidateConfig = CandidateConfig(),
         if len(poly) != 4 or not cv2.isContourConvex(poly):
             continue
         q = (poly.reshape(4, 2).astype(np.float64) + 0.5) * 2 - 0.5  # half-res -> full-res pixels
-        sides = np.linalg.norm(q - np.roll(q, 1, axis=0), axis=1)
+        e = q[[1, 2, 3, 0]] - q
+        sides = np.sqrt((e * e).sum(axis=1))
         if sides.min() < cfg.min_side_px or sides.min() < 0.25 * sides.max():
             continue
-        if _signed_area(q) > 0:  # make it counter-clockwise in the image (y down): negative shoelace
+        area = cv2.contourArea(q.astype(np.float32), oriented=True)
+        if area > 0:  # libapriltag's sense: counter-clockwise on screen, negative oriented area
             q = q[::-1].copy()
-        quads.append(q)
-    quads.sort(key=lambda q: -abs(_signed_area(q)))
+        quads.append((abs(area), q))
+    quads.sort(key=lambda aq: -aq[0])
+    taken = [(_size(e), e.mean(axis=0)) for e in exclude]
     out: list[np.ndarray] = []
-    for q in quads:
-        if any(quad_overlaps(q, e) for e in list(exclude) + out):
+    for area, q in quads:
+        sq, cq = np.sqrt(area), q.mean(axis=0)
+        if any(_same(sq, cq, se, ce) for se, ce in taken):
             continue
         out.append(q)
+        taken.append((sq, cq))
         if len(out) >= cfg.max_candidates:
             break
     return out
 
 
-def _signed_area(q: np.ndarray) -> float:
-    x, y = q[:, 0], q[:, 1]
-    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1)))
+def _size(q: np.ndarray) -> float:
+    import cv2
+
+    return float(np.sqrt(abs(cv2.contourArea(np.asarray(q, np.float32)))))
 
 
-def quad_overlaps(a: np.ndarray, b: np.ndarray, centre_tol: float = 0.25, scale_tol: float = 1.8) -> bool:
-    """Same object: centres within centre_tol x size, sizes within a factor scale_tol."""
-    sa, sb = np.sqrt(abs(_signed_area(a))), np.sqrt(abs(_signed_area(b)))
+def _same(sa: float, ca: np.ndarray, sb: float, cb: np.ndarray, centre_tol: float = 0.25,
+          scale_tol: float = 1.8) -> bool:
     if sa <= 0 or sb <= 0:
         return False
-    ratio = max(sa, sb) / min(sa, sb)
-    return ratio < scale_tol and float(np.linalg.norm(a.mean(0) - b.mean(0))) < centre_tol * max(sa, sb)
+    d = ca - cb
+    return max(sa, sb) / min(sa, sb) < scale_tol and float(d @ d) < (centre_tol * max(sa, sb)) ** 2
+
+
+def quad_overlaps(a: np.ndarray, b: np.ndarray) -> bool:
+    """Same object: centres within a quarter of the size, sizes within a factor 1.8."""
+    return _same(_size(a), a.mean(axis=0), _size(b), b.mean(axis=0))

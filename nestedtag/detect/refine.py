@@ -16,6 +16,7 @@ import numpy as np
 __all__ = ["refine_corners"]
 
 _SAMPLES_PER_SIDE = 24
+_MAX_REACH_PX = 6.0  # wider windows only add noise
 
 
 def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3.0) -> np.ndarray:
@@ -30,7 +31,7 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3
     cell = sides.min() / 6.0  # 6 cells across the border square
     if cell < min_cell_px:
         return c.copy()
-    reach = 0.45 * cell
+    reach = min(0.45 * cell, _MAX_REACH_PX)
     offsets = np.linspace(-reach, reach, max(7, int(2 * reach) * 2 + 1))
     ts = np.linspace(0.12, 0.88, _SAMPLES_PER_SIDE)
     a = c
@@ -47,14 +48,18 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3
     my = pts[..., 1].astype(np.float32).reshape(-1, offsets.size)
     prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
     prof = prof.reshape(4, ts.size, offsets.size)
-    grad = np.diff(prof, axis=2)  # dark outside -> bright inside: positive along the inward normal
-    # edge position = centroid of the positive derivative: exact for an area-sampled step edge
-    # (a parabola through the peak is not: the derivative of a box-filtered edge is flat-topped)
-    gpos = np.clip(grad, 0, None)
-    mids = 0.5 * (offsets[1:] + offsets[:-1])
-    total = gpos.sum(axis=2)
-    pos = (gpos * mids).sum(axis=2) / np.where(total > 0, total, 1)
-    weight = total
+    # Edge position from the area under the profile: for a step edge blurred by any symmetric
+    # kernel and area-sampled, x* = x_end - integral(p - lo) / (hi - lo) is exact, and noise
+    # enters it with zero mean (a gradient peak or a clipped-gradient centroid is biased by
+    # blur or by noise). lo and hi: mean levels over the outer quarter of each side.
+    q = max(2, offsets.size // 4)
+    lo = prof[..., :q].mean(axis=2)
+    hi = prof[..., -q:].mean(axis=2)
+    contrast = hi - lo
+    step = offsets[1] - offsets[0]
+    area = ((prof[..., 1:] + prof[..., :-1]) * 0.5 - lo[..., None]).sum(axis=2) * step  # trapezoid
+    pos = offsets[-1] - area / np.where(contrast > 1e-3, contrast, 1.0)
+    weight = np.where((contrast > 8.0) & (np.abs(pos) < reach), contrast, 0.0)
     edge_pts = base + pos[..., None] * nrm[:, None, :]
     lines = []
     for s in range(4):

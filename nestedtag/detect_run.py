@@ -1,0 +1,139 @@
+"""``nestedtag detect``: run the detector over a source, write JSONL and an annotated video.
+
+Outputs are written to temporary files beside their targets and renamed when the
+run ends, also on Ctrl-C, so a target is never half a line: an interrupted run
+keeps every finished frame.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .camera import Camera
+from .detect import Detector, DetectorConfig
+from .errors import SourceError
+from .pad import PadSpec
+from .sources import open_source
+
+__all__ = ["DetectRun", "run_detection", "format_summary"]
+
+
+@dataclass
+class DetectRun:
+    frames: int = 0
+    pose_frames: int = 0
+    layer_frames: dict = field(default_factory=dict)  # layer index -> frames with it
+    stage_ms: dict = field(default_factory=dict)  # stage -> list of ms
+    dropped: int = 0
+    interrupted: bool = False
+    wall_s: float = 0.0
+
+    def summary(self) -> dict:
+        n = max(self.frames, 1)
+        return {
+            "frames": self.frames,
+            "pose_rate": self.pose_frames / n,
+            "layer_rate": {str(k): v / n for k, v in sorted(self.layer_frames.items())},
+            "median_ms": {k: float(np.median(v)) for k, v in self.stage_ms.items()},
+            "dropped_frames": self.dropped,
+            "interrupted": self.interrupted,
+            "fps": self.frames / self.wall_s if self.wall_s > 0 else None,
+        }
+
+
+@contextlib.contextmanager
+def _atomic_stream(path: Path | None, mode: str = "w"):
+    if path is None:
+        yield None
+        return
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.part")
+    f = open(tmp, mode)
+    try:
+        yield f
+    finally:
+        f.close()
+        os.replace(tmp, path)  # also on Ctrl-C: every finished line is kept
+
+
+def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | None = None,
+                  out_video: str | None = None, max_frames: int | None = None,
+                  config: DetectorConfig = DetectorConfig(), verifier=None, progress: bool = True) -> DetectRun:
+    import cv2
+
+    run = DetectRun()
+    src = open_source(source)
+    jpath = Path(out_jsonl) if out_jsonl else None
+    vpath = Path(out_video) if out_video else None
+    writer = None
+    vtmp = None
+    bar = None
+    t_start = time.perf_counter()
+    with src, Detector(pad, camera, config, verifier) as det, _atomic_stream(jpath) as jf:
+        total = len(src)
+        if max_frames:
+            total = min(total, max_frames) if total else max_frames
+        if progress and not src.live:
+            from tqdm import tqdm
+
+            bar = tqdm(total=total or None, desc="detect", unit="frame")
+        try:
+            for i, t, frame in src:
+                if max_frames is not None and i >= max_frames:
+                    break
+                res = det.detect(frame, t)
+                run.frames += 1
+                run.pose_frames += res.pose is not None
+                for d in res.layers:
+                    run.layer_frames[d.layer] = run.layer_frames.get(d.layer, 0) + 1
+                for k, v in res.timings_ms.items():
+                    run.stage_ms.setdefault(k, []).append(v)
+                if jf is not None:
+                    jf.write(json.dumps(res.to_json(frame=i)) + "\n")
+                if vpath is not None:
+                    from .annotate import annotate
+
+                    img = annotate(frame, res, pad, camera)
+                    if writer is None:
+                        vtmp = vpath.with_name(f".{vpath.stem}.part{vpath.suffix or '.mp4'}")
+                        vpath.parent.mkdir(parents=True, exist_ok=True)
+                        fps = getattr(src, "fps", 30.0) or 30.0
+                        writer = cv2.VideoWriter(str(vtmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
+                                                 (img.shape[1], img.shape[0]))
+                        if not writer.isOpened():
+                            raise SourceError(f"can't write video {vpath}: no mp4v encoder in this OpenCV")
+                    writer.write(img)
+                if bar is not None:
+                    bar.update(1)
+        except KeyboardInterrupt:
+            run.interrupted = True
+        finally:
+            if bar is not None:
+                bar.close()
+            if writer is not None:
+                writer.release()
+                os.replace(vtmp, vpath)
+            run.dropped = src.dropped
+    run.wall_s = time.perf_counter() - t_start
+    return run
+
+
+def format_summary(run: DetectRun, pad: PadSpec) -> str:
+    s = run.summary()
+    lines = [f"{s['frames']} frames" + (" (interrupted)" if s["interrupted"] else "")
+             + (f", {s['fps']:.1f} frames/s" if s["fps"] else "")
+             + (f", {s['dropped_frames']} dropped by the live camera" if s["dropped_frames"] else ""),
+             f"pose on {100 * s['pose_rate']:.1f} % of frames"]
+    for k, layer in enumerate(pad.layers):
+        rate = s["layer_rate"].get(str(k), 0.0)
+        lines.append(f"layer {k} (id {layer.tag_id}, {layer.total_width_m * 100:g} cm): {100 * rate:.1f} % of frames")
+    if s["median_ms"]:
+        lines.append("median ms per stage: " + ", ".join(f"{k} {v:.2f}" for k, v in s["median_ms"].items()))
+    return "\n".join(lines)

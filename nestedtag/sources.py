@@ -1,0 +1,181 @@
+"""Frame sources: a video file, an image folder or glob, or a live camera.
+
+Every source yields ``(index, t, frame)`` with ``t`` the capture time in
+seconds: the video's timestamp, ``index / fps`` for images, and the monotonic
+clock at grab time for a live camera. A live camera is read by a thread that
+keeps only the newest frame, so a slow consumer drops frames instead of
+falling behind (``dropped`` counts them).
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+
+from .errors import SourceError
+
+__all__ = ["FrameSource", "open_source", "IMAGE_SUFFIXES"]
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
+
+
+class FrameSource:
+    """Base: iterate for frames; ``len()`` is the frame count where known (else 0)."""
+
+    live = False
+    dropped = 0
+
+    def __iter__(self) -> Iterator[tuple[int, float, np.ndarray]]:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def __len__(self) -> int:
+        return 0
+
+    def close(self) -> None:
+        pass
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+
+class ImageFiles(FrameSource):
+    def __init__(self, paths: list[Path], fps: float) -> None:
+        self.paths, self.fps = paths, fps
+
+    def __len__(self) -> int:
+        return len(self.paths)
+
+    def __iter__(self):
+        import cv2
+
+        for i, p in enumerate(self.paths):
+            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            if img is None:
+                raise SourceError(f"can't read image {p}: not an image OpenCV can decode")
+            if img.dtype != np.uint8:  # 16-bit PNGs: keep the top 8 bits
+                img = (img >> 8).astype(np.uint8) if img.dtype == np.uint16 else img.astype(np.uint8)
+            yield i, i / self.fps, img
+
+
+class VideoFile(FrameSource):
+    def __init__(self, path: Path) -> None:
+        import cv2
+
+        self.path = path
+        self.cap = cv2.VideoCapture(str(path))
+        if not self.cap.isOpened():
+            raise SourceError(f"can't open video {path}: OpenCV has no decoder for it or it is corrupt")
+        self.fps = self.cap.get(cv2.CAP_PROP_FPS) or 30.0
+        self.count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+
+    def __len__(self) -> int:
+        return max(self.count, 0)
+
+    def __iter__(self):
+        import cv2
+
+        i = 0
+        while True:
+            ok, frame = self.cap.read()
+            if not ok:
+                break
+            ms = self.cap.get(cv2.CAP_PROP_POS_MSEC)
+            yield i, (ms / 1000.0 if ms and ms > 0 else i / self.fps), frame
+            i += 1
+
+    def close(self) -> None:
+        self.cap.release()
+
+
+class LiveCamera(FrameSource):
+    live = True
+
+    def __init__(self, device, width: int | None = None, height: int | None = None) -> None:
+        import cv2
+
+        self.device = device
+        self.cap = cv2.VideoCapture(device)
+        if not self.cap.isOpened():
+            raise SourceError(
+                f"can't open camera {device!r}: no such device or it is busy "
+                "(list devices with `v4l2-ctl --list-devices`; check permissions on /dev/video*)"
+            )
+        if width:
+            self.cap.set(cv2.CAP_PROP_FRAME_WIDTH, width)
+        if height:
+            self.cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
+        self._latest: tuple[float, np.ndarray] | None = None
+        self._cond = threading.Condition()
+        self._stop = False
+        self._grabbed = 0
+        self._thread = threading.Thread(target=self._run, name="nestedtag-camera", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop:
+            ok, frame = self.cap.read()
+            t = time.monotonic()  # capture time, as close to the grab as user space gets
+            with self._cond:
+                if not ok:
+                    self._stop = True
+                    self._cond.notify_all()
+                    return
+                if self._latest is not None:
+                    self.dropped += 1  # the consumer did not take the previous frame
+                self._latest = (t, frame)
+                self._grabbed += 1
+                self._cond.notify_all()
+
+    def __iter__(self):
+        i = 0
+        while True:
+            with self._cond:
+                while self._latest is None and not self._stop:
+                    self._cond.wait(timeout=1.0)
+                if self._latest is None:
+                    return
+                t, frame = self._latest
+                self._latest = None
+            yield i, t, frame
+            i += 1
+
+    def close(self) -> None:
+        self._stop = True
+        self._thread.join(timeout=2.0)
+        self.cap.release()
+
+
+def open_source(spec: str, fps: float = 30.0) -> FrameSource:
+    """``0`` or ``/dev/video0``: live camera; a folder or glob: images (sorted); else a video file."""
+    if spec.isdigit():
+        return LiveCamera(int(spec))
+    if spec.startswith("/dev/video"):
+        return LiveCamera(spec)
+    p = Path(spec)
+    if p.is_dir():
+        paths = sorted(q for q in p.iterdir() if q.suffix.lower() in IMAGE_SUFFIXES)
+        if not paths:
+            raise SourceError(f"folder {p} has no images ({', '.join(IMAGE_SUFFIXES)})")
+        return ImageFiles(paths, fps)
+    if any(ch in spec for ch in "*?["):
+        paths = [Path(q) for q in sorted(glob.glob(spec)) if Path(q).suffix.lower() in IMAGE_SUFFIXES]
+        if not paths:
+            raise SourceError(f"no images match {spec!r}")
+        return ImageFiles(paths, fps)
+    if not p.exists():
+        raise SourceError(f"source {spec!r} does not exist: give a video file, an image folder or glob, "
+                          "or a camera (0, /dev/video0)")
+    if p.suffix.lower() in IMAGE_SUFFIXES:
+        return ImageFiles([p], fps)
+    if not os.access(p, os.R_OK):
+        raise SourceError(f"can't read {p}: permission denied")
+    return VideoFile(p)

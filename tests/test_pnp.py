@@ -1,0 +1,123 @@
+"""Neurodynamic PnP (31)-(37) against cv2.solvePnP and ground truth; covariance; ambiguity; bad input."""
+
+import cv2
+import numpy as np
+import pytest
+
+from nestedtag.camera import Camera
+from nestedtag.pnp import PnPConfig, camera_position_in_pad, reprojection_rms, solve_pnp
+from nestedtag.render import look_at
+from nestedtag.so3 import angle_between, rotvec_from_rotation
+
+K = Camera.default().K
+
+
+def _view(rng, spec, h, layers=(0,), noise=0.0, tilt=25.0):
+    az = rng.uniform(0, 2 * np.pi)
+    off = h * np.tan(np.radians(rng.uniform(0, tilt)))
+    R, t = look_at((off * np.cos(az), off * np.sin(az), h), (rng.uniform(-.05, .05) * h, 0, 0),
+                   up_p=(np.cos(az), np.sin(az), 0))
+    obj = np.concatenate([spec.layers[k].corners_m for k in layers])
+    img = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], t, K, None)[0].reshape(-1, 2)
+    return obj, img + rng.normal(0, noise, img.shape), R, t
+
+
+def test_exact_corners_give_exact_pose(rng, spec):
+    for h, layers in [(8.0, (0,)), (2.0, (0, 1)), (0.6, (1, 2))]:
+        obj, img, R, t = _view(rng, spec, h, layers)
+        res = solve_pnp(obj, img, K)
+        assert res.converged and res.reproj_px < 1e-6
+        np.testing.assert_allclose(res.t, t, atol=1e-6 * h)
+        assert angle_between(res.R, R) < 1e-7
+
+
+@pytest.mark.parametrize("layers", [(0,), (0, 1), (0, 1, 2)])
+def test_reaches_cv2_iterative_minimum(rng, spec, layers):
+    for _ in range(20):
+        obj, img, _, _ = _view(rng, spec, rng.uniform(0.8, 10), layers, noise=0.5)
+        res = solve_pnp(obj, img, K)
+        _, rv, tv = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+        ref = reprojection_rms(obj, img, K, cv2.Rodrigues(rv)[0], tv)
+        assert res.reproj_px <= ref + 1e-3
+        assert abs(reprojection_rms(obj, img, K, res.R, res.t) - res.reproj_px) < 1e-4
+
+
+def test_plain_gradient_flow_reaches_the_same_minimum(rng, spec):
+    """(34) with M = I, small steps: the paper's flow converges where Gauss-Newton does."""
+    obj, img, _, _ = _view(rng, spec, 1.5, (0, 1), noise=0.5)
+    gn = solve_pnp(obj, img, K)
+    for integrator in ("euler", "rk4"):
+        cfg = PnPConfig(flow="gradient", eps=0.01, integrator=integrator, max_steps=100000, tol_step=1e-11)
+        flow = solve_pnp(obj, img, K, cfg)
+        assert flow.converged
+        assert abs(flow.reproj_px - gn.reproj_px) < 1e-4  # GN stops at tol_step 1e-5
+        np.testing.assert_allclose(flow.t, gn.t, atol=1e-5)
+
+
+def test_eps_scales_the_step_not_the_result(rng, spec):
+    obj, img, _, _ = _view(rng, spec, 3.0, (0,), noise=0.3)
+    a = solve_pnp(obj, img, K, PnPConfig(eps=1.0))
+    b = solve_pnp(obj, img, K, PnPConfig(eps=4.0, dt=1.0, max_steps=200))  # dt/eps = 1/4 per step
+    assert b.steps > a.steps
+    np.testing.assert_allclose(a.t, b.t, atol=1e-4)
+
+
+@pytest.mark.parametrize("layers, sigma, h", [((0,), 0.5, 4.0), ((0, 1, 2), 0.5, 1.0), ((0, 1), 1.0, 2.0)])
+def test_covariance_matches_scatter(rng, spec, layers, sigma, h):
+    obj, img0, R, t = _view(rng, spec, h, layers, noise=0.0)
+    cfg = PnPConfig(pixel_sigma=sigma)
+    x, covs = [], []
+    for _ in range(300):
+        res = solve_pnp(obj, img0 + rng.normal(0, sigma, img0.shape), K, cfg, prior_R=R)
+        d = rotvec_from_rotation(res.R @ R.T)  # rotation error in the camera frame
+        x.append(np.concatenate([d, res.t]))
+        covs.append(res.cov)
+    emp = np.mean((np.array(x) - np.concatenate([np.zeros(3), t])) ** 2, axis=0)
+    pred = np.diag(np.mean(covs, axis=0))
+    ratio = pred / emp
+    assert np.all((ratio > 0.5) & (ratio < 2.0)), ratio
+
+
+def test_planar_ambiguity_resolved_by_prior(rng, spec):
+    """Almost head-on at range: both IPPE twins fit; the previous pose picks the right one."""
+    h, tilt = 15.0, np.radians(10)  # a 48 cm tag about 34 px wide, seen 10 deg off vertical
+    R, t = look_at((h * np.tan(tilt), 0, h), (0, 0, 0))
+    obj = spec.layers[0].corners_m
+    clean = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], t, K, None)[0].reshape(-1, 2)
+    free_err, tracked_err, ratios = [], [], []
+    for _ in range(60):
+        img = clean + rng.normal(0, 0.2, clean.shape)
+        free = solve_pnp(obj, img, K)
+        tracked = solve_pnp(obj, img, K, prior_R=R)
+        free_err.append(angle_between(free.R, R))
+        tracked_err.append(angle_between(tracked.R, R))
+        ratios.append(free.ambiguity)
+    assert np.median(ratios) < 3.0  # reported as ambiguous
+    assert np.all(np.array(tracked_err) <= np.array(free_err) + 1e-9)
+    flipped = np.array(free_err) > 2 * np.array(tracked_err) + 0.05
+    assert flipped.mean() > 0.1  # without a prior the wrong twin often wins: the test can fail
+    assert np.mean(tracked_err) < 0.7 * np.mean(free_err)
+
+
+def test_relative_position_36_37(rng):
+    cam_pos = np.array([0.4, -0.3, 5.0])
+    R, t = look_at(cam_pos, (0.1, 0, 0))
+    np.testing.assert_allclose(camera_position_in_pad(R, t), cam_pos, atol=1e-12)
+    np.testing.assert_allclose(camera_position_in_pad(R, t), -R.T @ t, atol=1e-12)
+
+
+@pytest.mark.parametrize("obj, img, match", [
+    (np.zeros((3, 3)), np.zeros((3, 2)), "need N >= 4"),
+    (np.zeros((4, 3)), np.zeros((5, 2)), "need N >= 4 matching points"),
+    (np.array([[0, 0, 1.0], [1, 0, 0], [1, 1, 0], [0, 1, 0]]), np.ones((4, 2)), "planar with z = 0"),
+])
+def test_bad_input(obj, img, match):
+    with pytest.raises(ValueError, match=match):
+        solve_pnp(obj, img, K)
+
+
+@pytest.mark.parametrize("kw, match", [({"flow": "newton"}, "flow must be"), ({"eps": 0}, "eps must be > 0"),
+                                       ({"integrator": "rk2"}, "integrator must be")])
+def test_config_validated(kw, match):
+    with pytest.raises(ValueError, match=match):
+        PnPConfig(**kw)

@@ -1,0 +1,62 @@
+"""The one renderer: ground truth agrees with libapriltag at every distance; masks; distortion."""
+
+import numpy as np
+import pytest
+
+from nestedtag.apriltag import AprilTagDetector
+from nestedtag.camera import Camera
+from nestedtag.render import look_at, render_pad, water_background
+
+
+def _errors(spec, r):
+    with AprilTagDetector() as det:
+        found = {d.id: d for d in det.detect(r.image)}
+    return {L.tag_id: float(np.abs(found[L.tag_id].corners - L.corners).max())
+            for L in r.layers if L.tag_id in found}
+
+
+@pytest.mark.parametrize("h, layer", [(0.3, 2), (0.6, 1), (2.0, 0), (30.0, 0)])
+def test_truth_matches_libapriltag_across_range(spec, h, layer):
+    """3.2 cm at 0.3 m and 80 cm at 30 m: decoded where the truth says, within 0.5 px."""
+    cam = Camera.default()
+    R, t = look_at((0.05 * h, 0.03 * h, h), (0, 0, 0))
+    r = render_pad(spec, cam, R, t, 0.45)
+    err = _errors(spec, r)
+    assert spec.layers[layer].tag_id in err
+    assert max(err.values()) < 0.5, err
+
+
+def test_in_view_flags(spec):
+    cam = Camera.default()
+    R, t = look_at((0, 0, 0.3), (0, 0, 0))
+    r = render_pad(spec, cam, R, t)
+    assert [L.in_view for L in r.layers] == [False, True, True]
+
+
+def test_plane_behind_camera_is_masked(spec):
+    cam = Camera.default()
+    # camera just above the pad looking at the horizon: the upper image must be background
+    R, t = look_at((0, -0.5, 0.2), (0, 5, 0.15))
+    r = render_pad(spec, cam, R, t, 0.5)
+    assert abs(float(r.image[:200].mean()) - 0.5 * 255) < 2
+
+
+def test_distortion_is_rendered(spec):
+    cam = Camera.from_intrinsics(900, 900, 640, 360, 1280, 720, dist=np.array([-0.3, 0.1, 0, 0, 0]))
+    R, t = look_at((0.8, 0.5, 2.5), (0.6, 0.3, 0))  # off-centre, where distortion bends lines
+    r = render_pad(spec, cam, R, t, 0.45)
+    err = _errors(spec, r)
+    assert err and max(err.values()) < 0.7, err
+
+
+def test_deterministic(spec):
+    cam = Camera.default()
+    R, t = look_at((0.5, 0.2, 4.0), (0, 0, 0))
+    a = render_pad(spec, cam, R, t, water_background(720, 1280, np.random.default_rng(3))).image
+    b = render_pad(spec, cam, R, t, water_background(720, 1280, np.random.default_rng(3))).image
+    assert np.array_equal(a, b)
+
+
+def test_background_size_checked(spec):
+    with pytest.raises(ValueError, match="background must be 720x1280"):
+        render_pad(spec, Camera.default(), np.eye(3), np.array([0, 0, 3.0]), np.zeros((10, 10)))
