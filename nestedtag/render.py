@@ -38,7 +38,8 @@ PAPER_WHITE = 0.88
 
 @dataclass(frozen=True, eq=False)
 class LayerTruth:
-    """Ground truth of one layer: corners (4, 2) px in libapriltag's order; whether all 4 are in view."""
+    """Ground truth of one layer: detection corners (4, 2) px in libapriltag's order; whether the
+    whole tag is in view; the border square's mean side in px."""
 
     tag_id: int
     corners: np.ndarray
@@ -201,13 +202,17 @@ def render_pad(spec: PadSpec, camera: Camera, R_cp: np.ndarray, t_cp: np.ndarray
 
 
 def layer_truth(spec: PadSpec, camera: Camera, R_cp: np.ndarray, t_cp: np.ndarray) -> tuple[LayerTruth, ...]:
-    """Projected corners of every layer and whether each is fully in view (in front, inside the frame)."""
+    """Projected detection corners of every layer, and whether the whole printed tag (all
+    10x10 cells, not just the border square) is in front of the camera and inside the frame."""
     out = []
     for layer in spec.layers:
         pc = layer.corners_m @ R_cp.T + t_cp
         px = camera.project(pc)
-        inside = bool(np.all(pc[:, 2] > 0) and np.all(px >= 0) and np.all(px[:, 0] <= camera.width - 1)
-                      and np.all(px[:, 1] <= camera.height - 1))
+        outer = layer.corners_m * (layer.total_width_m / layer.tag_size_m)
+        oc = outer @ R_cp.T + t_cp
+        opx = camera.project(oc)
+        inside = bool(np.all(oc[:, 2] > 0) and np.all(opx >= 0) and np.all(opx[:, 0] <= camera.width - 1)
+                      and np.all(opx[:, 1] <= camera.height - 1))
         width = float(np.mean(np.linalg.norm(px - np.roll(px, 1, axis=0), axis=1)))
         out.append(LayerTruth(layer.tag_id, px, inside, width))
     return tuple(out)

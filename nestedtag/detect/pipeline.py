@@ -140,7 +140,8 @@ class Detector:
 
         quads: list[np.ndarray] = []
         if cfg.candidates.enabled and len(dets) < len(self.pad.layers):
-            quads = find_candidates(gray, cfg.candidates, exclude=[d.corners for d in dets])
+            quads = self._predicted_quads(gray, dets, cam)
+            quads += find_candidates(gray, cfg.candidates, exclude=[d.corners for d in dets] + quads)
         t2 = time.perf_counter()
         timings["candidates"] = (t2 - t1) * 1e3
 
@@ -181,6 +182,37 @@ class Detector:
         kept_sorted = sorted(kept, key=lambda i: dets[i].layer)
         return FrameResult(t, tuple(dets[i] for i in kept_sorted), pose, tuple(quads),
                            tuple(dets[i] for i in rejected), timings)
+
+    def _predicted_quads(self, gray: np.ndarray, dets: list[LayerDetection], cam: Camera) -> list[np.ndarray]:
+        """Where the nesting says the undecoded layers are: the largest decoded layer's
+        homography maps their corners into the image (then refined on the edges).
+
+        Small tags at the edge of their range, blurred or glared, are exactly the ones the
+        edge stage at half resolution misses; these candidates go to the verifier too.
+        """
+        if not dets:
+            return []
+        import cv2
+
+        ref = min(dets, key=lambda d: d.layer)
+        src = self.pad.layers[ref.layer].corners_m[:, :2].astype(np.float32)
+        H = cv2.getPerspectiveTransform(src, cam.undistort_pixels(ref.corners).astype(np.float32))
+        h, w = gray.shape
+        have = {d.layer for d in dets}
+        out = []
+        for k, layer in enumerate(self.pad.layers):
+            if k in have:
+                continue
+            obj = layer.corners_m * (layer.total_width_m / layer.tag_size_m)  # whole tag must be in view
+            pts = np.vstack([layer.corners_m, obj])[:, :2]
+            p = np.hstack([pts, np.ones((8, 1))]) @ H.T
+            px = cam.project(np.column_stack([p[:, :2] / p[:, 2:3], np.ones(8)]) @ np.linalg.inv(cam.K).T)
+            corners, outer = px[:4], px[4:]
+            if (np.any(outer < 0) or np.any(outer[:, 0] > w - 1) or np.any(outer[:, 1] > h - 1)
+                    or _size_px(corners) < self.config.candidates.min_side_px):
+                continue
+            out.append(refine_corners(gray, corners))
+        return out
 
     def _prior_R(self, t: float | None) -> np.ndarray | None:
         if self._prior is None:

@@ -1,0 +1,131 @@
+"""The detector end to end: render at seeded poses, detect, solve, compare with the truth."""
+
+import warnings
+
+import cv2
+import numpy as np
+import pytest
+
+from nestedtag import Camera, Detector, DetectorConfig
+from nestedtag.bench import random_view
+from nestedtag.detect import Verdict
+from nestedtag.detect.candidates import find_candidates
+from nestedtag.render import look_at, render_pad, water_background
+
+
+@pytest.fixture(scope="module")
+def cam():
+    return Camera.default()
+
+
+def test_round_trip_random_poses(spec, cam):
+    rng = np.random.default_rng(2024)
+    bg = water_background(720, 1280, rng)
+    with Detector(spec, cam) as det:
+        for _ in range(12):
+            h = float(np.exp(rng.uniform(np.log(0.4), np.log(15))))
+            R, t = random_view(rng, h, rng.uniform(0, 30), cam)
+            r = render_pad(spec, cam, R, t, bg)
+            det.reset()
+            res = det.detect(r.image)
+            assert res.pose is not None, h
+            assert np.linalg.norm(res.pose.t - t) / np.linalg.norm(t) < 0.01
+            for d in res.layers:  # every detected layer lands on its true corners
+                assert np.abs(d.corners - r.layers[d.layer].corners).max() < 0.5
+            # every layer that is fully in view and large enough is found
+            for k, L in enumerate(r.layers):
+                if L.in_view and L.width_px > 30:
+                    assert res.layer(k) is not None, (h, k)
+
+
+def test_joint_solve_uses_all_visible_layers(spec, cam):
+    R, t = look_at((0.1, 0.1, 1.2), (0, 0, 0))
+    res = Detector(spec, cam).detect(render_pad(spec, cam, R, t).image)
+    assert res.pose.layers == (0, 1, 2)
+    assert res.pose.cov.shape == (6, 6) and np.all(np.linalg.eigvalsh(res.pose.cov) > 0)
+
+
+def test_accepts_gray_bgr_bgra(spec, cam):
+    R, t = look_at((0.2, 0, 3.0), (0, 0, 0))
+    g = render_pad(spec, cam, R, t).image
+    det = Detector(spec, cam)
+    poses = [det.detect(x).pose.t for x in (g, cv2.cvtColor(g, cv2.COLOR_GRAY2BGR),
+                                            cv2.cvtColor(g, cv2.COLOR_GRAY2BGRA))]
+    np.testing.assert_allclose(poses[0], poses[1])
+    np.testing.assert_allclose(poses[0], poses[2])
+
+
+def test_other_frame_size_rescales_and_warns_once(spec, cam):
+    small_cam = cam.scaled_to(640, 360)
+    R, t = look_at((0.2, 0.1, 2.5), (0, 0, 0))
+    img = render_pad(spec, small_cam, R, t).image
+    det = Detector(spec, cam)
+    with warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        res = det.detect(img)
+        det.detect(img)
+    assert sum("rescaling K" in str(x.message) for x in w) == 1
+    assert np.linalg.norm(res.pose.t - t) < 0.01
+
+
+class _ForgedVerifier:
+    """Says every candidate is layer 2 at a fixed wrong place, or at its true place."""
+
+    def __init__(self, corners):
+        self.corners = corners
+
+    def __call__(self, gray, quads):
+        return [Verdict(2, 0.99, self.corners) for _ in quads]
+
+
+def _view_with_unreadable_inner(spec, cam):
+    R, t = look_at((0.05, 0.02, 0.9), (0, 0, 0))
+    r = render_pad(spec, cam, R, t, 0.5)
+    img = r.image.copy()
+    inner = r.layers[2].corners
+    c = inner.mean(axis=0)
+    # paint over data cells of layer 2 so libapriltag can't read it; its border rings stay:
+    # the inner data ring (inside the white ring) and the outer data row along one side
+    cv2.circle(img, tuple(np.round(c).astype(int)), int(0.3 * r.layers[2].width_px), 255, -1)
+    outer = c + (inner - c) / 0.6
+    strip = np.array([outer[3], outer[2], c + (inner[2] - c) * 1.1, c + (inner[3] - c) * 1.1])
+    cv2.fillPoly(img, [np.round(strip).astype(np.int32)], 255)
+    return r, img
+
+
+def test_candidates_reported_but_unused_without_verifier(spec, cam):
+    r, img = _view_with_unreadable_inner(spec, cam)
+    res = Detector(spec, cam).detect(img)
+    assert res.layer(2) is None and 2 not in res.pose.layers
+    inner = r.layers[2].corners
+    assert any(np.abs(np.sort(q, axis=0) - np.sort(inner, axis=0)).max() < 3 for q in res.candidates)
+
+
+def test_verifier_accepted_layer_used_and_outlier_dropped(spec, cam):
+    r, img = _view_with_unreadable_inner(spec, cam)
+    good = Detector(spec, cam, verifier=_ForgedVerifier(r.layers[2].corners)).detect(img)
+    assert good.layer(2) is not None and not good.layer(2).decoded and 2 in good.pose.layers
+    wrong = r.layers[2].corners + [40.0, -25.0]  # a "layer 2" where the nesting says it can't be
+    bad = Detector(spec, cam, verifier=_ForgedVerifier(wrong)).detect(img)
+    assert bad.layer(2) is None and any(d.layer == 2 for d in bad.rejected)
+    assert 2 not in bad.pose.layers
+
+
+def test_no_pose_on_empty_water(spec, cam):
+    rng = np.random.default_rng(5)
+    bg = (water_background(720, 1280, rng) * 255).astype(np.uint8)
+    res = Detector(spec, cam).detect(bg)
+    assert res.pose is None and res.layers == ()
+
+
+def test_find_candidates_on_a_plain_square():
+    img = np.full((200, 300), 220, np.uint8)
+    cv2.rectangle(img, (100, 50), (180, 130), 30, -1)
+    q = find_candidates(img)[0]  # the largest first (the ring's inner outline may follow)
+    assert cv2.contourArea(q.astype(np.float32), oriented=True) < 0  # libapriltag's sense
+    np.testing.assert_allclose(np.sort(q[:, 0]), [99.5, 99.5, 180.5, 180.5], atol=2.5)  # half-res: coarse
+
+
+def test_config_validation():
+    with pytest.raises(ValueError, match="layer_tol must be in"):
+        DetectorConfig(layer_tol=2)
