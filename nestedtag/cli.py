@@ -123,6 +123,78 @@ def _bench(a) -> int:
     return 0
 
 
+# --- land
+
+
+def _land_args(p):
+    p.add_argument("--sim", action="store_true", help="fly the bundled simulator (the only mode here; "
+                   "`nestedtag fly` talks to a real autopilot)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--scenario", default="paper", help="paper (default), rough, calm")
+    p.add_argument("--controller", default="tuned", help="tuned (default) or paper (k1..k6 as published)")
+    p.add_argument("--runs", type=int, default=1, help="a Monte Carlo campaign of N seeded runs")
+    p.add_argument("--jobs", type=int, default=1, help="parallel processes for --runs")
+    p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    p.add_argument("--plot", help="write the figures (Fig. 5, Fig. 7, or the campaign's) into this folder")
+
+
+@command("land", "fly a simulated landing on the moving boat, camera in the loop",
+         "nestedtag land --sim --scenario paper --controller tuned --plot out/", _land_args)
+def _land(a) -> int:
+    import json
+    from pathlib import Path
+
+    from .errors import ConfigError
+    from .sim import get_controller, get_scenario
+
+    if not a.sim:
+        raise ConfigError("`nestedtag land` needs --sim; to fly a real drone use `nestedtag fly --connect ...`")
+    scenario, controller = get_scenario(a.scenario), get_controller(a.controller)
+    if a.runs > 1:
+        from .io import atomic_write_text
+        from .sim.campaign import campaign_summary, run_campaign
+
+        runs = run_campaign(scenario, controller, a.runs, a.jobs, a.seed, progress=not a.json)
+        summary = campaign_summary(runs)
+        if a.plot:
+            from .sim.plots import plot_campaign
+
+            out = Path(a.plot)
+            plot_campaign(runs, out / "campaign.png")
+            atomic_write_text(out / "campaign_runs.json", json.dumps(runs))
+        print(json.dumps(summary) if a.json else json.dumps(summary, indent=2))
+        return 0
+    from .sim import simulate
+
+    res = simulate(scenario, controller, a.seed)
+    s = res.summary
+    if a.plot:
+        from .sim.plots import plot_errors, plot_trajectories
+
+        out = Path(a.plot)
+        plot_trajectories(res, out / "fig5_trajectories.png")
+        plot_errors(res, out / "fig7_errors.png")
+    if a.json:
+        print(json.dumps(s))
+    else:
+        print(format_landing(s))
+        if a.plot:
+            print(f"figures: {Path(a.plot) / 'fig5_trajectories.png'}, {Path(a.plot) / 'fig7_errors.png'}")
+    return 0 if s["landed"] else 1
+
+
+def format_landing(s: dict) -> str:
+    lines = [f"scenario {s['scenario']}, controller {s['controller']}, seed {s['seed']}: "
+             + ("LANDED" if s["landed"] else f"NOT LANDED ({s['failure']})")]
+    for k in ("time_to_sigma_s", "touchdown_time_s", "touchdown_error_m", "touchdown_speed_mps",
+              "max_descent_mps", "vision_frames"):
+        lines.append(f"  {k:22s} {s[k]}")
+    lines.append("  transitions:")
+    for tr in s["transitions"]:
+        lines.append(f"    {tr['t']:7.2f} s  {tr['frm']} -> {tr['to']}: {tr['reason']}")
+    return "\n".join(lines)
+
+
 # --- demo
 
 

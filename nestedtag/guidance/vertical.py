@@ -1,0 +1,46 @@
+"""Vertical regulation (42), in the cascade form of its proof (43)-(49), with limits.
+
+(42): u_z = -k5 e_z' - k6 (k5 e_z + p_z - qd_z') + qd_z''. With h_z = k5 e_z + e_z' (43)
+it reads u_z = -k6 (e_z' + k5 e_z) + qd_z''. We write it as a relative-velocity
+reference v_ref = -k5 e_z and u_z = -k6 (e_z' - v_ref) + qd_z'': identical while
+v_ref is not limited, and it lets a real drone bound its descent rate (a 10 m
+start with k5 = 1 would otherwise ask for 10 m/s) and its touchdown speed.
+PD form (50): the deck's vertical motion unknown (qd_z' = qd_z'' = 0).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .gains import VerticalGains
+
+__all__ = ["VerticalController"]
+
+
+@dataclass
+class VerticalController:
+    gains: VerticalGains
+    max_descent_mps: float = 1.0
+    max_climb_mps: float = 1.5
+    touchdown_speed_mps: float = 0.35  # descent-rate limit in the last touchdown_zone_m
+    touchdown_zone_m: float = 0.6
+    max_accel_mps2: float = 3.0
+    use_deck_motion: bool = True  # False: the PD form (50)
+
+    def step(self, e_z: float, e_z_dot: float, target_e_z: float = 0.0, deck_acc: float = 0.0,
+             max_descent: float | None = None) -> float:
+        """Vertical acceleration command (m/s^2) to bring the relative height e_z (40) to target_e_z.
+
+        e_z_dot: relative vertical velocity p_z - qd_z' (41). max_descent overrides the limit
+        (0 holds the height: the procedure uses it when the pad is lost).
+        """
+        g = self.gains
+        v_ref = -g.k5 * (e_z - target_e_z)  # (43) with h_z = 0
+        limit = self.max_descent_mps if max_descent is None else max_descent
+        if e_z < self.touchdown_zone_m:
+            limit = min(limit, self.touchdown_speed_mps)
+        v_ref = float(np.clip(v_ref, -limit, self.max_climb_mps))
+        u = -g.k6 * (e_z_dot - v_ref) + (deck_acc if self.use_deck_motion else 0.0)  # (42)
+        return float(np.clip(u, -self.max_accel_mps2, self.max_accel_mps2))

@@ -1,0 +1,7 @@
+"""The UAV-ASV simulator: vehicles (1)-(2), scenarios, one landing, campaigns."""
+
+from .scenarios import CONTROLLERS, SCENARIOS, ControllerPreset, Scenario, get_controller, get_scenario
+from .world import SimResult, simulate
+
+__all__ = ["CONTROLLERS", "SCENARIOS", "ControllerPreset", "Scenario", "SimResult", "get_controller",
+           "get_scenario", "simulate"]

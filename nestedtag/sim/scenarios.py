@@ -1,0 +1,94 @@
+"""Scenarios (the world) and controller presets (gains and limits) for ``nestedtag land --sim``."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..guidance.gains import (PAPER_HORIZONTAL, PAPER_VERTICAL, HorizontalGains, VerticalGains,
+                              design_horizontal)
+
+__all__ = ["Scenario", "ControllerPreset", "SCENARIOS", "CONTROLLERS", "get_scenario", "get_controller"]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """The world of one simulated landing. Positions relative to the boat's pad at t = 0."""
+
+    name: str
+    boat_velocity_mps: tuple = (1.2, 0.0, 0.0)  # section IV-B: 1.2 m/s
+    start_rel_m: tuple = (-9.0, -6.0, 8.0)  # UAV minus pad at t = 0 (a start like Fig. 5)
+    duration_s: float = 60.0
+    control_rate_hz: float = 20.0  # section IV-B
+    boat_gps_std_m: float = 0.4  # section III-A
+    boat_gps_rate_hz: float = 1.0
+    boat_gps_latency_s: float = 0.25
+    uav_nav_std_m: float = 0.03  # the UAV's own position (GPS/INS) noise per tick
+    uav_nav_drift_mps: float = 0.02  # and its slowly wandering bias
+    wind_mean_mps: tuple = (0.0, 0.0, 0.0)
+    gust_std_mps: float = 0.0
+    heave_amp_m: float = 0.0
+    roll_amp_deg: float = 0.0
+    pitch_amp_deg: float = 0.0
+    drop_frame_prob: float = 0.0
+    blur_prob: float = 0.0
+    detect_latency_s: float = 0.03
+    camera_in_loop: bool = True
+    randomize: bool = False  # campaigns: draw wind direction, wave phases and the start per seed
+
+
+SCENARIOS = {
+    "paper": Scenario("paper"),
+    "calm": Scenario("calm", boat_velocity_mps=(0.0, 0.0, 0.0)),
+    "rough": Scenario("rough", wind_mean_mps=(3.0, 1.0, 0.0), gust_std_mps=2.0, heave_amp_m=0.3,
+                      roll_amp_deg=4.0, pitch_amp_deg=3.0, drop_frame_prob=0.10, blur_prob=0.3),
+}
+
+
+@dataclass(frozen=True)
+class ControllerPreset:
+    name: str
+    horizontal: HorizontalGains
+    vertical: VerticalGains
+    form: str = "internal-model"
+    max_accel_mps2: float = 4.0
+    max_descent_mps: float = 1.0
+    touchdown_speed_mps: float = 0.35
+    deck_motion: bool = True
+
+
+CONTROLLERS = {
+    # k1..k6 as published; the limits are a real airframe's, the paper gives none
+    "paper": ControllerPreset("paper", PAPER_HORIZONTAL, PAPER_VERTICAL, max_descent_mps=1.0),
+    # four poles at -1.1 rad/s: well damped, about twice the paper's bandwidth
+    "tuned": ControllerPreset("tuned", design_horizontal(bandwidth_rad_s=1.1), VerticalGains(1.2, 6.0),
+                              max_descent_mps=1.3, touchdown_speed_mps=0.4),
+}
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ConfigError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}") from None
+
+
+def get_controller(name: str) -> ControllerPreset:
+    try:
+        return CONTROLLERS[name]
+    except KeyError:
+        raise ConfigError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}") from None
+
+
+def randomized(s: Scenario, rng: np.random.Generator) -> Scenario:
+    """A campaign draw: wind direction and gust level, start position, wave phases (via the seed)."""
+    ang = rng.uniform(0, 2 * np.pi)
+    speed = float(np.linalg.norm(s.wind_mean_mps)) * rng.uniform(0.5, 1.2)
+    r = rng.uniform(6, 12)
+    a = rng.uniform(0, 2 * np.pi)
+    return replace(s, wind_mean_mps=(speed * np.cos(ang), speed * np.sin(ang), 0.0),
+                   start_rel_m=(r * np.cos(a), r * np.sin(a), rng.uniform(6, 10)))
+
+
