@@ -27,7 +27,7 @@ class EstimatorConfig:
     gate_chi2: Mahalanobis gate (3 dof: 16.3 keeps 99.9 %). history_s: how late a measurement may be."""
 
     accel_psd_xy: float = 0.05
-    accel_psd_z: float = 0.5  # heave: waves move the deck up and down far faster than the boat turns
+    accel_psd_z: float = 0.02  # heave: waves move the deck up and down far faster than the boat turns
     init_pos_std_m: float = 5.0
     init_vel_std_mps: float = 3.0
     gate_chi2: float = 16.3

@@ -41,6 +41,8 @@ class ProcedureConfig:
     descend_error_m: float = 0.4  # descend at full rate only inside this horizontal error
     safe_height_m: float = 8.0
     touchdown_push_m: float = 0.15  # aim this far below the deck so contact happens at a finite speed
+    final_gate_height_m: float = 0.6  # below this, descend only while centred within final_gate_m
+    final_gate_m: float = 0.06
 
 
 @dataclass(frozen=True)
@@ -123,7 +125,10 @@ class Procedure:
             self._lost = False
             self.transitions.append(Transition(round(t, 3), "DESCEND", "DESCEND",
                                                f"pad reacquired at {rel_height_m:.2f} m"))
-        # descend faster the better centred; hold while far off (a cone over the pad)
+        # descend faster the better centred; hold while far off (a cone over the pad), and in the
+        # last decimetres only while centred: a gust there is better waited out than landed in
         slow = 1.0 if horiz_err_m <= c.descend_error_m else max(0.0, 1.0 - (horiz_err_m - c.descend_error_m))
+        if c.commit_height_m < rel_height_m < c.final_gate_height_m and horiz_err_m > c.final_gate_m:
+            return {"target_e_z": rel_height_m, "max_descent": 0.0, "visual": True, "hold_altitude": False}
         return {"target_e_z": -c.touchdown_push_m, "max_descent": None if slow >= 1.0 else 1.0 * slow,
                 "visual": True, "hold_altitude": False}

@@ -4,7 +4,8 @@
 it reads u_z = -k6 (e_z' + k5 e_z) + qd_z''. We write it as a relative-velocity
 reference v_ref = -k5 e_z and u_z = -k6 (e_z' - v_ref) + qd_z'': identical while
 v_ref is not limited, and it lets a real drone bound its descent rate (a 10 m
-start with k5 = 1 would otherwise ask for 10 m/s) and its touchdown speed.
+start with k5 = 1 would otherwise ask for 10 m/s) and brake along a profile
+sqrt(v_td^2 + 2 a e_z) to its touchdown speed.
 PD form (50): the deck's vertical motion unknown (qd_z' = qd_z'' = 0).
 """
 
@@ -24,8 +25,8 @@ class VerticalController:
     gains: VerticalGains
     max_descent_mps: float = 1.0
     max_climb_mps: float = 1.5
-    touchdown_speed_mps: float = 0.35  # descent-rate limit in the last touchdown_zone_m
-    touchdown_zone_m: float = 0.6
+    touchdown_speed_mps: float = 0.35  # descent rate at contact
+    brake_mps2: float = 0.8  # descent-rate limit sqrt(v_td^2 + 2 a h): a gentle braking profile
     max_accel_mps2: float = 3.0
     use_deck_motion: bool = True  # False: the PD form (50)
 
@@ -39,8 +40,8 @@ class VerticalController:
         g = self.gains
         v_ref = -g.k5 * (e_z - target_e_z)  # (43) with h_z = 0
         limit = self.max_descent_mps if max_descent is None else max_descent
-        if e_z < self.touchdown_zone_m:
-            limit = min(limit, self.touchdown_speed_mps)
+        # brake toward the deck: reach it at touchdown_speed, never faster than the profile
+        limit = min(limit, float(np.sqrt(self.touchdown_speed_mps**2 + 2 * self.brake_mps2 * max(e_z, 0.0))))
         v_ref = float(np.clip(v_ref, -limit, self.max_climb_mps))
         u = -g.k6 * (e_z_dot - v_ref) + (deck_acc if self.use_deck_motion else 0.0)  # (42)
         return float(np.clip(u, -self.max_accel_mps2, self.max_accel_mps2))

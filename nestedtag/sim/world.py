@@ -89,8 +89,9 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
         q_nav = uav.q + nav_bias + scenario.uav_nav_std_m * rng.normal(size=3)
         p_nav = uav.p + 0.03 * rng.normal(size=3)
         if t >= next_gps:
-            z = qd + np.concatenate([scenario.boat_gps_std_m * rng.normal(size=2), [1.0 * rng.normal()]])
-            R = np.diag([scenario.boat_gps_std_m**2] * 2 + [1.0])
+            # horizontal only: a boat GPS's altitude is no use for landing (z variance 100^2)
+            z = qd + np.concatenate([scenario.boat_gps_std_m * rng.normal(size=2), [0.0]])
+            R = np.diag([scenario.boat_gps_std_m**2] * 2 + [100.0**2])
             pending.append((t + scenario.boat_gps_latency_s, Measurement(t, z, R, "gps")))
             next_gps += 1.0 / scenario.boat_gps_rate_hz
         fix = False
