@@ -170,7 +170,7 @@ def _load_library() -> ctypes.CDLL:
                 ) from None
             lib = ctypes.CDLL(found)
         try:
-            lib.tagCustom48h12_create
+            lib.tagCustom48h12_create  # noqa: B018 - raises AttributeError when missing
         except AttributeError:
             raise AprilTagLibraryError(
                 f"the loaded libapriltag has no tagCustom48h12 family; "
@@ -415,7 +415,7 @@ class AprilTagDetector:
             self._lib.tagCustom48h12_destroy(self._family)
             self._td = None
 
-    def __enter__(self) -> "AprilTagDetector":
+    def __enter__(self) -> AprilTagDetector:
         return self
 
     def __exit__(self, *exc) -> None:

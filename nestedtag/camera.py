@@ -95,12 +95,12 @@ class Camera:
     # -- construction
 
     @classmethod
-    def default(cls) -> "Camera":
+    def default(cls) -> Camera:
         """The paper's DJI Zenmuse Z3 at 1280x720 (section IV-B), no distortion."""
         return cls.load(Path(__file__).parent / "data" / "zenmuse_z3_1280x720.yaml")
 
     @classmethod
-    def from_intrinsics(cls, fx, fy, cx, cy, width, height, **kw) -> "Camera":
+    def from_intrinsics(cls, fx, fy, cx, cy, width, height, **kw) -> Camera:
         return cls(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]]), width, height, **kw)
 
     @property
@@ -115,7 +115,7 @@ class Camera:
     def has_distortion(self) -> bool:
         return bool(np.any(self.dist != 0))
 
-    def scaled_to(self, width: int, height: int) -> "Camera":
+    def scaled_to(self, width: int, height: int) -> Camera:
         """The same camera for frames of another size (K rescaled; distortion is scale-free)."""
         if (width, height) == (self.width, self.height):
             return self
@@ -166,7 +166,7 @@ class Camera:
     # -- files
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "Camera":
+    def load(cls, path: str | os.PathLike) -> Camera:
         """Read a ROS ``camera_info`` YAML or an OpenCV FileStorage YAML."""
         path = Path(path)
         try:
@@ -208,7 +208,7 @@ class Camera:
         return cam
 
     @classmethod
-    def _load_opencv(cls, path: Path) -> "Camera":
+    def _load_opencv(cls, path: Path) -> Camera:
         import cv2
 
         fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)

@@ -1,7 +1,10 @@
 """``make demo``: the main job on built-in defaults.
 
-Generates the default pad into the output folder, then decodes its own PNG
-back with libapriltag and prints what it found against the spec.
+1. Generates the default pad into the output folder and decodes its own PNG
+   back with libapriltag, printing what it found against the spec.
+2. Flies one simulated landing on the moving boat (the paper's scenario, the
+   tuned controller) with the camera in the loop, prints the summary and
+   writes the paper's Fig. 5 and Fig. 7 as PNG.
 """
 
 from __future__ import annotations
@@ -40,5 +43,23 @@ def run_demo(out_dir: str | Path = "out") -> int:
         err = np.abs(d.corners - want).max()
         print(f"layer {k} id {layer.tag_id} ({layer.total_width_m * 100:g} cm): decoded, "
               f"hamming {d.hamming}, margin {d.decision_margin:.0f}, corner error {err:.2f} px")
-    return 0 if ok else 1
+    if not ok:
+        return 1
+    import time
+
+    from .cli import format_landing
+    from .sim import get_controller, get_scenario, simulate
+    from .sim.plots import plot_errors, plot_trajectories
+
+    print("\nflying a simulated landing (paper scenario, tuned controller, camera in the loop) ...")
+    t0 = time.perf_counter()
+    res = simulate(get_scenario("paper"), get_controller("tuned"), seed=0)
+    wall = time.perf_counter() - t0
+    print(format_landing(res.summary))
+    sim_s = res.log["t"][-1]
+    print(f"  {sim_s:.1f} s simulated in {wall:.1f} s wall ({sim_s / wall:.2f}x real time)")
+    f5 = plot_trajectories(res, Path(out_dir) / "fig5_trajectories.png")
+    f7 = plot_errors(res, Path(out_dir) / "fig7_errors.png")
+    print(f"figures: {f5}, {f7}")
+    return 0 if res.summary["landed"] else 1
 

@@ -131,7 +131,7 @@ class PadSpec:
     # -- construction
 
     @classmethod
-    def nested(cls, size_m: float = 0.8, ids=(0, 1, 2)) -> "PadSpec":
+    def nested(cls, size_m: float = 0.8, ids=(0, 1, 2)) -> PadSpec:
         """The paper's pad: layers of 80, 16, 3.2 cm for the defaults."""
         ids = tuple(int(i) for i in ids)
         if not ids:
@@ -210,7 +210,7 @@ class PadSpec:
         }
 
     @classmethod
-    def from_dict(cls, data: dict, source: str = "pad spec") -> "PadSpec":
+    def from_dict(cls, data: dict, source: str = "pad spec") -> PadSpec:
         if not isinstance(data, dict) or "layers" not in data:
             raise PadSpecError(
                 f"{source}: expected a mapping with a 'layers' list (write one with `nestedtag pad`)"
@@ -244,7 +244,7 @@ class PadSpec:
                    name=str(data.get("name", "nested pad")))
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> "PadSpec":
+    def load(cls, path: str | os.PathLike) -> PadSpec:
         import yaml
 
         path = Path(path)

@@ -229,7 +229,7 @@ class Detector:
     def close(self) -> None:
         self._decoder.close()
 
-    def __enter__(self) -> "Detector":
+    def __enter__(self) -> Detector:
         return self
 
     def __exit__(self, *exc) -> None:

@@ -1,9 +1,10 @@
 """Vertical regulation (42), in the cascade form of its proof (43)-(49), with limits.
 
-(42): u_z = -k5 e_z' - k6 (k5 e_z + p_z - qd_z') + qd_z''. With h_z = k5 e_z + e_z' (43)
-it reads u_z = -k6 (e_z' + k5 e_z) + qd_z''. We write it as a relative-velocity
-reference v_ref = -k5 e_z and u_z = -k6 (e_z' - v_ref) + qd_z'': identical while
-v_ref is not limited, and it lets a real drone bound its descent rate (a 10 m
+(42): u_z = -k5 e_z' - k6 (k5 e_z + p_z - qd_z') + qd_z''. With the relative-velocity
+reference v_ref = -k5 e_z, h_z = e_z' - v_ref (43), and since v_ref' = -k5 e_z' it reads
+u_z = -k6 (e_z' - v_ref) + v_ref' + qd_z'': identical to (42) while v_ref is not limited
+(h_z' = -k6 h_z, (49); poles -k5, -k6), and with v_ref limited (v_ref' = 0) it holds the
+limit exactly. That lets a real drone bound its descent rate (a 10 m
 start with k5 = 1 would otherwise ask for 10 m/s) and brake along a profile
 sqrt(v_td^2 + 2 a e_z) to its touchdown speed.
 PD form (50): the deck's vertical motion unknown (qd_z' = qd_z'' = 0).
@@ -38,10 +39,11 @@ class VerticalController:
         (0 holds the height: the procedure uses it when the pad is lost).
         """
         g = self.gains
-        v_ref = -g.k5 * (e_z - target_e_z)  # (43) with h_z = 0
+        v_free = -g.k5 * (e_z - target_e_z)  # (43) with h_z = 0
         limit = self.max_descent_mps if max_descent is None else max_descent
         # brake toward the deck: reach it at touchdown_speed, never faster than the profile
         limit = min(limit, float(np.sqrt(self.touchdown_speed_mps**2 + 2 * self.brake_mps2 * max(e_z, 0.0))))
-        v_ref = float(np.clip(v_ref, -limit, self.max_climb_mps))
-        u = -g.k6 * (e_z_dot - v_ref) + (deck_acc if self.use_deck_motion else 0.0)  # (42)
+        v_ref = float(np.clip(v_free, -limit, self.max_climb_mps))
+        v_ref_dot = -g.k5 * e_z_dot if v_ref == v_free else 0.0
+        u = -g.k6 * (e_z_dot - v_ref) + v_ref_dot + (deck_acc if self.use_deck_motion else 0.0)  # (42)
         return float(np.clip(u, -self.max_accel_mps2, self.max_accel_mps2))

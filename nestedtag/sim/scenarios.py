@@ -7,8 +7,13 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import ConfigError
-from ..guidance.gains import (PAPER_HORIZONTAL, PAPER_VERTICAL, HorizontalGains, VerticalGains,
-                              design_horizontal)
+from ..guidance.gains import (
+    PAPER_HORIZONTAL,
+    PAPER_VERTICAL,
+    HorizontalGains,
+    VerticalGains,
+    design_horizontal,
+)
 
 __all__ = ["Scenario", "ControllerPreset", "SCENARIOS", "CONTROLLERS", "get_scenario", "get_controller"]
 

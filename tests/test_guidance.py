@@ -1,0 +1,203 @@
+"""Controllers against the paper's closed-form results; estimator; procedure."""
+
+import numpy as np
+import pytest
+
+from nestedtag.guidance import (
+    PAPER_HORIZONTAL,
+    GainError,
+    HorizontalController,
+    HorizontalGains,
+    Measurement,
+    Mode,
+    Procedure,
+    TargetEstimator,
+    VerticalController,
+    VerticalGains,
+    closed_loop_matrix,
+    design_horizontal,
+)
+
+
+def _routh_ok(k1, k2, k3, k4):
+    return k2 * k1 - k4 > 0 and (k2 * k1 - k4) * k4 - k2**2 * k3 > 0
+
+
+def test_routh_11_agrees_with_eigenvalues_of_Ac_18(rng):
+    agree = 0
+    for _ in range(2000):
+        k = rng.uniform(0.05, 5, 4)
+        stable = bool(np.all(np.linalg.eigvals(_Ac(*k)).real < 0))
+        assert stable == _routh_ok(*k)
+        agree += 1
+        if _routh_ok(*k):
+            g = HorizontalGains(*k)
+            np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(closed_loop_matrix(g))),
+                                       np.sort_complex(g.poles), atol=1e-6)
+        else:
+            with pytest.raises(GainError, match=r"gains violate \(11\)"):
+                HorizontalGains(*k)
+    assert agree == 2000
+
+
+def _Ac(k1, k2, k3, k4):
+    return np.array([[0, 1, 0, 0], [-k1, -k2, -k3, -k4], [0, 0, 0, 1], [1, 0, 0, 0]], float)
+
+
+def test_paper_gains_satisfy_11_and_have_its_poles():
+    g = PAPER_HORIZONTAL
+    np.testing.assert_allclose(np.sort_complex(g.poles), np.sort_complex(np.roots([1, 2, 2, 1, 0.5])))
+
+
+@pytest.mark.parametrize("k, match", [
+    ((2, 2, 0.5, 5), r"k2\*k1 - k4 = 2\*2 - 5 = -1 must be > 0"),
+    ((2, 2, 2, 1), r"\(k2\*k1 - k4\)\*k4 - k2\^2\*k3"),
+    ((0, 2, 0.5, 1), "k1 must be > 0"),
+])
+def test_bad_gains_name_the_inequality(k, match):
+    with pytest.raises(GainError, match=match):
+        HorizontalGains(*k)
+
+
+def test_designer_places_poles():
+    poles = [-1.0 + 0.5j, -1.0 - 0.5j, -2.0, -3.0]
+    g = design_horizontal(poles)
+    np.testing.assert_allclose(np.sort_complex(g.poles), np.sort_complex(poles), atol=1e-9)
+    with pytest.raises(GainError, match="negative real parts"):
+        design_horizontal([1, -1, -1, -1])
+
+
+def _track(ctrl, v_boat, steps=6000, dt=0.01, q0=(5.0, -3.0), wind_acc=(0.0, 0.0)):
+    q, p = np.array(q0), np.zeros(2)
+    qd = np.zeros(2)
+    for _ in range(steps):
+        u = ctrl.step(q - qd, p, dt)
+        p = p + (u + np.asarray(wind_acc)) * dt
+        q = q + p * dt
+        qd = qd + np.asarray(v_boat) * dt
+    return q - qd
+
+
+@pytest.mark.parametrize("form", ["internal-model", "pi"])
+def test_tracks_a_moving_boat_to_zero_error_despite_a_constant_disturbance(form):
+    """Theorem 1: e -> 0 for a constant-velocity boat; the internal model also absorbs wind."""
+    ctrl = HorizontalController(design_horizontal(bandwidth_rad_s=1.0), form, max_accel_mps2=50)
+    e = _track(ctrl, (1.2, 0.4), wind_acc=(0.3, -0.2))
+    assert np.linalg.norm(e) < 1e-3
+
+
+def test_translation_invariant():
+    a = HorizontalController(PAPER_HORIZONTAL, max_accel_mps2=50)
+    b = HorizontalController(PAPER_HORIZONTAL, max_accel_mps2=50)
+    # the same error seen far from the origin gives the same command
+    assert np.allclose(a.step(np.array([1.0, 2.0]), np.zeros(2), 0.05), b.step(np.array([1.0, 2.0]), np.zeros(2), 0.05))
+
+
+def test_anti_windup_keeps_saturated_recovery_short():
+    def settle(limit_windup):
+        ctrl = HorizontalController(design_horizontal(bandwidth_rad_s=1.0), max_accel_mps2=2.0)
+        if not limit_windup:
+            ctrl.max_accel_mps2 = 1e9  # no saturation in the controller, but the vehicle saturates
+        q, p, dt = np.array([40.0, 0.0]), np.zeros(2), 0.01
+        for k in range(8000):
+            u = ctrl.step(q, p, dt)
+            n = np.linalg.norm(u)
+            u = u * min(1.0, 2.0 / n) if n > 0 else u
+            p = p + u * dt
+            q = q + p * dt
+        return np.linalg.norm(q)
+    assert settle(True) < 0.05
+    assert settle(True) < settle(False)
+
+
+def test_vertical_poles_and_limits():
+    v = VerticalController(VerticalGains(1.0, 10.0), max_descent_mps=1.0, touchdown_speed_mps=0.3,
+                           max_accel_mps2=100)
+    # unsaturated it is (42): u = -k5 e' - k6 (k5 e + e') with poles -k5, -k6
+    e, ed = 0.05, -0.02
+    assert v.step(e, ed) == pytest.approx(-1.0 * ed - 10.0 * (1.0 * e + ed))
+    # a high start is limited to the descent rate: the reference never asks for more
+    u = v.step(10.0, -1.0)
+    assert u == pytest.approx(0.0)
+    # near the deck the braking profile sqrt(v_td^2 + 2 a e) limits the rate: 0.5 m/s at 0.1 m
+    assert v.step(0.1, -1.0, target_e_z=-1.0) == pytest.approx(-10.0 * (-1.0 + 0.5))
+
+
+def test_vertical_regulation_converges_to_the_heaving_deck():
+    v = VerticalController(VerticalGains(1.0, 10.0), max_descent_mps=5, max_accel_mps2=100)
+    qz, pz, dt = 3.0, 0.0, 0.005
+    for k in range(8000):
+        t = k * dt
+        dz, vz, az = 0.2 * np.sin(t), 0.2 * np.cos(t), -0.2 * np.sin(t)
+        u = v.step(qz - dz, pz - vz, 0.0, az)
+        pz += u * dt
+        qz += pz * dt
+    assert abs(qz - 0.2 * np.sin(8000 * dt)) < 1e-3  # Theorem 2 with the deck's motion known
+
+
+def test_estimator_fuses_late_measurements_where_they_belong(rng):
+    """Delivered late and out of order, measurements give the very estimate in-order ones give."""
+    truth = lambda t: np.array([1.2 * t, 0.5, 0.3])  # noqa: E731
+    R = np.eye(3) * 0.01**2
+    ms = [Measurement(t, truth(t) + rng.normal(0, 0.01, 3), R, "vision") for t in np.arange(0, 5, 0.05)]
+    ms += [Measurement(t, truth(t)[:3] + rng.normal(0, 0.4, 3), np.eye(3) * 0.4**2, "gps")
+           for t in np.arange(0.5, 5, 1.0)]
+    in_order = TargetEstimator()
+    for m in sorted(ms, key=lambda m: m.t):
+        in_order.add(m)
+    late = TargetEstimator()
+    arrival = sorted(ms, key=lambda m: m.t + (0.3 if m.source == "gps" else rng.choice([0.0, 0.1, 0.2])))
+    for m in arrival:
+        late.add(m)
+    np.testing.assert_allclose(late.state_at(5.0)[0], in_order.state_at(5.0)[0], atol=1e-9)
+    np.testing.assert_allclose(late.state_at(5.0)[1], in_order.state_at(5.0)[1], atol=1e-9)
+    np.testing.assert_allclose(in_order.state_at(5.0)[0], truth(5.0), atol=0.05)
+
+
+def test_estimator_gates_outliers():
+    est = TargetEstimator()
+    R = np.eye(3) * 0.02**2
+    for k in range(40):
+        est.add(Measurement(k * 0.05, np.zeros(3), R, "vision"))
+    assert not est.add(Measurement(2.0, np.array([3.0, 0, 0]), R, "vision"))
+    assert est.rejected["vision"] == 1
+    np.testing.assert_allclose(est.state_at(2.0)[0], 0, atol=0.01)
+
+
+def test_procedure_two_steps_and_failsafes():
+    p = Procedure()
+    t = 0.0
+    for _ in range(10):  # far away: track
+        p.update(t, 5.0, 8.0, True, t, False)
+        t += 0.05
+    assert p.mode == Mode.TRACK
+    for _ in range(30):  # inside sigma for more than the dwell time, pad locked
+        sp = p.update(t, 1.0, 8.0, True, t, False)
+        t += 0.05
+    assert p.mode == Mode.DESCEND and sp["target_e_z"] < 0
+    last = t
+    for _ in range(15):  # lost for 0.75 s: hold
+        sp = p.update(t, 0.2, 4.0, False, last, False)
+        t += 0.05
+    assert sp["max_descent"] == 0.0
+    for _ in range(40):  # lost for 2.75 s: climb back toward the track height
+        sp = p.update(t, 0.2, 4.0, False, last, False)
+        t += 0.05
+    assert sp["target_e_z"] == 8.0
+    reasons = [tr.reason for tr in p.transitions]
+    assert any("pad lost at 4.00 m" in r for r in reasons)
+    # repeated losses abort to the safe height
+    for _ in range(2):
+        p.update(t, 0.2, 4.0, True, t, False)
+        t += 0.05
+        for _ in range(10):
+            p.update(t, 0.2, 4.0, False, t - 1.0, False)
+            t += 0.05
+    assert p.mode == Mode.ABORT
+    # below the commit height a short loss does not stop the landing
+    q = Procedure()
+    q.mode = Mode.DESCEND
+    sp = q.update(0.0, 0.02, 0.2, False, -1.0, False)
+    assert sp["max_descent"] is None and q.losses == 0
+    sp = q.update(0.1, 0.02, -0.01, False, -1.0, True)
+    assert q.mode == Mode.TOUCHDOWN
