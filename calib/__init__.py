@@ -1,0 +1,4 @@
+"""Camera calibration: boards (``board``) and OpenCV calibration from views (``calibrate``).
+
+Installed as ``nestedtag.calib``.
+"""

@@ -195,6 +195,60 @@ def format_landing(s: dict) -> str:
     return "\n".join(lines)
 
 
+# --- calibration
+
+
+def _calib_args(p):
+    p.add_argument("action", choices=["board"], help="board: write a printable calibration board")
+    p.add_argument("--out", required=True, help="output folder: board.pdf and board.yaml")
+    p.add_argument("--type", choices=["charuco", "chessboard"], default="charuco")
+    p.add_argument("--squares", default="9x6",
+                   help="SQUARES across x down (squares, not inner corners: 9x6 has 8x5 inner corners)")
+    p.add_argument("--square-mm", type=float, default=25.0, help="side of one square, mm (default 25)")
+    p.add_argument("--paper", default="a4", help="a4 (default), a3, letter, or none (page = board + margin)")
+
+
+@command("calib", "write a calibration board (board.pdf at exact size + board.yaml)",
+         "nestedtag calib board --out board/ --type charuco --squares 9x6 --square-mm 25 --paper a4", _calib_args)
+def _calib(a) -> int:
+    from pathlib import Path
+
+    from .calib.board import BoardSpec, write_board_pdf
+
+    cols, rows = BoardSpec.parse_squares(a.squares)
+    spec = BoardSpec(a.type, cols, rows, a.square_mm)
+    out = Path(a.out)
+    write_board_pdf(spec, out / "board.pdf", a.paper)
+    spec.save(out / "board.yaml")
+    print(f"wrote {out / 'board.pdf'} ({spec.width_mm:g} x {spec.height_mm:g} mm, {cols}x{rows} squares, "
+          f"{cols - 1}x{rows - 1} inner corners) and {out / 'board.yaml'}")
+    return 0
+
+
+def _calibrate_args(p):
+    p.add_argument("source", help="image folder or glob, video file, or a camera (0, /dev/video0)")
+    p.add_argument("--board", required=True, help="board.yaml from `nestedtag calib board`")
+    p.add_argument("--out", required=True, help="camera_info YAML to write")
+    p.add_argument("--fisheye", action="store_true", help="equidistant (fisheye) model instead of pinhole")
+    p.add_argument("--max-frames", type=int, help="stop reading after N frames (live cameras)")
+    p.add_argument("--quiet", action="store_true")
+
+
+@command("calibrate", "calibrate a camera from board views; writes ROS camera_info YAML",
+         "nestedtag calibrate views/ --board board/board.yaml --out camera.yaml", _calibrate_args)
+def _calibrate(a) -> int:
+    from .calib.board import BoardSpec
+    from .calib.calibrate import CalibrationConfig, calibrate_source, format_result
+
+    board = BoardSpec.load(a.board)
+    res = calibrate_source(a.source, board, CalibrationConfig(fisheye=a.fisheye), a.max_frames,
+                           progress=not a.quiet)
+    res.camera.save(a.out)
+    print(format_result(res))
+    print(f"wrote {a.out}")
+    return 0
+
+
 # --- demo
 
 

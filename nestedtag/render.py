@@ -117,21 +117,22 @@ def _distortion_map(K_bytes: bytes, dist_bytes: bytes, model: str, width: int, h
     return mx, my
 
 
-def render_plane(texture: np.ndarray, size_m: float, camera: Camera, R_cp: np.ndarray, t_cp: np.ndarray,
+def render_plane(texture: np.ndarray, size_m, camera: Camera, R_cp: np.ndarray, t_cp: np.ndarray,
                  background: np.ndarray, supersample: int = 2) -> np.ndarray:
-    """Composite a square planar texture (pad frame, centred, ``size_m`` wide) over a background.
+    """Composite a planar texture (centred in its frame, ``size_m`` wide, or (width, height) m)
+    over a background.
 
-    texture : (n, n) float32 in [0, 1], row 0 at +y (top as printed).
+    texture : (rows, cols) float32 in [0, 1], row 0 at +y (top as printed).
     background : (H, W) float32 in [0, 1] at the camera's size. Returns (H, W) float32.
     """
     import cv2
 
     H, W = camera.height, camera.width
     ss = int(supersample)
-    n = texture.shape[0]
-    s = size_m / n
-    # texel (u, v) -> pad (x, y, 1)
-    A = np.array([[s, 0.0, -size_m / 2 + 0.5 * s], [0.0, -s, size_m / 2 - 0.5 * s], [0.0, 0.0, 1.0]])
+    w_m, h_m = (size_m, size_m) if np.isscalar(size_m) else size_m
+    sx, sy = w_m / texture.shape[1], h_m / texture.shape[0]
+    # texel (u, v) -> plane (x, y, 1)
+    A = np.array([[sx, 0.0, -w_m / 2 + 0.5 * sx], [0.0, -sy, h_m / 2 - 0.5 * sy], [0.0, 0.0, 1.0]])
     P = camera.K @ np.column_stack([R_cp[:, 0], R_cp[:, 1], t_cp])  # pad plane -> pinhole pixels
     S = np.array([[ss, 0, (ss - 1) / 2], [0, ss, (ss - 1) / 2], [0, 0, 1.0]])  # pixels -> supersampled
     Hm = S @ P @ A
