@@ -67,7 +67,7 @@ class ControllerPreset:
 CONTROLLERS = {
     # k1..k6 as published; the limits are a real airframe's, the paper gives none
     "paper": ControllerPreset("paper", PAPER_HORIZONTAL, PAPER_VERTICAL, max_descent_mps=1.0),
-    # four poles at -1.1 rad/s: well damped, about twice the paper's bandwidth
+    # four poles at -1.5 rad/s: critically damped, far faster than the paper's slow pair at -0.11
     "tuned": ControllerPreset("tuned", design_horizontal(bandwidth_rad_s=1.5), VerticalGains(1.2, 6.0),
                               max_descent_mps=1.3, touchdown_speed_mps=0.3),
 }
