@@ -107,3 +107,15 @@ def test_unreadable_inputs(tmp_path, capsys):
     BoardSpec().save(tmp_path / "ok.yaml")
     assert main(["calibrate", str(tmp_path / "none"), "--board", str(tmp_path / "ok.yaml"), "--out", "x.yaml"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_fisheye_model():
+    from nestedtag.calib.calibrate import CalibrationConfig
+
+    cam = Camera.from_intrinsics(600, 600, 640, 360, 1280, 720, dist=np.array([0.05, -0.01, 0.002, -0.0005]),
+                                 distortion_model="equidistant")
+    board = BoardSpec("charuco", 9, 6, 40.0)
+    views = [v for v in (detect_board(img, board) for img in _views(board, cam, 20)) if v is not None]
+    r = calibrate_views(views, (1280, 720), CalibrationConfig(fisheye=True))
+    assert r.camera.distortion_model == "equidistant"
+    assert abs(r.camera.K[0, 0] / 600 - 1) < 0.005 and abs(r.camera.K[1, 2] / 360 - 1) < 0.005

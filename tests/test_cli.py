@@ -26,7 +26,9 @@ def test_python_dash_m():
 
 
 def test_flight_side_imports_without_torch():
-    code = ("import sys, nestedtag, nestedtag.cli, nestedtag.pad, nestedtag.apriltag, nestedtag.generate;"
+    code = ("import sys, nestedtag, nestedtag.cli, nestedtag.pad, nestedtag.apriltag, nestedtag.generate,"
+            " nestedtag.detect, nestedtag.pnp, nestedtag.render, nestedtag.guidance, nestedtag.sim,"
+            " nestedtag.frames, nestedtag.bench, nestedtag.sources, nestedtag.detect_run;"
             "assert 'torch' not in sys.modules and 'albumentations' not in sys.modules, 'torch imported'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
