@@ -63,6 +63,12 @@ class ControllerPreset:
     touchdown_speed_mps: float = 0.35
     deck_motion: bool = True
 
+    def guidance_config(self):
+        from ..guidance.loop import GuidanceConfig
+
+        return GuidanceConfig(self.horizontal, self.vertical, self.form, self.max_accel_mps2, self.max_descent_mps,
+                              self.touchdown_speed_mps, self.deck_motion)
+
 
 CONTROLLERS = {
     # k1..k6 as published; the limits are a real airframe's, the paper gives none

@@ -14,11 +14,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..camera import Camera, Mount
-from ..frames import pad_position_in_world
-from ..guidance.estimator import EstimatorConfig, Measurement, TargetEstimator
-from ..guidance.horizontal import HorizontalController
-from ..guidance.procedure import Mode, Procedure
-from ..guidance.vertical import VerticalController
+from ..guidance.loop import GuidanceLoop
+from ..guidance.procedure import Mode
 from ..pad import PadSpec
 from .scenarios import ControllerPreset, Scenario, randomized
 from .vehicles import Boat, Multirotor, Wind
@@ -61,19 +58,15 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
     pad0, _, _ = boat.pad_pose(0.0)
     uav = Multirotor(pad0 + np.array(scenario.start_rel_m, float))
     wind = Wind(np.array(scenario.wind_mean_mps, float), scenario.gust_std_mps, rng=np.random.default_rng(seed + 1))
-    horiz = HorizontalController(controller.horizontal, controller.form, controller.max_accel_mps2)
-    vert = VerticalController(controller.vertical, max_descent_mps=controller.max_descent_mps,
-                              touchdown_speed_mps=controller.touchdown_speed_mps,
-                              use_deck_motion=controller.deck_motion)
-    est = TargetEstimator(EstimatorConfig())
-    proc = Procedure(track_height_m=float(scenario.start_rel_m[2]))
     detector = Detector(pad, cam) if scenario.camera_in_loop else None
     bg = water_background(cam.height, cam.width, np.random.default_rng(seed + 2)) if detector else None
+    # step 1 holds the height above the deck altitude implied by where the UAV was told it started
+    loop = GuidanceLoop(controller.guidance_config(), track_height_m=float(scenario.start_rel_m[2]),
+                        deck_altitude_m=float(uav.q[2] - scenario.start_rel_m[2]))
+    proc = loop.procedure
 
     nav_bias = np.zeros(3)
-    # the deck altitude the UAV holds its height above in step 1: where it was told it started
-    deck_ref = float(uav.q[2] - scenario.start_rel_m[2])
-    pending: list[tuple[float, Measurement]] = []  # (arrival time, measurement)
+    pending: list[tuple[float, tuple]] = []  # (arrival time, (kind, args)) delivered to the loop
     next_gps = 0.0
     log = {k: [] for k in ("t", "q", "p", "qd", "qd_est", "mode", "vision", "layers", "u")}
     t_sigma = None
@@ -89,10 +82,8 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
         q_nav = uav.q + nav_bias + scenario.uav_nav_std_m * rng.normal(size=3)
         p_nav = uav.p + 0.03 * rng.normal(size=3)
         if t >= next_gps:
-            # horizontal only: a boat GPS's altitude is no use for landing (z variance 100^2)
-            z = qd + np.concatenate([scenario.boat_gps_std_m * rng.normal(size=2), [0.0]])
-            R = np.diag([scenario.boat_gps_std_m**2] * 2 + [100.0**2])
-            pending.append((t + scenario.boat_gps_latency_s, Measurement(t, z, R, "gps")))
+            xy = qd[:2] + scenario.boat_gps_std_m * rng.normal(size=2)
+            pending.append((t + scenario.boat_gps_latency_s, ("gps", (t, xy, scenario.boat_gps_std_m))))
             next_gps += 1.0 / scenario.boat_gps_rate_hz
         fix = False
         layers = ()
@@ -106,10 +97,10 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
             # view, with the detector's typical error (0.3 % of range, see `nestedtag bench`)
             c = cam.project(t_cp[None])[0]
             if 0 <= c[0] < cam.width and 0 <= c[1] < cam.height:
-                noisy = t_cp + rng.normal(size=3) * 0.003 * np.linalg.norm(t_cp)
-                z = pad_position_in_world(q_nav, R_wb, cam.mount.R_bc, cam.mount.t_bc_m, noisy)
-                cov = np.eye(3) * (0.01**2 + (0.005 * np.linalg.norm(t_cp)) ** 2)
-                pending.append((t + scenario.detect_latency_s, Measurement(t, z, cov, "vision")))
+                sd = 0.003 * np.linalg.norm(t_cp)
+                noisy = t_cp + rng.normal(size=3) * sd
+                pending.append((t + scenario.detect_latency_s,
+                                ("vision", (t, noisy, np.eye(3) * sd**2, q_nav, R_wb, cam.mount.R_bc, cam.mount.t_bc_m))))
                 fix = True
         if detector is not None and rng.random() >= scenario.drop_frame_prob:
             if t_cp[2] > 0.05:
@@ -119,39 +110,21 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
                 res = detector.detect(img, t)
                 if res.pose is not None:
                     att_noise = cv2.Rodrigues(0.005 * rng.normal(size=3))[0]  # IMU attitude error
-                    z = pad_position_in_world(q_nav, att_noise @ R_wb, cam.mount.R_bc, cam.mount.t_bc_m,
-                                              res.pose.t)
-                    Rw = R_wb @ cam.mount.R_bc
-                    cov = Rw @ res.pose.cov[3:, 3:] @ Rw.T + np.eye(3) * (0.01**2 + (0.005 * res.pose.range_m) ** 2)
-                    pending.append((t + scenario.detect_latency_s, Measurement(t, z, cov, "vision")))
+                    pending.append((t + scenario.detect_latency_s,
+                                    ("vision", (t, res.pose.t, res.pose.cov[3:, 3:], q_nav, att_noise @ R_wb,
+                                                cam.mount.R_bc, cam.mount.t_bc_m))))
                     fix = True
                     layers = res.pose.layers
         # -- deliver what has arrived (capture times travel with the data)
         arrived = [m for (ta, m) in pending if ta <= t]
         pending = [(ta, m) for (ta, m) in pending if ta > t]
-        for m in arrived:
-            est.add(m)
-        if not est.initialised:
-            u = np.zeros(3)
-        else:
-            qd_est, vd_est = est.state_at(t)
-            e = q_nav - qd_est
-            rel_h = float(q_nav[2] - qd_est[2])
-            horiz_err = float(np.linalg.norm(e[:2]))
-            contact = touchdown is not None
-            sp = proc.update(t, horiz_err, rel_h, fix, est.last_vision_t, contact)
-            if t_sigma is None and float(np.linalg.norm((uav.q - qd)[:2])) <= proc.config.sigma_m:
-                t_sigma = t
-            u_xy = horiz.step(e[:2], p_nav[:2], dt)  # (9)
-            if proc.mode == Mode.TOUCHDOWN:
-                u = np.zeros(3)
-            else:
-                if sp["hold_altitude"]:  # step 1: the UAV's own altitude; the deck from GPS is too rough
-                    u_z = vert.step(float(q_nav[2] - deck_ref), float(p_nav[2]), sp["target_e_z"])
-                else:
-                    u_z = vert.step(rel_h, float(p_nav[2] - vd_est[2]), sp["target_e_z"], 0.0,
-                                    sp["max_descent"])  # (42)
-                u = np.array([u_xy[0], u_xy[1], u_z])
+        for kind, args in arrived:
+            loop.add_gps(*args) if kind == "gps" else loop.add_vision(*args)
+        out = loop.tick(t, q_nav, p_nav, dt, contact=touchdown is not None)
+        u = out.u
+        if t_sigma is None and float(np.linalg.norm((uav.q - qd)[:2])) <= proc.config.sigma_m:
+            t_sigma = t
+        est = loop.estimator
         # -- log
         log["t"].append(t)
         log["q"].append(uav.q.copy())
