@@ -183,6 +183,42 @@ def _land(a) -> int:
     return 0 if s["landed"] else 1
 
 
+def _fly_args(p):
+    p.add_argument("--connect", required=True, help="MAVLink connection: udpout:127.0.0.1:14550, "
+                   "udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, /dev/ttyACM0")
+    p.add_argument("--camera", required=True, help="camera device (0, /dev/video0) or a video file for dry runs")
+    p.add_argument("--pad", required=True, help="pad spec YAML")
+    p.add_argument("--camera-info", help="camera_info YAML (default: the bundled Zenmuse Z3)")
+    p.add_argument("--boat", help="boat GPS: udp:HOST:PORT (JSON lat/lon or x/y) or mavlink:CONNECT[@SYSID]")
+    p.add_argument("--controller", default="tuned", help="tuned (default) or paper")
+    p.add_argument("--setpoint", default="accel", choices=["accel", "velocity"])
+    p.add_argument("--rate", type=float, default=20.0, help="control rate, Hz (default 20, the paper's)")
+    p.add_argument("--deck-alt", type=float, default=0.0, help="deck altitude in the autopilot's local frame, m")
+    p.add_argument("--max-time", type=float, help="stop after this many seconds")
+    p.add_argument("--no-verifier", action="store_true")
+
+
+@command("fly", "land a real drone: the guidance loop against an autopilot over MAVLink",
+         "nestedtag fly --connect udpout:127.0.0.1:14550 --camera 0 --pad pad.yaml --boat udp:0.0.0.0:5005",
+         _fly_args)
+def _fly(a) -> int:
+    import logging
+
+    from .fly import FlightLoop, FlyConfig, open_boat
+    from .mavlink import MavlinkLink
+    from .pad import PadSpec
+    from .sim import get_controller
+    from .sources import open_source
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
+    cfg = FlyConfig(rate_hz=a.rate, setpoint=a.setpoint, deck_alt_m=a.deck_alt)
+    pad, cam, controller = PadSpec.load(a.pad), load_camera(a.camera_info), get_controller(a.controller)
+    boat = open_boat(a.boat)
+    with MavlinkLink(a.connect) as link, open_source(a.camera) as src:
+        FlightLoop(link, pad, cam, controller, cfg, boat, load_verifier(a.no_verifier)).run(src, a.max_time)
+    return 0
+
+
 def format_landing(s: dict) -> str:
     lines = [f"scenario {s['scenario']}, controller {s['controller']}, seed {s['seed']}: "
              + ("LANDED" if s["landed"] else f"NOT LANDED ({s['failure']})")]
