@@ -231,6 +231,110 @@ def format_landing(s: dict) -> str:
     return "\n".join(lines)
 
 
+# --- datasets and training (need the [train] extra: torch, albumentations)
+
+
+def _dataset_args(p):
+    p.add_argument("action", choices=["synth", "import"], help="synth: render frames; import: label your footage")
+    p.add_argument("source", nargs="?", help="import: a video or image folder of your flights")
+    p.add_argument("--out", required=True, help="dataset folder (resumable: existing frames are kept)")
+    p.add_argument("--count", type=int, default=2000, help="synth: frames (default 2000)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--shard", default="0/1", help="synth: build only frames i %% n == k (K/N), for parallel jobs")
+    p.add_argument("--size", default="640x360", help="synth: frame size WxH (default 640x360)")
+    p.add_argument("--pad", help="pad spec YAML (default: the 80/16/3.2 cm pad, ids 0 1 2)")
+    p.add_argument("--camera", help="import: camera_info YAML")
+    p.add_argument("--quiet", action="store_true")
+
+
+@command("dataset", "build a verifier dataset: synthetic frames, or your own footage auto-labelled",
+         "nestedtag dataset synth --out data/synth --count 3000 --shard 0/2", _dataset_args)
+def _dataset(a) -> int:
+    from .errors import ConfigError
+    from .pad import PadSpec
+
+    pad = PadSpec.load(a.pad) if a.pad else PadSpec.nested()
+    if a.action == "synth":
+        from .datasets.synthetic import SynthConfig, build_synthetic
+
+        try:
+            k, n = (int(v) for v in a.shard.split("/"))
+            w, h = (int(v) for v in a.size.lower().split("x"))
+        except ValueError:
+            raise ConfigError(f"--shard must be K/N (e.g. 0/4) and --size WxH, got {a.shard!r}, {a.size!r}") from None
+        if not 0 <= k < n:
+            raise ConfigError(f"--shard {a.shard}: need 0 <= K < N")
+        wrote = build_synthetic(a.out, SynthConfig(count=a.count, seed=a.seed, width=w, height=h), (k, n), pad,
+                                progress=not a.quiet)
+        print(f"wrote {wrote} frames into {a.out} (shard {k}/{n}); annotations: {a.out}/annotations.json")
+        return 0
+    if not a.source:
+        raise ConfigError("dataset import needs SOURCE: a video or image folder of your flights")
+    from .datasets.real import import_footage
+
+    r = import_footage(a.source, pad, load_camera(a.camera), a.out, progress=not a.quiet)
+    print(f"{r['frames']} frames, {r['labelled']} labelled ({r['tracked_frames']} with tracked layers)")
+    if r["contact_sheet"]:
+        print(f"review the tracked labels in {r['contact_sheet']}; delete labels/NNNNNN.json to reject one")
+    return 0
+
+
+def _train_args(p):
+    p.add_argument("--data", required=True, help="dataset folder")
+    p.add_argument("--out", required=True, help="run folder (checkpoint.pt, metrics.jsonl; resumes if present)")
+    p.add_argument("--epochs", type=int, default=30)
+    p.add_argument("--batch-size", type=int, default=128)
+    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--loss", choices=["mse", "ce"], default="mse", help="mse: the paper's (25); ce: cross-entropy")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--device", default="auto", help="auto (GPU when present), cpu, cuda")
+    p.add_argument("--export", help="also write the ONNX model here when done")
+    p.add_argument("--quiet", action="store_true")
+
+
+@command("train", "train the verifier CNN (Adam, eq. 26) on a dataset; resumable; torchrun for several GPUs",
+         "nestedtag train --data data/synth --out runs/v1 --epochs 30 --export runs/v1/verifier.onnx", _train_args)
+def _train(a) -> int:
+    from .training.train import TrainConfig
+    from .training.train import main as train_main
+
+    cfg = TrainConfig(a.data, a.out, a.epochs, a.batch_size, a.lr, loss=a.loss, seed=a.seed, device=a.device)
+    m = train_main(cfg, progress=not a.quiet)
+    print(f"epoch {m.get('epoch')}: train loss {m.get('train_loss', float('nan')):.4f}, "
+          f"val accuracy {100 * m.get('val_accuracy', float('nan')):.2f} %")
+    if a.export:
+        from pathlib import Path
+
+        from .training.export import export_onnx, load_checkpoint_model
+
+        export_onnx(load_checkpoint_model(Path(a.out) / "checkpoint.pt"), a.export)
+        print(f"wrote {a.export}")
+    return 0
+
+
+def _eval_args(p):
+    p.add_argument("--model", required=True, help="ONNX model (what flies)")
+    p.add_argument("--data", required=True)
+    p.add_argument("--out", help="folder for eval.json and eval.png (default: beside the model)")
+    p.add_argument("--threshold", type=float, default=0.5)
+    p.add_argument("--all", action="store_true", help="every frame, not only the 20 %% validation split")
+
+
+@command("eval", "evaluate a verifier: accuracy, precision/recall, confusion, ROC, FPR, corner error",
+         "nestedtag eval --model runs/v1/verifier.onnx --data data/synth", _eval_args)
+def _eval(a) -> int:
+    import json
+    from pathlib import Path
+
+    from .training.evaluate import evaluate_model, write_report
+
+    r = evaluate_model(a.model, a.data, a.threshold, all_frames=a.all)
+    j, png = write_report(r, a.out or Path(a.model).parent)
+    print(json.dumps({k: v for k, v in r.items() if k != "roc"}, indent=1))
+    print(f"wrote {j} and {png}")
+    return 0
+
+
 # --- calibration
 
 

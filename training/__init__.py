@@ -1,0 +1,1 @@
+"""Model, training, evaluation and export of the verifier CNN (installed as ``nestedtag.training``)."""

@@ -1,0 +1,93 @@
+"""One on-disk format for synthetic and real data: images + per-frame labels + COCO JSON.
+
+    DIR/images/000123.png       the frame
+    DIR/labels/000123.json      its label (written last: its presence marks the frame done)
+    DIR/annotations.json        COCO keypoints: category = layer, keypoints = the 4 corners
+                                (libapriltag's order), plus pose and camera per image
+
+COCO readers (pycocotools, FiftyOne, CVAT) open ``annotations.json`` as is.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nestedtag.errors import ConfigError
+from nestedtag.io import atomic_write_text
+from nestedtag.pad import PadSpec
+
+__all__ = ["DatasetError", "Frame", "write_coco", "load_frames"]
+
+KEYPOINTS = ["bottom_left", "bottom_right", "top_right", "top_left"]
+
+
+class DatasetError(ConfigError):
+    """A dataset folder that can't be used; the message names the file and the fix."""
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    path: Path
+    label: dict
+
+    @property
+    def layers(self) -> list[dict]:
+        return self.label["layers"]
+
+
+def write_coco(out_dir: str | Path, spec: PadSpec) -> Path:
+    out = Path(out_dir)
+    images, anns = [], []
+    for p in sorted((out / "labels").glob("*.json")):
+        lab = json.loads(p.read_text())
+        images.append({"id": lab["index"], "file_name": lab["file_name"], "width": lab["width"],
+                       "height": lab["height"], "pose": lab.get("pose"), "camera": lab.get("camera"),
+                       "source": lab.get("source", "synthetic")})
+        for L in lab["layers"]:
+            c = np.asarray(L["corners"], float)
+            x0, y0 = c.min(axis=0)
+            x1, y1 = c.max(axis=0)
+            anns.append({"id": len(anns) + 1, "image_id": lab["index"], "category_id": L["layer"] + 1,
+                         "keypoints": [v for xy in c.tolist() for v in (xy[0], xy[1], 2)], "num_keypoints": 4,
+                         "bbox": [float(x0), float(y0), float(x1 - x0), float(y1 - y0)],
+                         "area": float((x1 - x0) * (y1 - y0)), "iscrowd": 0,
+                         "in_view": L["in_view"], "tracked": L.get("tracked", False)})
+    cats = [{"id": k + 1, "name": f"layer{k}", "supercategory": "pad", "tag_id": layer.tag_id,
+             "keypoints": KEYPOINTS, "skeleton": [[1, 2], [2, 3], [3, 4], [4, 1]]}
+            for k, layer in enumerate(spec.layers)]
+    path = out / "annotations.json"
+    atomic_write_text(path, json.dumps({"info": {"description": "nestedtag pad dataset"}, "images": images,
+                                        "annotations": anns, "categories": cats}))
+    return path
+
+
+def load_frames(data_dir: str | Path) -> list[Frame]:
+    """Every labelled frame, checked: image present, JSON parses, corners inside the image."""
+    d = Path(data_dir)
+    if not (d / "labels").is_dir():
+        raise DatasetError(f"{d} is not a nestedtag dataset (no labels/ folder); build one with "
+                           "`nestedtag dataset synth --out DIR` or `nestedtag dataset import VIDEO`")
+    frames = []
+    for p in sorted((d / "labels").glob("*.json")):
+        try:
+            lab = json.loads(p.read_text())
+        except json.JSONDecodeError as exc:
+            raise DatasetError(f"{p} is corrupt JSON ({exc.msg} at line {exc.lineno}); delete it and rebuild: "
+                               "the build resumes and redraws just that frame") from None
+        img = d / lab.get("file_name", "")
+        if not img.is_file():
+            raise DatasetError(f"{p} names {img}, which is missing; delete the label and rebuild to redraw it")
+        w, h = lab["width"], lab["height"]
+        for L in lab["layers"]:
+            c = np.asarray(L["corners"], float)
+            if L.get("in_view") and (c.min() < -0.5 or np.any(c[:, 0] > w - 0.5) or np.any(c[:, 1] > h - 0.5)):
+                raise DatasetError(f"{p}: layer {L['layer']} is marked in view but its corners "
+                                   f"{np.round(c, 1).tolist()} leave the {w}x{h} image; fix or drop the label")
+        frames.append(Frame(img, lab))
+    if not frames:
+        raise DatasetError(f"{d}/labels has no labels; the dataset is empty")
+    return frames

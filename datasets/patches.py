@@ -1,0 +1,136 @@
+"""Candidate patches for the verifier: positives from labels, negatives from the candidate stage.
+
+Positives: every labelled layer fully in view, cut from the label's corners rolled
+by a random rotation and jittered (what an edge candidate looks like), plus the
+edge candidates that do match a label. Negatives: edge candidates that match no
+label (the tag's own inner rings included: a wrong-scale quad is not the tag),
+and candidates from background-only frames. Targets: the class (layer, or
+``n_layers`` for not-a-pad), the rotation r (the tag's corner i is the quad's
+corner (i + r) % 4), and the corner offsets in patch units.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import numpy as np
+
+from nestedtag.detect.candidates import CandidateConfig, find_candidates
+from nestedtag.detect.patch import CANONICAL, OFFSET_SCALE, PATCH, cut_patch
+
+from .format import Frame, load_frames
+
+__all__ = ["make_patches", "load_patches", "PatchDataset", "split_frames"]
+
+MIN_WIDTH_PX = 10.0
+
+
+def _match(quad: np.ndarray, corners: np.ndarray, tol: float) -> int | None:
+    """Rotation r with quad[(i + r) % 4] ~ corners[i] (all within tol px), or None."""
+    for r in range(4):
+        if np.abs(quad[(np.arange(4) + r) % 4] - corners).max() < tol:
+            return r
+    return None
+
+
+def _targets(H: np.ndarray, corners: np.ndarray, r: int) -> np.ndarray:
+    p = np.hstack([corners, np.ones((4, 1))]) @ H.T
+    p = p[:, :2] / p[:, 2:3]
+    return ((p - CANONICAL[(np.arange(4) + r) % 4]) / OFFSET_SCALE).reshape(-1)
+
+
+def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int = 2):
+    """Arrays: X (N, PATCH, PATCH) uint8, cls (N,), rot (N,), off (N, 8) float32, frame (N,) index."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    X, C, R, O, F = [], [], [], [], []
+
+    def add(gray, quad, c, r, corners, fidx):
+        patch, H = cut_patch(gray, quad)
+        X.append(patch)
+        C.append(c)
+        R.append(r)
+        O.append(_targets(H, corners, r) if corners is not None else np.zeros(8))
+        F.append(fidx)
+
+    cand_cfg = CandidateConfig(max_candidates=16, min_side_px=8.0)
+    for f in frames:
+        gray = cv2.imread(str(f.path), cv2.IMREAD_GRAYSCALE)
+        fidx = int(f.label["index"])
+        labelled = [(L["layer"], np.asarray(L["corners"], float), L["width_px"]) for L in f.layers
+                    if L["in_view"] and L["width_px"] >= MIN_WIDTH_PX and L["layer"] < n_layers]
+        for k, corners, width in labelled:
+            for _ in range(jitter):
+                r = int(rng.integers(4))
+                quad = corners[(np.arange(4) - r) % 4] + rng.normal(0, 0.03 * width, (4, 2)).clip(
+                    -0.08 * width, 0.08 * width)
+                add(gray, quad, k, r, corners, fidx)
+        for quad in find_candidates(gray, cand_cfg):
+            hit = None
+            for k, corners, width in labelled:
+                r = _match(quad, corners, 0.12 * width)
+                if r is not None:
+                    hit = (k, r, corners)
+                    break
+            near_unlabelled = any(_match(quad, np.asarray(L["corners"]), 0.12 * L["width_px"]) is not None
+                                  for L in f.layers if not L["in_view"] or L["width_px"] < MIN_WIDTH_PX)
+            if hit is not None:
+                add(gray, quad, hit[0], hit[1], hit[2], fidx)
+            elif not near_unlabelled:
+                add(gray, quad, n_layers, 0, None, fidx)
+    if not X:
+        return (np.zeros((0, PATCH, PATCH), np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                np.zeros((0, 8), np.float32), np.zeros(0, np.int64))
+    return (np.stack(X), np.array(C, np.int64), np.array(R, np.int64), np.array(O, np.float32),
+            np.array(F, np.int64))
+
+
+def load_patches(data_dir: str | Path, n_layers: int, seed: int = 0):
+    """make_patches over a dataset folder, cached in DIR/patches-<hash>.npz (hash of the labels)."""
+    from nestedtag.io import atomic_path
+
+    d = Path(data_dir)
+    frames = load_frames(d)
+    h = hashlib.sha1(json.dumps([f.label["index"] for f in frames] + [n_layers, seed, PATCH]).encode()).hexdigest()[:10]
+    cache = d / f"patches-{h}.npz"
+    if cache.exists():
+        z = np.load(cache)
+        return z["X"], z["cls"], z["rot"], z["off"], z["frame"]
+    X, C, R, O, F = make_patches(frames, n_layers, seed)
+    with atomic_path(cache, suffix=".npz") as tmp:
+        np.savez_compressed(tmp, X=X, cls=C, rot=R, off=O, frame=F)
+    return X, C, R, O, F
+
+
+def split_frames(frame_ids: np.ndarray, val_frac: float = 0.2, seed: int = 0) -> np.ndarray:
+    """Boolean mask of validation samples: whole frames go to one side (80/20 like the paper)."""
+    ids = np.unique(frame_ids)
+    rng = np.random.default_rng(seed)
+    val = set(rng.choice(ids, size=max(1, int(round(val_frac * len(ids)))), replace=False).tolist())
+    return np.array([i in val for i in frame_ids])
+
+
+class PatchDataset:
+    """torch Dataset over patch arrays; ``train`` adds photometric jitter (a separate eval transform)."""
+
+    def __init__(self, X, cls, rot, off, train: bool, seed: int = 0) -> None:
+        self.X, self.cls, self.rot, self.off, self.train = X, cls, rot, off, train
+        self.seed = seed
+        self.epoch = 0
+
+    def __len__(self) -> int:
+        return len(self.X)
+
+    def __getitem__(self, i):
+        import torch
+
+        x = self.X[i].astype(np.float32) / 255.0
+        if self.train:
+            rng = np.random.default_rng([self.seed, self.epoch, i])
+            x = np.clip(x * rng.uniform(0.6, 1.4) + rng.uniform(-0.2, 0.2) + rng.normal(0, 0.02, x.shape), 0, 1)
+        x = (x - 0.5) / 0.25
+        return (torch.from_numpy(x[None].astype(np.float32)), int(self.cls[i]), int(self.rot[i]),
+                torch.from_numpy(self.off[i]))

@@ -1,0 +1,195 @@
+"""Synthetic frames of the pad at seeded random poses, with albumentations effects.
+
+Every frame i draws its parameters from ``np.random.default_rng([seed, i])``
+first (pose, background, effects, occluders), then renders deterministically:
+same seed, same bytes, whichever shard or order builds it. Each frame is
+written atomically as ``images/{i:06d}.png`` plus ``labels/{i:06d}.json``; a
+rebuild skips frames already there (resume), ``shard=(k, n)`` builds frames
+with i % n == k, and :func:`nestedtag.datasets.format.write_coco` merges the
+labels present into ``annotations.json``.
+
+Altitude bands follow the paper (layer 1: 5-15 m, layer 2: 1.2-5 m, layer 3:
+up to 1.2 m, and beyond), scaled to the frame width (the bands are for 1280 px).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from nestedtag.camera import Camera
+from nestedtag.io import atomic_write_bytes, atomic_write_text
+from nestedtag.pad import PadSpec
+
+__all__ = ["SynthConfig", "frame_params", "render_frame", "build_synthetic", "backgrounds"]
+
+BANDS_M = ((5.0, 15.0), (1.2, 5.0), (0.25, 1.2), (15.0, 40.0))  # the paper's three, and beyond
+PHOTOS = ("brick.png", "grass.png", "gravel.png", "coins.png", "page.png", "text.png", "chessboard_GRAY.png",
+          "rocket.jpg", "coffee.png", "motorcycle_left.png", "camera.png", "moon.png")  # scikit-image ships these
+
+
+@dataclass(frozen=True)
+class SynthConfig:
+    count: int = 2000
+    seed: int = 0
+    width: int = 640
+    height: int = 360
+    background_only: float = 0.15  # share of frames without the pad (negatives)
+    max_tilt_deg: float = 35.0
+    effects: bool = True
+    occluders: bool = True
+
+    def __post_init__(self) -> None:
+        if self.count < 1:
+            raise ValueError(f"count must be >= 1, got {self.count}")
+        if not 0 <= self.background_only < 1:
+            raise ValueError(f"background_only must be in [0, 1), got {self.background_only}")
+
+
+def backgrounds(width: int, height: int) -> list[np.ndarray]:
+    """Photographs that scikit-image ships, gray float32 at the frame size."""
+    import os
+
+    import cv2
+    import skimage.data as sd
+
+    folder = os.path.dirname(sd.__file__)
+    out = []
+    for name in PHOTOS:
+        img = cv2.imread(os.path.join(folder, name), cv2.IMREAD_GRAYSCALE)
+        if img is None:
+            raise FileNotFoundError(f"scikit-image's sample photo {name} is missing; reinstall scikit-image")
+        out.append(cv2.resize(img, (width, height), interpolation=cv2.INTER_AREA).astype(np.float32) / 255)
+    return out
+
+
+def frame_params(cfg: SynthConfig, index: int) -> dict:
+    """Everything random about frame ``index``, drawn first (then rendering is deterministic)."""
+    rng = np.random.default_rng([cfg.seed, index])
+    scale = cfg.width / 1280
+    band = int(rng.integers(len(BANDS_M)))
+    lo, hi = BANDS_M[band]
+    h = float(np.exp(rng.uniform(np.log(lo * scale), np.log(hi * scale))))
+    p = {
+        "index": index,
+        "background_only": bool(rng.random() < cfg.background_only),
+        "band": band,
+        "height_m": h,
+        "tilt_deg": float(rng.uniform(0, cfg.max_tilt_deg)),
+        "azimuth": float(rng.uniform(0, 2 * np.pi)),
+        "yaw": float(rng.uniform(0, 2 * np.pi)),
+        "aim": rng.uniform(-0.45, 0.45, 2).tolist(),  # where in the field of view: partial views too
+        "background": int(rng.integers(len(PHOTOS) + 2)),  # photos, or procedural water (2 weights)
+        "water_seed": int(rng.integers(2**31)),
+        "contrast": float(rng.uniform(0.35, 1.0)),
+        "brightness": float(rng.uniform(-0.15, 0.15)),
+        "effects_seed": int(rng.integers(2**31)),
+        "occluders": int(rng.integers(0, 3)) if cfg.occluders and rng.random() < 0.4 else 0,
+        "occluder_seed": int(rng.integers(2**31)),
+    }
+    return p
+
+
+def _effects(seed: int):
+    import albumentations as A
+
+    return A.Compose([
+        A.MotionBlur(blur_limit=(3, 11), p=0.35),
+        A.Defocus(radius=(1, 3), p=0.1),
+        A.RandomSunFlare(flare_roi=(0, 0, 1, 1), src_radius=120, p=0.12),
+        A.RandomFog(fog_coef_range=(0.1, 0.4), p=0.1),
+        A.RandomRain(p=0.1),
+        A.RandomShadow(p=0.15),
+        A.RandomBrightnessContrast(brightness_limit=0.25, contrast_limit=0.3, p=0.5),
+        A.GaussNoise(std_range=(0.01, 0.06), p=0.5),
+        A.ImageCompression(quality_range=(40, 95), p=0.3),
+    ], seed=seed)
+
+
+def render_frame(params: dict, spec: PadSpec, camera: Camera, photos: list[np.ndarray], cfg: SynthConfig):
+    """(BGR uint8 image, label dict) for drawn parameters."""
+    import cv2
+
+    from nestedtag.bench import random_view
+    from nestedtag.render import look_at, render_pad, water_background
+
+    H, W = cfg.height, cfg.width
+    if params["background"] < len(photos):
+        bg = photos[params["background"]].copy()
+    else:
+        bg = water_background(H, W, np.random.default_rng(params["water_seed"]))
+    rng = np.random.default_rng(params["occluder_seed"])
+    # the pose: reuse the benchmark's view sampler, then move the aim point for partial views
+    R, t = random_view(np.random.default_rng(params["index"] + 17 * cfg.seed), params["height_m"],
+                       params["tilt_deg"], camera)
+    cam_pos = -R.T @ t
+    dist = float(np.linalg.norm(cam_pos))
+    half = np.array([W / 2 / camera.fx, H / 2 / camera.fy]) * dist
+    aim = np.array(params["aim"]) * half
+    R, t = look_at(cam_pos, (aim[0], aim[1], 0.0), up_p=(np.cos(params["yaw"]), np.sin(params["yaw"]), 0))
+    if params["background_only"]:
+        img = np.clip(bg * 255, 0, 255).astype(np.uint8)
+        layers = []
+    else:
+        r = render_pad(spec, camera, R, t, bg)
+        img = r.image
+        layers = [{"layer": k, "id": L.tag_id, "corners": np.round(L.corners, 3).tolist(),
+                   "in_view": L.in_view, "width_px": round(L.width_px, 2)} for k, L in enumerate(r.layers)]
+    img = np.clip((img.astype(np.float32) - 128) * params["contrast"] + 128 + 255 * params["brightness"], 0, 255)
+    img = img.astype(np.uint8)
+    occl = []
+    for _ in range(params["occluders"]):  # the drone's legs or shadow: dark bars over the frame
+        c = rng.uniform([0, 0], [W, H])
+        ln, wd = rng.uniform(0.1, 0.5) * W, rng.uniform(0.01, 0.05) * W
+        box = cv2.boxPoints(((float(c[0]), float(c[1])), (float(ln), float(wd)), float(rng.uniform(0, 180))))
+        cv2.fillPoly(img, [np.round(box).astype(np.int32)], int(rng.integers(5, 60)))
+        occl.append(box.tolist())
+    bgr = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
+    if cfg.effects:
+        bgr = _effects(params["effects_seed"])(image=bgr)["image"]
+    label = {"index": params["index"], "file_name": f"images/{params['index']:06d}.png", "width": W, "height": H,
+             "layers": layers, "occluders": occl, "pose": {"R": np.round(R, 8).tolist(), "t": np.round(t, 6).tolist()},
+             "camera": {"K": camera.K.tolist(), "dist": camera.dist.tolist()}, "params": params, "source": "synthetic"}
+    return bgr, label
+
+
+def build_synthetic(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), shard: tuple[int, int] = (0, 1),
+                    spec: PadSpec | None = None, progress: bool = True) -> int:
+    """Write the frames of this shard that are missing; returns how many were written."""
+    import cv2
+
+    from .format import write_coco
+
+    k, n = shard
+    if not (n >= 1 and 0 <= k < n):
+        raise ValueError(f"--shard must be i/n with 0 <= i < n, got {k}/{n}")
+    out = Path(out_dir)
+    (out / "images").mkdir(parents=True, exist_ok=True)
+    (out / "labels").mkdir(parents=True, exist_ok=True)
+    spec = spec or PadSpec.nested()
+    camera = Camera.default().scaled_to(cfg.width, cfg.height) if (cfg.width, cfg.height) != (1280, 720) \
+        else Camera.default()
+    atomic_write_text(out / "dataset.json", json.dumps({"kind": "nestedtag-synthetic", "config": asdict(cfg),
+                                                        "pad": spec.to_dict()}, indent=1))
+    todo = [i for i in range(k, cfg.count, n) if not (out / "labels" / f"{i:06d}.json").exists()]
+    photos = backgrounds(cfg.width, cfg.height)
+    it = todo
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(todo, desc=f"synthetic shard {k}/{n}", unit="frame")
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # the rescaled-K note, once per frame size, is expected here
+        for i in it:
+            img, label = render_frame(frame_params(cfg, i), spec, camera, photos, cfg)
+            ok, buf = cv2.imencode(".png", img)
+            atomic_write_bytes(out / label["file_name"], buf.tobytes())
+            # the label last: its presence marks the frame done (resume)
+            atomic_write_text(out / "labels" / f"{i:06d}.json", json.dumps(label))
+    write_coco(out, spec)
+    return len(todo)

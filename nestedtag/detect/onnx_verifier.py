@@ -1,0 +1,61 @@
+"""The verifier CNN on the flight side, through ONNX Runtime (no torch).
+
+ONNX Runtime rather than OpenCV's dnn module: on this model it matched torch to
+1e-6 and ran faster per batch (``tools/verifier_speed.py`` measures both).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .patch import corners_from_patch, cut_patch
+from .verify import Verdict
+
+__all__ = ["OnnxVerifier", "load_default_verifier", "DEFAULT_MODEL"]
+
+DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "data" / "verifier.onnx"
+
+
+def _softmax(z):
+    z = z - z.max(axis=1, keepdims=True)
+    e = np.exp(z)
+    return e / e.sum(axis=1, keepdims=True)
+
+
+class OnnxVerifier:
+    """``verifier(gray, quads) -> [Verdict]``: the class, rotation and refined corners of each quad."""
+
+    def __init__(self, path: str | Path = DEFAULT_MODEL, threads: int = 1) -> None:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = threads
+        opts.inter_op_num_threads = 1
+        self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        self.n_layers = self.session.get_outputs()[0].shape[1] - 1
+
+    def __call__(self, gray: np.ndarray, quads: list[np.ndarray]) -> list[Verdict]:
+        if not quads:
+            return []
+        patches, Hs = zip(*(cut_patch(gray, q) for q in quads))
+        x = ((np.stack(patches).astype(np.float32) / 255.0 - 0.5) / 0.25)[:, None]
+        cls, rot, off = self.session.run(None, {"patch": x})
+        p = _softmax(cls)
+        r = rot.argmax(axis=1)
+        out = []
+        for i, H in enumerate(Hs):
+            k = int(p[i].argmax())
+            if k >= self.n_layers:
+                out.append(Verdict(None, float(p[i, k])))
+            else:
+                out.append(Verdict(k, float(p[i, k]), corners_from_patch(H, int(r[i]), off[i])))
+        return out
+
+
+def load_default_verifier() -> OnnxVerifier | None:
+    """The bundled model, or None when this install has none."""
+    if not DEFAULT_MODEL.exists():
+        return None
+    return OnnxVerifier(DEFAULT_MODEL)

@@ -1,0 +1,141 @@
+"""Datasets and the verifier CNN: a tiny seeded dataset, a few training steps, resume, ONNX, DDP."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from nestedtag.datasets.format import DatasetError, load_frames  # noqa: E402
+from nestedtag.datasets.patches import load_patches  # noqa: E402
+from nestedtag.datasets.synthetic import SynthConfig, build_synthetic, frame_params  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    d = tmp_path_factory.mktemp("tiny")
+    build_synthetic(d, SynthConfig(count=24, seed=3), progress=False)
+    return d
+
+
+def test_same_seed_same_bytes(tmp_path, tiny):
+    build_synthetic(tmp_path, SynthConfig(count=24, seed=3), shard=(1, 2), progress=False)
+    build_synthetic(tmp_path, SynthConfig(count=24, seed=3), shard=(0, 2), progress=False)
+    for i in (0, 5, 11, 23):
+        assert (tmp_path / f"images/{i:06d}.png").read_bytes() == (tiny / f"images/{i:06d}.png").read_bytes()
+    assert frame_params(SynthConfig(seed=3), 7) == frame_params(SynthConfig(seed=3), 7)
+
+
+def test_resume_redraws_only_missing(tmp_path):
+    cfg = SynthConfig(count=6, seed=1)
+    assert build_synthetic(tmp_path, cfg, progress=False) == 6
+    (tmp_path / "labels/000002.json").unlink()
+    assert build_synthetic(tmp_path, cfg, progress=False) == 1
+
+
+def test_coco_round_trip(tiny):
+    coco = json.loads((tiny / "annotations.json").read_text())
+    assert len(coco["images"]) == 24
+    assert [c["keypoints"] for c in coco["categories"]][0] == ["bottom_left", "bottom_right", "top_right", "top_left"]
+    frames = {f.label["index"]: f for f in load_frames(tiny)}
+    for a in coco["annotations"][:10]:
+        L = [x for x in frames[a["image_id"]].layers if x["layer"] == a["category_id"] - 1][0]
+        np.testing.assert_allclose(np.asarray(a["keypoints"]).reshape(4, 3)[:, :2], L["corners"])
+
+
+def test_bad_data_clear_errors(tmp_path, tiny):
+    import shutil
+
+    d = tmp_path / "bad"
+    shutil.copytree(tiny, d)
+    (d / "labels/000001.json").write_text("{not json")
+    with pytest.raises(DatasetError, match="000001.json is corrupt JSON"):
+        load_frames(d)
+    (d / "labels/000001.json").unlink()
+    (d / "images/000002.png").unlink()
+    with pytest.raises(DatasetError, match="which is missing"):
+        load_frames(d)
+    (d / "labels/000002.json").unlink()
+    lab = json.loads((d / "labels/000003.json").read_text())
+    lab["layers"] = [{"layer": 0, "id": 0, "corners": [[-50, 0], [10, 0], [10, 10], [0, 10]], "in_view": True,
+                      "width_px": 10}]
+    (d / "labels/000003.json").write_text(json.dumps(lab))
+    with pytest.raises(DatasetError, match="leave the 640x360 image"):
+        load_frames(d)
+    with pytest.raises(DatasetError, match="not a nestedtag dataset"):
+        load_frames(tmp_path / "nothing")
+
+
+def test_patches_have_both_classes(tiny):
+    X, C, R, O, F = load_patches(tiny, 3)
+    assert X.shape[1:] == (48, 48) and (C == 3).any() and (C < 3).any()
+    assert set(np.unique(R[C < 3])) <= {0, 1, 2, 3}
+
+
+def test_adam_is_eq_26():
+    """torch's Adam, as configured in training, performs exactly (26) with bias correction."""
+    from nestedtag.training.train import TrainConfig
+
+    cfg = TrainConfig("d", "o")
+    w = torch.tensor([1.0, -2.0], requires_grad=True)
+    opt = torch.optim.Adam([w], lr=cfg.lr, betas=cfg.betas, eps=cfg.eps)
+    a, (b1, b2), eps = cfg.lr, cfg.betas, cfg.eps
+    m = n = np.zeros(2)
+    ref = w.detach().numpy().copy()
+    for t in range(1, 6):
+        opt.zero_grad()
+        loss = (w**2).sum() + w[0] * 3
+        loss.backward()
+        g = w.grad.numpy().copy()
+        opt.step()
+        m = b1 * m + (1 - b1) * g
+        n = b2 * n + (1 - b2) * g**2
+        ref = ref - a / (np.sqrt(n / (1 - b2**t)) + eps) * (m / (1 - b1**t))
+        np.testing.assert_allclose(w.detach().numpy(), ref, rtol=1e-5, atol=1e-7)
+
+
+def test_training_loss_drops_and_resume_is_exact(tmp_path, tiny):
+    from nestedtag.training.train import TrainConfig, main
+
+    full = main(TrainConfig(str(tiny), str(tmp_path / "a"), epochs=4, batch_size=16), progress=False)
+    cfg_b = TrainConfig(str(tiny), str(tmp_path / "b"), epochs=4, batch_size=16)
+    main(cfg_b, progress=False, stop_after=2)  # interrupted after two epochs
+    resumed = main(cfg_b, progress=False)
+    hist = [json.loads(x) for x in (tmp_path / "a/metrics.jsonl").read_text().splitlines()]
+    assert hist[-1]["train_loss"] < hist[0]["train_loss"]
+    assert resumed["train_loss"] == pytest.approx(full["train_loss"], rel=1e-6)
+    sa = torch.load(tmp_path / "a/checkpoint.pt", weights_only=False)["model"]
+    sb = torch.load(tmp_path / "b/checkpoint.pt", weights_only=False)["model"]
+    assert all(torch.equal(sa[k], sb[k]) for k in sa)
+
+
+def test_onnx_matches_torch_and_verifier_runs(tmp_path, tiny):
+    from nestedtag.training.export import export_onnx, max_output_difference
+    from nestedtag.training.model import VerifierNet
+
+    from nestedtag.detect.onnx_verifier import OnnxVerifier
+
+    torch.manual_seed(0)
+    model = VerifierNet().eval()
+    path = export_onnx(model, tmp_path / "v.onnx")
+    x = np.random.default_rng(0).normal(size=(8, 1, 48, 48)).astype(np.float32)
+    assert max_output_difference(model, path, x) < 1e-4
+    gray = np.zeros((100, 100), np.uint8)
+    out = OnnxVerifier(path)(gray, [np.array([[20, 60], [60, 60], [60, 20], [20, 20]], float)])
+    assert len(out) == 1 and 0 <= out[0].score <= 1
+
+
+@pytest.mark.slow
+def test_ddp_two_cpu_processes(tmp_path, tiny):
+    """torchrun with 2 processes on gloo trains and writes one checkpoint."""
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29533",
+                        "-m", "nestedtag.training.train", "--data", str(tiny), "--out", str(tmp_path / "ddp"),
+                        "--epochs", "2", "--batch-size", "16"], capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr[-2000:]
+    lines = (tmp_path / "ddp/metrics.jsonl").read_text().splitlines()
+    assert len(lines) == 2  # rank 0 only

@@ -1,0 +1,43 @@
+"""Export the verifier to ONNX and check ONNX Runtime against torch on the same patches."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from .model import VerifierNet
+
+__all__ = ["export_onnx", "load_checkpoint_model", "max_output_difference"]
+
+
+def load_checkpoint_model(path: str | Path) -> VerifierNet:
+    ck = torch.load(path, map_location="cpu", weights_only=False)
+    model = VerifierNet(ck["config"]["n_layers"])
+    model.load_state_dict(ck["model"])
+    return model.eval()
+
+
+def export_onnx(model: VerifierNet, out: str | Path) -> Path:
+    from nestedtag.detect.patch import PATCH
+    from nestedtag.io import atomic_path
+
+    model = model.eval()
+    dummy = torch.zeros(1, 1, PATCH, PATCH)
+    with atomic_path(out, suffix=".onnx") as tmp:
+        torch.onnx.export(model, (dummy,), str(tmp), input_names=["patch"], output_names=["cls", "rot", "off"],
+                          dynamic_axes={"patch": {0: "batch"}, "cls": {0: "batch"}, "rot": {0: "batch"},
+                                        "off": {0: "batch"}}, opset_version=17, dynamo=False)
+    return Path(out)
+
+
+def max_output_difference(model: VerifierNet, onnx_path: str | Path, x: np.ndarray) -> float:
+    """Largest absolute difference between torch and ONNX Runtime outputs on x (B, 1, P, P) float32."""
+    import onnxruntime as ort
+
+    sess = ort.InferenceSession(str(onnx_path), providers=["CPUExecutionProvider"])
+    got = sess.run(None, {"patch": x.astype(np.float32)})
+    with torch.no_grad():
+        ref = [t.numpy() for t in model(torch.from_numpy(x.astype(np.float32)))]
+    return float(max(np.abs(a - b).max() for a, b in zip(got, ref)))
