@@ -78,14 +78,8 @@ def load_camera(path: str | None):
 
 
 def load_verifier(disabled: bool):
-    """The bundled ONNX verifier, unless disabled or not shipped in this install."""
-    if disabled:
-        return None
-    try:
-        from .detect.onnx_verifier import load_default_verifier
-    except ImportError:
-        return None
-    return load_default_verifier()
+    """The bundled ONNX verifier ("default"), or None with --no-verifier."""
+    return None if disabled else "default"
 
 
 @command("detect", "detect the pad in a video, image folder or live camera; JSONL + annotated video",
@@ -109,6 +103,8 @@ def _bench_args(p):
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--frames", type=int, default=160, help="seeded frames to render (default 160)")
     p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--hard", action="store_true", help="the verifier's benchmark: hard frames and 1000 clutter frames")
+    p.add_argument("--clutter", type=int, default=1000, help="--hard: background-only frames (default 1000)")
 
 
 @command("bench", "measure the detector against raw libapriltag and cv2.solvePnP on the same frames",
@@ -116,6 +112,12 @@ def _bench_args(p):
 def _bench(a) -> int:
     import json
 
+    if a.hard:
+        from .bench_hard import format_hard, run_hard_bench
+
+        r = run_hard_bench(a.frames, a.clutter, progress=not a.json)
+        print(json.dumps(r) if a.json else format_hard(r))
+        return 0
     from .bench import BenchConfig, format_report, run_bench
 
     r = run_bench(BenchConfig(frames=a.frames, seed=a.seed), progress=not a.json)

@@ -65,7 +65,7 @@ def _atomic_stream(path: Path | None, mode: str = "w"):
 
 def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | None = None,
                   out_video: str | None = None, max_frames: int | None = None,
-                  config: DetectorConfig = DetectorConfig(), verifier=None, progress: bool = True) -> DetectRun:
+                  config: DetectorConfig = DetectorConfig(), verifier="default", progress: bool = True) -> DetectRun:
     import cv2
 
     run = DetectRun()

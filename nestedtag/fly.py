@@ -120,7 +120,7 @@ class FlightLoop:
     """One step per control tick; ``run`` paces it and reads the camera."""
 
     def __init__(self, link: MavlinkLink, pad: PadSpec, camera: Camera, controller, cfg: FlyConfig = FlyConfig(),
-                 boat=None, verifier=None) -> None:
+                 boat=None, verifier="default") -> None:
         self.link, self.pad, self.camera, self.cfg, self.boat = link, pad, camera, cfg, boat
         self.controller = controller
         self.detector = Detector(pad, camera, verifier=verifier)

@@ -95,7 +95,7 @@ def _view_with_unreadable_inner(spec, cam):
 
 def test_candidates_reported_but_unused_without_verifier(spec, cam):
     r, img = _view_with_unreadable_inner(spec, cam)
-    res = Detector(spec, cam).detect(img)
+    res = Detector(spec, cam, verifier=None).detect(img)
     assert res.layer(2) is None and 2 not in res.pose.layers
     inner = r.layers[2].corners
     assert any(np.abs(np.sort(q, axis=0) - np.sort(inner, axis=0)).max() < 3 for q in res.candidates)
@@ -114,8 +114,9 @@ def test_verifier_accepted_layer_used_and_outlier_dropped(spec, cam):
 def test_no_pose_on_empty_water(spec, cam):
     rng = np.random.default_rng(5)
     bg = (water_background(720, 1280, rng) * 255).astype(np.uint8)
-    res = Detector(spec, cam).detect(bg)
-    assert res.pose is None and res.layers == ()
+    for verifier in (None, "default"):
+        res = Detector(spec, cam, verifier=verifier).detect(bg)
+        assert res.pose is None and res.layers == ()
 
 
 def test_find_candidates_on_a_plain_square():

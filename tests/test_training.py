@@ -139,3 +139,34 @@ def test_ddp_two_cpu_processes(tmp_path, tiny):
     assert r.returncode == 0, r.stderr[-2000:]
     lines = (tmp_path / "ddp/metrics.jsonl").read_text().splitlines()
     assert len(lines) == 2  # rank 0 only
+
+
+def test_import_footage_tracks_through_glare(tmp_path):
+    """Decoded labels propagate by tracking into frames where glare stops the decoder."""
+    import cv2
+
+    from nestedtag import Camera, PadSpec
+    from nestedtag.datasets.real import import_footage
+    from nestedtag.render import look_at, render_pad
+
+    spec, cam = PadSpec.nested(), Camera.default()
+    truth = {}
+    folder = tmp_path / "flight"
+    folder.mkdir()
+    for i in range(16):
+        R, t = look_at((0.3 + 0.01 * i, 0.2, 3.5 - 0.04 * i), (0, 0, 0))
+        r = render_pad(spec, cam, R, t, 0.4)
+        img = r.image.copy()
+        truth[i] = r.layers[1].corners
+        if 6 <= i < 10:  # glare over layer 1's data cells
+            c = r.layers[1].corners
+            m = c.mean(0)
+            cv2.circle(img, tuple(np.round(m + (c[2] - m) * 0.9).astype(int)), int(0.25 * r.layers[1].width_px), 255, -1)
+        cv2.imwrite(str(folder / f"{i:03d}.png"), img)
+    res = import_footage(str(folder), spec, cam, tmp_path / "ds", progress=False)
+    assert res["tracked_frames"] == 4 and (tmp_path / "ds/contact_sheet.png").exists()
+    for i in range(6, 10):
+        lab = json.loads((tmp_path / f"ds/labels/{i:06d}.json").read_text())
+        L1 = [L for L in lab["layers"] if L["layer"] == 1][0]
+        assert L1["tracked"] and np.abs(np.asarray(L1["corners"]) - truth[i]).max() < 1.0
+    load_frames(tmp_path / "ds")  # the format loader accepts it

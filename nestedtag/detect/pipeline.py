@@ -43,7 +43,8 @@ class DetectorConfig:
     layer_tol: float = 0.2
     prior_timeout_s: float = 0.5
     min_layer_px: float = 8.0
-    verifier_threshold: float = 0.5
+    verifier_threshold: float = 0.9
+    max_verify: int = 8  # candidates per frame the CNN sees (nested predictions first, then the largest)
 
     def __post_init__(self) -> None:
         if not 0 < self.layer_tol < 1:
@@ -109,10 +110,18 @@ class Detector:
     """
 
     def __init__(self, pad: PadSpec, camera: Camera | None = None, config: DetectorConfig = DetectorConfig(),
-                 verifier: Verifier | None = None) -> None:
+                 verifier: Verifier | None | str = "default") -> None:
+        """verifier: "default" loads the bundled ONNX CNN (when this install ships one); None
+        turns it off (candidates are then reported, never used for pose); or any Verifier."""
         self.pad = pad
         self.camera = camera or Camera.default()
         self.config = config
+        if isinstance(verifier, str):
+            if verifier != "default":
+                raise ValueError(f"verifier must be 'default', None or a Verifier, got {verifier!r}")
+            from .onnx_verifier import load_default_verifier
+
+            verifier = load_default_verifier() if len(pad.layers) <= 3 else None
         self.verifier = verifier
         self._decoder = Decoder(pad, config.apriltag)
         self._cams: dict[tuple[int, int], Camera] = {}
@@ -146,7 +155,7 @@ class Detector:
         timings["candidates"] = (t2 - t1) * 1e3
 
         if self.verifier is not None and quads:
-            for verdict in self.verifier(gray, quads):
+            for verdict in self.verifier(gray, quads[:cfg.max_verify]):
                 if (verdict.layer is not None and verdict.corners is not None
                         and verdict.score >= cfg.verifier_threshold and 0 <= verdict.layer < len(self.pad.layers)
                         and not any(quad_overlaps(verdict.corners, d.corners) for d in dets)):
