@@ -25,6 +25,9 @@ from .format import Frame, load_frames
 __all__ = ["make_patches", "load_patches", "PatchDataset", "split_frames"]
 
 MIN_WIDTH_PX = 10.0
+MIN_CONTRAST = 8.0  # std of gray levels over a positive's border square; below: invisible (fog, a leg over it)
+MATCH_MIN_PX = 3.0  # half-resolution candidates are off by up to ~2 px: never match tighter than this
+PATCHES_VERSION = 2  # bump when the sampling changes: it is part of the cache key
 
 
 def _match(quad: np.ndarray, corners: np.ndarray, tol: float) -> int | None:
@@ -50,6 +53,8 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
 
     def add(gray, quad, c, r, corners, fidx):
         patch, H = cut_patch(gray, quad)
+        if c < n_layers and patch[12:36, 12:36].std() < MIN_CONTRAST:
+            return  # a label nobody could see: teaching it would be teaching noise
         X.append(patch)
         C.append(c)
         R.append(r)
@@ -71,15 +76,16 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
         for quad in find_candidates(gray, cand_cfg):
             hit = None
             for k, corners, width in labelled:
-                r = _match(quad, corners, 0.12 * width)
+                r = _match(quad, corners, max(0.12 * width, MATCH_MIN_PX))
                 if r is not None:
                     hit = (k, r, corners)
                     break
-            near_unlabelled = any(_match(quad, np.asarray(L["corners"]), 0.12 * L["width_px"]) is not None
-                                  for L in f.layers if not L["in_view"] or L["width_px"] < MIN_WIDTH_PX)
+            # a candidate on any layer (labelled or not, any rotation, even loosely) is no negative
+            near_pad = any(_match(quad, np.asarray(L["corners"]), max(0.25 * L["width_px"], 2 * MATCH_MIN_PX))
+                           is not None for L in f.layers)
             if hit is not None:
                 add(gray, quad, hit[0], hit[1], hit[2], fidx)
-            elif not near_unlabelled:
+            elif not near_pad:
                 add(gray, quad, n_layers, 0, None, fidx)
     if not X:
         return (np.zeros((0, PATCH, PATCH), np.uint8), np.zeros(0, np.int64), np.zeros(0, np.int64),
@@ -94,7 +100,8 @@ def load_patches(data_dir: str | Path, n_layers: int, seed: int = 0):
 
     d = Path(data_dir)
     frames = load_frames(d)
-    h = hashlib.sha1(json.dumps([f.label["index"] for f in frames] + [n_layers, seed, PATCH]).encode()).hexdigest()[:10]
+    key = [f.label["index"] for f in frames] + [n_layers, seed, PATCH, PATCHES_VERSION]
+    h = hashlib.sha1(json.dumps(key).encode()).hexdigest()[:10]
     cache = d / f"patches-{h}.npz"
     if cache.exists():
         z = np.load(cache)

@@ -89,6 +89,7 @@ def frame_params(cfg: SynthConfig, index: int) -> dict:
         "effects_seed": int(rng.integers(2**31)),
         "occluders": int(rng.integers(0, 3)) if cfg.occluders and rng.random() < 0.4 else 0,
         "occluder_seed": int(rng.integers(2**31)),
+        "clutter": int(rng.integers(10, 60)) if rng.random() < 0.5 else 0,  # quad-like hard negatives
     }
     return p
 
@@ -114,7 +115,7 @@ def render_frame(params: dict, spec: PadSpec, camera: Camera, photos: list[np.nd
     import cv2
 
     from nestedtag.bench import random_view
-    from nestedtag.render import look_at, render_pad, water_background
+    from nestedtag.render import draw_clutter, look_at, render_pad, water_background
 
     H, W = cfg.height, cfg.width
     if params["background"] < len(photos):
@@ -122,6 +123,8 @@ def render_frame(params: dict, spec: PadSpec, camera: Camera, photos: list[np.nd
     else:
         bg = water_background(H, W, np.random.default_rng(params["water_seed"]))
     rng = np.random.default_rng(params["occluder_seed"])
+    if params.get("clutter"):
+        draw_clutter(bg, rng, params["clutter"])
     # the pose: reuse the benchmark's view sampler, then move the aim point for partial views
     R, t = random_view(np.random.default_rng(params["index"] + 17 * cfg.seed), params["height_m"],
                        params["tilt_deg"], camera)

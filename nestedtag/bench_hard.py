@@ -73,24 +73,14 @@ def hard_frames(spec: PadSpec, camera: Camera, n: int, seed: int = 11):
 
 
 def clutter_frames(camera: Camera, n: int, seed: int = 12):
-    """Background-only frames full of quads: boxes, tiles, checkerboard fragments, on water."""
-    import cv2
-
-    from .render import water_background
+    """Background-only frames full of quads: boxes, tiles, nested squares, on water or flat."""
+    from .render import draw_clutter, water_background
 
     rng = np.random.default_rng(seed)
     base = (water_background(camera.height, camera.width, rng) * 255).astype(np.uint8)
     for i in range(n):
         img = base.copy() if i % 2 else np.full_like(base, int(rng.integers(60, 200)))
-        for _ in range(int(rng.integers(20, 60))):
-            c = rng.uniform([0, 0], [camera.width, camera.height])
-            s = rng.uniform(8, 160)
-            box = cv2.boxPoints(((float(c[0]), float(c[1])), (float(s), float(s * rng.uniform(0.7, 1.4))),
-                                 float(rng.uniform(0, 90))))
-            cv2.fillPoly(img, [np.round(box).astype(np.int32)], int(rng.integers(0, 255)))
-            if rng.random() < 0.3:  # a nested square: the most pad-like clutter there is
-                inner = c + (box - c) * rng.uniform(0.3, 0.7)
-                cv2.fillPoly(img, [np.round(inner).astype(np.int32)], int(rng.integers(0, 255)))
+        draw_clutter(img, rng, int(rng.integers(20, 60)))
         yield np.clip(img.astype(np.float32) + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
 
 

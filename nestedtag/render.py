@@ -30,7 +30,7 @@ from .camera import Camera
 from .pad import PadSpec
 from .texture import pad_image
 
-__all__ = ["LayerTruth", "Rendered", "render_pad", "render_plane", "water_background", "look_at"]
+__all__ = ["LayerTruth", "Rendered", "render_pad", "render_plane", "water_background", "look_at", "draw_clutter"]
 
 PAPER_BLACK = 0.06  # reflectance of printed black and white, as a camera sees matte paper
 PAPER_WHITE = 0.88
@@ -89,6 +89,25 @@ def water_background(height: int, width: int, rng: np.random.Generator, level: f
     glints = (rng.random((height, width)) > 0.9993).astype(np.float32)
     img += 0.6 * cv2.GaussianBlur(glints, (0, 0), 1.2) * 8
     return np.clip(img, 0, 1)
+
+
+def draw_clutter(img: np.ndarray, rng: np.random.Generator, count: int) -> np.ndarray:
+    """Quad-like clutter on a (H, W) uint8 or float image in place: boxes, tiles, nested squares
+    (the most pad-like thing there is). Returns img."""
+    import cv2
+
+    h, w = img.shape[:2]
+    scale = 255 if img.dtype == np.uint8 else 1.0
+    for _ in range(count):
+        c = rng.uniform([0, 0], [w, h])
+        s = rng.uniform(8, 160) * w / 1280
+        box = cv2.boxPoints(((float(c[0]), float(c[1])), (float(s), float(s * rng.uniform(0.7, 1.4))),
+                             float(rng.uniform(0, 90))))
+        cv2.fillPoly(img, [np.round(box).astype(np.int32)], float(rng.uniform(0, 1)) * scale)
+        if rng.random() < 0.3:
+            inner = c + (box - c) * rng.uniform(0.3, 0.7)
+            cv2.fillPoly(img, [np.round(inner).astype(np.int32)], float(rng.uniform(0, 1)) * scale)
+    return img
 
 
 @functools.lru_cache(maxsize=8)

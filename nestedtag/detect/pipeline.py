@@ -42,6 +42,8 @@ class DetectorConfig:
     refine_corners: bool = True
     layer_tol: float = 0.2
     prior_timeout_s: float = 0.5
+    verified_alone_layers: int = 2  # a pose from CNN-verified layers only needs this many that agree,
+    # unless the pad was decoded within prior_timeout_s: one CNN acceptance is never a pose by itself
     min_layer_px: float = 8.0
     verifier_threshold: float = 0.9
     max_verify: int = 8  # candidates per frame the CNN sees (nested predictions first, then the largest)
@@ -126,6 +128,7 @@ class Detector:
         self._decoder = Decoder(pad, config.apriltag)
         self._cams: dict[tuple[int, int], Camera] = {}
         self._prior: tuple[float | None, np.ndarray] | None = None
+        self._decoded: tuple[float | None, bool] | None = None  # when a decoded layer last made a pose
 
     def _camera_for(self, w: int, h: int) -> Camera:
         cam = self._cams.get((w, h))
@@ -174,6 +177,11 @@ class Detector:
 
         pose = None
         use = [i for i in kept if _size_px(und[i]) >= cfg.min_layer_px]
+        if use and not any(dets[i].decoded for i in use) and len(use) < cfg.verified_alone_layers \
+                and not self._recently_decoded(t):
+            rejected += use
+            kept = [i for i in kept if i not in use]
+            use = []
         if use:
             obj = np.concatenate([self.pad.layers[dets[i].layer].corners_m for i in use])
             img = np.concatenate([und[i] for i in use])
@@ -186,6 +194,8 @@ class Detector:
                 pose = Pose(res.R, res.t, res.reproj_px, res.cov, res.ambiguity,
                             tuple(sorted(dets[i].layer for i in use)))
                 self._prior = (t, res.R)
+                if any(dets[i].decoded for i in use):
+                    self._decoded = (t, True)
         timings["pnp"] = (time.perf_counter() - t4) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
         kept_sorted = sorted(kept, key=lambda i: dets[i].layer)
@@ -223,6 +233,12 @@ class Detector:
             out.append(refine_corners(gray, corners))
         return out
 
+    def _recently_decoded(self, t: float | None) -> bool:
+        if self._decoded is None:
+            return False
+        t_dec = self._decoded[0]
+        return t is None or t_dec is None or 0 <= t - t_dec <= self.config.prior_timeout_s
+
     def _prior_R(self, t: float | None) -> np.ndarray | None:
         if self._prior is None:
             return None
@@ -234,6 +250,7 @@ class Detector:
     def reset(self) -> None:
         """Forget the previous pose (a new video, a cut)."""
         self._prior = None
+        self._decoded = None
 
     def close(self) -> None:
         self._decoder.close()
