@@ -119,10 +119,10 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
         t0 = time.perf_counter()
         b = cnn.detect(img)
         times["cnn"].append(time.perf_counter() - t0)
-        s["raw_pose"] += any(spec.layers[k].tag_id in ids for k in range(L))
-        s["plain_pose"] += a.pose is not None
+        s["raw_pose"] += int(any(spec.layers[k].tag_id in ids for k in range(L)))
+        s["plain_pose"] += int(a.pose is not None)
         ok = b.pose is not None and np.linalg.norm(b.pose.t - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
-        s["cnn_pose"] += ok
+        s["cnn_pose"] += int(ok)
         for k in range(L):
             if r.layers[k].in_view and r.layers[k].width_px > 12:
                 layer["visible"][k] += 1
@@ -141,7 +141,7 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
         t0 = time.perf_counter()
         res = cnn.detect(img)
         clutter_times.append(time.perf_counter() - t0)
-        false_poses += res.pose is not None
+        false_poses += int(res.pose is not None)
         false_layers += len(res.layers)
     n = len(frames)
     tot = {k: sum(s[k] for s in stats.values()) for k in ("raw_pose", "plain_pose", "cnn_pose")}

@@ -130,3 +130,17 @@ def test_find_candidates_on_a_plain_square():
 def test_config_validation():
     with pytest.raises(ValueError, match="layer_tol must be in"):
         DetectorConfig(layer_tol=2)
+
+
+def test_cell_read_separates_the_right_code(spec, cam):
+    """The soft cell read that lets one CNN-verified layer make a pose: the right layer reads
+    clean, another id or a rotated corner order does not."""
+    from nestedtag.detect.cells import cell_agreement
+
+    R, t = look_at((0.1, 0.05, 1.5), (0, 0, 0))
+    r = render_pad(spec, cam, R, t, 0.45)
+    c = r.layers[1].corners
+    known, bad = cell_agreement(r.image, c, spec.layers[1])
+    assert known >= 90 and bad <= 1
+    assert cell_agreement(r.image, c, spec.layers[2])[1] >= 12  # another id: tagCustom48h12 codes differ >= 12 bits
+    assert cell_agreement(r.image, np.roll(c, 1, axis=0), spec.layers[1])[1] >= 12

@@ -144,9 +144,9 @@ def test_ddp_two_cpu_processes(tmp_path, tiny):
 def test_import_footage_tracks_through_glare(tmp_path):
     """Decoded labels propagate by tracking into frames where glare stops the decoder."""
     import cv2
+    from nestedtag.datasets.real import import_footage
 
     from nestedtag import Camera, PadSpec
-    from nestedtag.datasets.real import import_footage
     from nestedtag.render import look_at, render_pad
 
     spec, cam = PadSpec.nested(), Camera.default()

@@ -43,7 +43,9 @@ class DetectorConfig:
     layer_tol: float = 0.2
     prior_timeout_s: float = 0.5
     verified_alone_layers: int = 2  # a pose from CNN-verified layers only needs this many that agree,
-    # unless the pad was decoded within prior_timeout_s: one CNN acceptance is never a pose by itself
+    # or a decoded fix within prior_timeout_s, or its cells read as the layer's code (cells.py)
+    alone_min_known_cells: int = 60  # of 96 (100 cells minus the hole)
+    alone_max_mismatch: int = 7  # measured: the right code <= 6 under occlusion; another id >= 14, rotated >= 20
     min_layer_px: float = 8.0
     verifier_threshold: float = 0.9
     max_verify: int = 8  # candidates per frame the CNN sees (nested predictions first, then the largest)
@@ -178,7 +180,7 @@ class Detector:
         pose = None
         use = [i for i in kept if _size_px(und[i]) >= cfg.min_layer_px]
         if use and not any(dets[i].decoded for i in use) and len(use) < cfg.verified_alone_layers \
-                and not self._recently_decoded(t):
+                and not self._recently_decoded(t) and not all(self._cells_agree(gray, dets[i]) for i in use):
             rejected += use
             kept = [i for i in kept if i not in use]
             use = []
@@ -232,6 +234,12 @@ class Detector:
                 continue
             out.append(refine_corners(gray, corners))
         return out
+
+    def _cells_agree(self, gray: np.ndarray, d: LayerDetection) -> bool:
+        from .cells import cell_agreement
+
+        known, mism = cell_agreement(gray, d.corners, self.pad.layers[d.layer])
+        return known >= self.config.alone_min_known_cells and mism <= self.config.alone_max_mismatch
 
     def _recently_decoded(self, t: float | None) -> bool:
         if self._decoded is None:

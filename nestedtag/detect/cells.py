@@ -1,0 +1,47 @@
+"""A soft read of a tag's cells: does this quad carry this layer's code?
+
+For a quad the CNN accepted, sample every cell centre through the layer's
+homography, threshold at the midpoint of its own black and white border rings,
+and compare with the cells the layer must show. Cells washed out by glare
+(near saturation) or lost in shadow count as unknown, not as errors. A quad
+with enough known cells and few mismatches carries the code; random boxes and
+tiles don't (tagCustom48h12 codes differ in at least 12 bits). The detector uses
+this to let a single CNN-verified layer make a pose without a decoded one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..pad import HOLE, Layer
+
+__all__ = ["cell_agreement"]
+
+
+def cell_agreement(gray: np.ndarray, corners: np.ndarray, layer: Layer) -> tuple[int, int]:
+    """(known cells, mismatching cells) over the 10x10 cells outside the hole."""
+    import cv2
+
+    src = layer.corners_m[:, :2].astype(np.float32)
+    H = cv2.getPerspectiveTransform(src, np.asarray(corners, np.float32))
+    g = layer.cell_corners_m[:, :, :2]
+    centres = (g[:-1, :-1] + g[1:, 1:]) / 2  # (10, 10, 2) pad frame, row 0 at the top
+    p = np.concatenate([centres.reshape(-1, 2), np.ones((100, 1))], axis=1) @ H.T
+    px = (p[:, :2] / p[:, 2:3]).astype(np.float32)
+    h, w = gray.shape
+    inside = (px[:, 0] >= 0) & (px[:, 0] <= w - 1) & (px[:, 1] >= 0) & (px[:, 1] <= h - 1)
+    vals = cv2.remap(gray, px[:, 0].reshape(10, 10), px[:, 1].reshape(10, 10), cv2.INTER_LINEAR,
+                     borderMode=cv2.BORDER_REPLICATE).astype(np.float32).reshape(-1)
+    want = layer.cells().reshape(-1)
+    ring = np.zeros((10, 10), bool)
+    ring[1, 1:9] = ring[8, 1:9] = ring[1:9, 1] = ring[1:9, 8] = True  # the black ring
+    white = np.zeros((10, 10), bool)
+    white[2, 2:8] = white[7, 2:8] = white[2:8, 2] = white[2:8, 7] = True  # the white ring
+    dark, bright = np.median(vals[ring.reshape(-1)]), np.median(vals[white.reshape(-1)])
+    if bright - dark < 20:
+        return 0, 0
+    mid = (dark + bright) / 2
+    known = inside & (want != HOLE) & (vals < 250) & (vals > 5)  # saturated or black-clipped: unknown
+    got = vals > mid
+    mism = known & (got != (want == 1))
+    return int(known.sum()), int(mism.sum())
