@@ -14,7 +14,7 @@ import time
 import numpy as np
 
 from .apriltag import AprilTagDetector
-from .bench import random_view
+from .bench import motion_blur_kernel, random_view
 from .camera import Camera
 from .pad import PadSpec
 
@@ -30,12 +30,7 @@ def _degrade_hard(img: np.ndarray, kind: str, truth, rng: np.random.Generator) -
     visible = [L for L in truth if L.in_view and L.width_px > 12]
     target = max(visible, key=lambda L: L.width_px) if visible else None
     if kind == "motion_blur":
-        n = int(rng.integers(9, 18))
-        k = np.zeros((n, n), np.float32)
-        k[n // 2, :] = 1.0 / n
-        M = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), rng.uniform(0, 180), 1.0)
-        k = cv2.warpAffine(k, M, (n, n))
-        out = cv2.filter2D(out, -1, k / max(k.sum(), 1e-6))
+        out = cv2.filter2D(out, -1, motion_blur_kernel(int(rng.integers(9, 18)), rng.uniform(0, 180)))
     elif kind == "glare" and target is not None:
         c = target.corners.mean(0) + rng.uniform(-0.3, 0.3, 2) * target.width_px
         r = rng.uniform(0.25, 0.5) * target.width_px

@@ -7,13 +7,8 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from ..errors import ConfigError
-from ..guidance.gains import (
-    PAPER_HORIZONTAL,
-    PAPER_VERTICAL,
-    HorizontalGains,
-    VerticalGains,
-    design_horizontal,
-)
+from ..guidance.gains import PAPER_HORIZONTAL, PAPER_VERTICAL, VerticalGains, design_horizontal
+from ..guidance.loop import GuidanceConfig
 
 __all__ = ["Scenario", "ControllerPreset", "SCENARIOS", "CONTROLLERS", "get_scenario", "get_controller"]
 
@@ -54,28 +49,21 @@ SCENARIOS = {
 
 @dataclass(frozen=True)
 class ControllerPreset:
+    """A named guidance configuration (gains and limits) for ``--controller``."""
+
     name: str
-    horizontal: HorizontalGains
-    vertical: VerticalGains
-    form: str = "internal-model"
-    max_accel_mps2: float = 4.0
-    max_descent_mps: float = 1.0
-    touchdown_speed_mps: float = 0.35
-    deck_motion: bool = True
+    config: GuidanceConfig
 
-    def guidance_config(self):
-        from ..guidance.loop import GuidanceConfig
-
-        return GuidanceConfig(self.horizontal, self.vertical, self.form, self.max_accel_mps2, self.max_descent_mps,
-                              self.touchdown_speed_mps, self.deck_motion)
+    def guidance_config(self) -> GuidanceConfig:
+        return self.config
 
 
 CONTROLLERS = {
     # k1..k6 as published; the limits are a real airframe's, the paper gives none
-    "paper": ControllerPreset("paper", PAPER_HORIZONTAL, PAPER_VERTICAL, max_descent_mps=1.0),
+    "paper": ControllerPreset("paper", GuidanceConfig(PAPER_HORIZONTAL, PAPER_VERTICAL, max_descent_mps=1.0)),
     # four poles at -1.5 rad/s: critically damped, far faster than the paper's slow pair at -0.11
-    "tuned": ControllerPreset("tuned", design_horizontal(bandwidth_rad_s=1.5), VerticalGains(1.2, 6.0),
-                              max_descent_mps=1.3, touchdown_speed_mps=0.3),
+    "tuned": ControllerPreset("tuned", GuidanceConfig(design_horizontal(bandwidth_rad_s=1.5), VerticalGains(1.2, 6.0),
+                                                      max_descent_mps=1.3, touchdown_speed_mps=0.3)),
 }
 
 
