@@ -80,15 +80,16 @@ def clutter_frames(camera: Camera, n: int, seed: int = 12):
 
 
 def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | None = None,
-                   camera: Camera | None = None, progress: bool = True) -> dict:
-    from .detect import Detector
+                   camera: Camera | None = None, progress: bool = True, config=None) -> dict:
+    from .detect import Detector, DetectorConfig
 
+    config = config or DetectorConfig()
     spec = spec or PadSpec.nested()
     camera = camera or Camera.default()
     frames = hard_frames(spec, camera, n_frames)
     raw = AprilTagDetector()
-    plain = Detector(spec, camera, verifier=None)
-    cnn = Detector(spec, camera)
+    plain = Detector(spec, camera, config, verifier=None)
+    cnn = Detector(spec, camera, config)
     if cnn.verifier is None:
         raise RuntimeError("no bundled verifier model in this install (nestedtag/data/verifier.onnx)")
     L = len(spec.layers)

@@ -144,3 +144,11 @@ def test_cell_read_separates_the_right_code(spec, cam):
     assert known >= 90 and bad <= 1
     assert cell_agreement(r.image, c, spec.layers[2])[1] >= 12  # another id: tagCustom48h12 codes differ >= 12 bits
     assert cell_agreement(r.image, np.roll(c, 1, axis=0), spec.layers[1])[1] >= 12
+
+
+def test_bundled_verifier_only_for_its_pad(cam):
+    from nestedtag import PadSpec
+
+    assert Detector(PadSpec.nested(), cam).verifier is not None  # the model ships in the package
+    with pytest.warns(UserWarning, match=r"knows the pad with ids \(0, 1, 2\)"):
+        assert Detector(PadSpec.nested(ids=(5, 6, 7)), cam).verifier is None

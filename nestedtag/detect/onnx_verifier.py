@@ -13,9 +13,10 @@ import numpy as np
 from .patch import corners_from_patch, cut_patch
 from .verify import Verdict
 
-__all__ = ["OnnxVerifier", "load_default_verifier", "DEFAULT_MODEL"]
+__all__ = ["OnnxVerifier", "load_default_verifier", "DEFAULT_MODEL", "BUNDLED_IDS"]
 
 DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "data" / "verifier.onnx"
+BUNDLED_IDS = (0, 1, 2)  # the pad the bundled model was trained on (its card says how)
 
 
 def _softmax(z):

@@ -123,9 +123,13 @@ class Detector:
         if isinstance(verifier, str):
             if verifier != "default":
                 raise ValueError(f"verifier must be 'default', None or a Verifier, got {verifier!r}")
-            from .onnx_verifier import load_default_verifier
+            from .onnx_verifier import BUNDLED_IDS, load_default_verifier
 
-            verifier = load_default_verifier() if len(pad.layers) <= 3 else None
+            ids = tuple(layer.tag_id for layer in pad.layers)
+            verifier = load_default_verifier() if ids == BUNDLED_IDS[:len(ids)] else None
+            if verifier is None and ids != BUNDLED_IDS[:len(ids)]:
+                warnings.warn(f"the bundled verifier CNN knows the pad with ids {BUNDLED_IDS}; this pad has ids "
+                              f"{ids}: decoding only (train a model for it with `nestedtag train`)", stacklevel=2)
         self.verifier = verifier
         self._decoder = Decoder(pad, config.apriltag)
         self._cams: dict[tuple[int, int], Camera] = {}
