@@ -275,12 +275,16 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
     dof = 2 * npts - 6
     # noise variance: residuals blended with the prior, which dominates with few corners
     s2 = (2 * V + 4 * cfg.pixel_sigma**2) / (dof + 4)
-    _, H_inv = cv2.invert(H, flags=cv2.DECOMP_SVD)
+    ok, H_inv = cv2.invert(H, flags=cv2.DECOMP_CHOLESKY)  # J^T J is symmetric positive definite
+    if not ok:
+        _, H_inv = cv2.invert(H, flags=cv2.DECOMP_SVD)
     # from chi coordinates to a rotation error in the camera frame, R = exp(psi(d)) R_hat,
-    # which stays well-behaved where chi wraps (views from above are rotations near pi)
-    G = np.eye(6)
-    G[:3, :3] = left_jacobian(x[:3])
-    cov = s2 * (G @ H_inv @ G.T)
+    # which stays well-behaved where chi wraps (views from above are rotations near pi):
+    # cov = G H^-1 G^T with G = blockdiag(J_l(chi), I)
+    Jl = left_jacobian(x[:3])
+    H_inv[:3, :] = Jl @ H_inv[:3, :]
+    H_inv[:, :3] = H_inv[:, :3] @ Jl.T
+    cov = s2 * H_inv
     return PnPResult(R=R, t=x[3:].copy(), rotvec=x[:3].copy(),
                      reproj_px=float(np.sqrt(2 * V / npts)), cov=cov, ambiguity=float(ratio),
                      steps=steps, converged=conv, n_points=npts)

@@ -49,12 +49,26 @@ def rotvec_from_rotation(R: np.ndarray) -> np.ndarray:
 def left_jacobian(chi: np.ndarray) -> np.ndarray:
     """J_l(chi): exp(psi(chi + d)) = exp(psi(J_l d)) exp(psi(chi)) to first order in d."""
     chi = np.asarray(chi, float)
-    theta = float(np.sqrt(chi @ chi))
-    K = hat(chi)
+    t2 = float(chi @ chi)
+    theta = np.sqrt(t2)
     if theta < 1e-5:
-        return np.eye(3) + 0.5 * K + K @ K / 6
-    return (np.eye(3) + ((1 - np.cos(theta)) / theta**2) * K
-            + ((theta - np.sin(theta)) / theta**3) * (K @ K))
+        a, b = 0.5, 1.0 / 6.0
+    else:
+        a, b = (1 - np.cos(theta)) / t2, (theta - np.sin(theta)) / (t2 * theta)
+    # I + a K + b K^2 with K^2 = chi chi^T - theta^2 I
+    J = b * np.outer(chi, chi)
+    x, y, z = chi
+    d = 1.0 - b * t2
+    J[0, 0] += d
+    J[1, 1] += d
+    J[2, 2] += d
+    J[0, 1] -= a * z
+    J[1, 0] += a * z
+    J[0, 2] += a * y
+    J[2, 0] -= a * y
+    J[1, 2] -= a * x
+    J[2, 1] += a * x
+    return J
 
 
 def angle_between(Ra: np.ndarray, Rb: np.ndarray) -> float:
