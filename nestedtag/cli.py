@@ -15,6 +15,7 @@ from .errors import NestedtagError
 
 __all__ = ["main", "build_parser"]
 
+_TRAIN_EXTRA = {"torch", "torchvision", "albumentations", "skimage", "onnx"}
 _COMMANDS: dict[str, tuple[str, str, Callable, Callable[[argparse.Namespace], int]]] = {}
 
 
@@ -437,6 +438,12 @@ def main(argv: list[str] | None = None) -> int:
     except NestedtagError as exc:
         print(f"nestedtag {a._command}: error: {exc}", file=sys.stderr)
         return 2
+    except ModuleNotFoundError as exc:
+        if exc.name in _TRAIN_EXTRA:
+            print(f"nestedtag {a._command}: error: {exc.name} is not installed; this command needs the training "
+                  "extra: pip install 'nestedtag[train]' (make install brings it)", file=sys.stderr)
+            return 2
+        raise
     except KeyboardInterrupt:
         print("nestedtag: interrupted", file=sys.stderr)
         return 130
