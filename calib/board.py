@@ -16,7 +16,7 @@ import numpy as np
 from nestedtag.errors import ConfigError
 from nestedtag.io import atomic_path, atomic_write_text
 
-__all__ = ["BoardSpec", "BoardError", "write_board_pdf", "board_image"]
+__all__ = ["BoardSpec", "BoardError", "write_board_pdf", "board_cells"]
 
 MM_PER_INCH = 25.4
 PAPER_MM = {"a4": (210.0, 297.0), "a3": (297.0, 420.0), "letter": (215.9, 279.4)}
@@ -137,10 +137,6 @@ def board_cells(spec: BoardSpec, px_per_square: int = 32) -> np.ndarray:
         return np.kron(cells, np.ones((px_per_square, px_per_square), np.float32))
     img = spec.charuco_board().generateImage((spec.cols * px_per_square, spec.rows * px_per_square), marginSize=0)
     return (img > 127).astype(np.float32)
-
-
-def board_image(spec: BoardSpec, px_per_square: int = 32) -> np.ndarray:
-    return board_cells(spec, px_per_square)
 
 
 def write_board_pdf(spec: BoardSpec, path: str | os.PathLike, paper: str | None = "a4") -> None:

@@ -9,7 +9,6 @@ ratios are what the targets in the docs are about.
 
 from __future__ import annotations
 
-import json
 import time
 from dataclasses import dataclass
 
@@ -308,6 +307,3 @@ def format_report(r: dict) -> str:
                  f"RMS above ITERATIVE's at most {r['pnp_rms_minus_iterative_px_max']:.1e} px")
     return "\n".join(L)
 
-
-def main_json(r: dict) -> str:
-    return json.dumps(r)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .io import atomic_path, atomic_write_bytes
-from .pad import HOLE, PadSpec, PadSpecError
+from .pad import PadSpec, PadSpecError
 from .texture import pad_image
 
 __all__ = ["PAPER_MM", "PadOutputs", "png_size_px", "write_pad", "write_png", "write_vector", "write_tiles"]
@@ -53,7 +53,7 @@ def _import_pyplot():
 
 
 def _cell_paths(spec: PadSpec):
-    """Per layer: (square of the tag in mm, compound path of its white cells in mm).
+    """Per layer: ((x, y, width) of the tag's square in mm, compound path of its white cells in mm).
 
     Pad frame mm: x right, y up, origin at the pad centre.
     """
@@ -71,15 +71,14 @@ def _cell_paths(spec: PadSpec):
             verts += [(x, y), (x + cm, y), (x + cm, y + cm), (x, y + cm), (x, y)]
             codes += [MPath.MOVETO, MPath.LINETO, MPath.LINETO, MPath.LINETO, MPath.CLOSEPOLY]
         white = MPath(np.array(verts), codes) if verts else None
-        hole = HOLE in cells
-        out.append(((x0, y_top - layer.total_width_m * 1000, layer.total_width_m * 1000), white, hole))
+        out.append(((x0, y_top - layer.total_width_m * 1000, layer.total_width_m * 1000), white))
     return out
 
 
 def _draw_pad(ax, spec: PadSpec) -> None:
     from matplotlib.patches import PathPatch, Rectangle
 
-    for (x, y, w), white, _ in _cell_paths(spec):
+    for (x, y, w), white in _cell_paths(spec):
         # black square first; the next layer draws over this one's hole
         ax.add_patch(Rectangle((x, y), w, w, facecolor="black", edgecolor="none", linewidth=0))
         if white is not None:

@@ -86,11 +86,29 @@ def test_tracks_a_moving_boat_to_zero_error_despite_a_constant_disturbance(form)
     assert np.linalg.norm(e) < 1e-3
 
 
-def test_translation_invariant():
-    a = HorizontalController(PAPER_HORIZONTAL, max_accel_mps2=50)
-    b = HorizontalController(PAPER_HORIZONTAL, max_accel_mps2=50)
-    # the same error seen far from the origin gives the same command
-    assert np.allclose(a.step(np.array([1.0, 2.0]), np.zeros(2), 0.05), b.step(np.array([1.0, 2.0]), np.zeros(2), 0.05))
+def test_translation_invariant_unlike_9_as_printed():
+    """Our form sees only e = q - q_d: the same flight wherever the world origin is. (9) as printed
+    feeds the absolute q, so a boat 1 km from the origin gives a far worse transient."""
+    g = design_horizontal(bandwidth_rad_s=1.0)
+
+    def worst_error(offset, printed):
+        ctrl = HorizontalController(g, max_accel_mps2=1e9)
+        q, p, qd, dt, worst = np.array([offset + 5.0, 0.0]), np.zeros(2), np.array([offset, 0.0]), 0.01, 0.0
+        for _ in range(3000):
+            e = q - qd
+            if printed:  # u = -[k1 k2] [q, p] - [k3 k4] xi_hat, with xi_hat driven by e (9)-(10)
+                u = -g.k1 * q - g.k2 * p - g.k3 * ctrl.q_hat - g.k4 * ctrl.p_hat
+                ctrl.q_hat, ctrl.p_hat = ctrl.q_hat + dt * ctrl.p_hat, ctrl.p_hat + dt * e
+            else:
+                u = ctrl.step(e, p, dt)
+            p = p + u * dt
+            q = q + p * dt
+            qd = qd + np.array([1.2, 0.0]) * dt
+            worst = max(worst, float(np.linalg.norm(q - qd)))
+        return worst
+
+    assert worst_error(0.0, False) == pytest.approx(worst_error(1000.0, False), rel=1e-9)
+    assert worst_error(1000.0, True) > 50 * worst_error(0.0, False)
 
 
 def test_anti_windup_keeps_saturated_recovery_short():
