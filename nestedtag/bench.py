@@ -142,26 +142,33 @@ def _time_pnp(spec, camera, frames, trials):
     h = spec.layers[0].tag_size_m / 2
     sq = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
 
-    def timed(fn):
+    fns = {
+        "pnp_us": lambda s: solve_pnp(obj, s, camera.K),
+        "cv2_iterative_us": lambda s: cv2.solvePnP(obj, s, camera.K, None, flags=cv2.SOLVEPNP_ITERATIVE),
+        "cv2_ippe_square_us": lambda s: cv2.solvePnP(sq, s[::-1], camera.K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE),
+    }
+    # interleaved rounds, median per solver: a busy machine slows all three alike
+    rounds = 7
+    per_round = max(1, reps // rounds)
+    times = {k: [] for k in fns}
+    for fn in fns.values():
         for s in sets[:3]:
             fn(s)
-        t0 = time.perf_counter()
-        for _ in range(reps):
-            for s in sets:
-                fn(s)
-        return (time.perf_counter() - t0) / (reps * len(sets)) * 1e6
-
-    res = {
-        "pnp_us": timed(lambda s: solve_pnp(obj, s, camera.K)),
-        "cv2_iterative_us": timed(lambda s: cv2.solvePnP(obj, s, camera.K, None, flags=cv2.SOLVEPNP_ITERATIVE)),
-        "cv2_ippe_square_us": timed(lambda s: cv2.solvePnP(sq, s[::-1], camera.K, None,
-                                                           flags=cv2.SOLVEPNP_IPPE_SQUARE)),
-    }
+    for _ in range(rounds):
+        for k, fn in fns.items():
+            t0 = time.perf_counter()
+            for _ in range(per_round):
+                for s in sets:
+                    fn(s)
+            times[k].append((time.perf_counter() - t0) / (per_round * len(sets)) * 1e6)
+    res = {k: float(np.median(v)) for k, v in times.items()}
     gaps = []
     for s in sets:
         ours = solve_pnp(obj, s, camera.K)
         _, rv, tv = cv2.solvePnP(obj, s, camera.K, None, flags=cv2.SOLVEPNP_ITERATIVE)
-        gaps.append(ours.reproj_px - reprojection_rms(obj, s, camera.K, cv2.Rodrigues(rv)[0], tv))
+        # both measured by the same function at the returned poses
+        gaps.append(reprojection_rms(obj, s, camera.K, ours.R, ours.t)
+                    - reprojection_rms(obj, s, camera.K, cv2.Rodrigues(rv)[0], tv))
     res["pnp_rms_minus_iterative_px_max"] = float(np.max(gaps))
     res["pnp_sets"] = len(sets)
     return res

@@ -55,9 +55,11 @@ class PnPConfig:
         (1e-5 moves a corner by about 0.01 px at f = 1000 px and 1 m; the RMS error,
         quadratic near the minimum, by far less).
     tol_grad: stop when |grad V| (px^2 per unit) is below this.
-    final_step: Gauss-Newton only: once a step is below this (and one step was
-        taken), take it as the last without re-evaluating V (its change is then
-        below 1e-6 of V; V is updated by the quadratic model).
+    final_step: Gauss-Newton only: once a step is below this, take it as the last
+        without re-evaluating V (the quadratic model is then exact to far below
+        1e-3 px; V is updated by the model's prediction).
+    final_px: the same, when the step moves the corners by less than this RMS (px):
+        a scale-free form of final_step (a step of 1e-3 m is large at 1 m, nothing at 30 m).
     damping: mu of the Gauss-Newton metric (Levenberg-Marquardt style).
     pixel_sigma: prior corner noise (px) for the covariance when there are few corners.
     ambiguity_ratio: treat the two planar solutions as ambiguous below this error ratio.
@@ -71,6 +73,7 @@ class PnPConfig:
     tol_step: float = 1e-5
     tol_grad: float = 1e-12
     final_step: float = 1e-3
+    final_px: float = 0.02
     damping: float = 1e-9
     pixel_sigma: float = 0.5
     ambiguity_ratio: float = 3.0
@@ -163,6 +166,7 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, K: np.ndarray, rvec0: np.ndarr
     """
     img_flat = np.ascontiguousarray(img, dtype=np.float64).reshape(-1)
     x = np.concatenate([np.ravel(rvec0), np.ravel(tvec0)]).astype(float)
+    n_pts = img_flat.size // 2
     V, d, H = _evaluate(obj, img_flat, K, x, cfg)
     if cfg.dt is not None:
         h = cfg.dt / cfg.eps
@@ -176,11 +180,12 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, K: np.ndarray, rvec0: np.ndarr
             dmax = float(np.abs(d).max())
             if dmax < cfg.tol_step:
                 return x, V, H, steps, True
-            if dmax < cfg.final_step and steps:
-                # inside the quadratic region: take the last step without re-evaluating;
+            gd = float(H @ d @ d)  # sum of squared corner motions of the step, px^2
+            if dmax < cfg.final_step or gd < cfg.final_px**2 * n_pts:
+                # inside the quadratic region (an IPPE seed usually is): take the last step
+                # without re-evaluating;
                 # V drops by the model's prediction, g^T d / 2 (J^T J barely changes)
-                g = H @ d
-                return x + d, V - 0.5 * float(g @ d), H, steps + 1, True
+                return x + d, V - 0.5 * gd, H, steps + 1, True
         steps += 1
         if cfg.integrator == "rk4":
             k2 = _evaluate(obj, img_flat, K, x + 0.5 * h * d, cfg)[1]
@@ -235,6 +240,29 @@ def _planar_seeds(obj, img, K):
     return [(rvecs[k], tvecs[k], V[k]) for k in range(n)]
 
 
+def _other_error(obj, img, K, rvec, tvec, V_seed, V_seed_best, V_best, cfg: PnPConfig) -> float:
+    """Error the second planar seed converges to, as far as the choice needs it.
+
+    Its seed error, when that already rules it out (over 4x the ambiguity ratio times
+    the first seed's error: seeds far from any minimum can both be poor);
+    the plain flow integrates it; Gauss-Newton predicts it from one evaluation
+    (V - g^T d / 2, exact to second order) when that step is short (corners move
+    < 0.5 px RMS); else, or when the prediction is within 1.5x of V_best, it is
+    integrated (the caller integrates it again only if it could win).
+    """
+    if V_seed > 4 * cfg.ambiguity_ratio * V_seed_best:
+        return float(V_seed)
+    if cfg.flow == "gradient":
+        return refine_pose(obj, img, K, rvec, tvec, cfg)[1]
+    x = np.concatenate([np.ravel(rvec), np.ravel(tvec)]).astype(float)
+    V, d, H = _evaluate(obj, img.reshape(-1), K, x, cfg)
+    gd = float(H @ d @ d)
+    V_pred = V - 0.5 * gd
+    if gd > 0.25 * (img.size // 2) or V_pred < 1.5 * V_best:
+        return refine_pose(obj, img, K, rvec, tvec, cfg)[1]
+    return max(V_pred, 0.0)
+
+
 def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = PnPConfig(),
               prior_R: np.ndarray | None = None) -> PnPResult:
     """Pose of a planar target (z = 0 in its frame) from N >= 4 corners.
@@ -253,23 +281,25 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
     seeds = _planar_seeds(obj, img, K)
     if not seeds:
         raise ValueError("IPPE found no pose: the corners are degenerate (collinear or repeated)")
-    sols = []
-    for rv, tv, V0 in seeds:
-        if sols and V0 > 4 * cfg.ambiguity_ratio * seeds[0][2] + 1e-18:
-            # clearly the wrong one: its seed error already rules it out; report that ratio
-            sols.append((V0, None, None, 0, False))
-            continue
-        x, V, H, steps, conv = refine_pose(obj, img, K, rv, tv, cfg)
-        sols.append((V, x, H, steps, conv))
-    sols.sort(key=lambda s: s[0])
-    ratio = sols[1][0] / max(sols[0][0], 1e-18) if len(sols) > 1 else float("inf")
-    best = sols[0]
-    if len(sols) > 1 and ratio < cfg.ambiguity_ratio and prior_R is not None and sols[1][1] is not None:
-        Rs = [cv2.Rodrigues(s[1][:3])[0] for s in sols[:2]]
-        if angle_between(prior_R, Rs[1]) < angle_between(prior_R, Rs[0]):
-            best = sols[1]
-            ratio = 1.0 / ratio
-    V, x, H, steps, conv = best
+    # the better seed is integrated to convergence (sols: (x, V, H, steps, converged));
+    # the other only as far as the ambiguity decision needs
+    sols = [refine_pose(obj, img, K, seeds[0][0], seeds[0][1], cfg)]
+    ratio = float("inf")
+    if len(seeds) > 1:
+        rv2, tv2, V0_2 = seeds[1]
+        V_best = sols[0][1]
+        V_other = _other_error(obj, img, K, rv2, tv2, V0_2, seeds[0][2], V_best, cfg)
+        if V_other < V_best or (prior_R is not None and V_other < cfg.ambiguity_ratio * V_best):
+            sols.append(refine_pose(obj, img, K, rv2, tv2, cfg))
+            sols.sort(key=lambda s: s[1])
+            V_other = sols[1][1]
+        ratio = V_other / max(sols[0][1], 1e-18)
+        if len(sols) > 1 and ratio < cfg.ambiguity_ratio and prior_R is not None:
+            Ra, Rb = (cv2.Rodrigues(s[0][:3])[0] for s in sols)
+            if angle_between(prior_R, Rb) < angle_between(prior_R, Ra):
+                sols.reverse()  # the prior decides; the reported ratio drops below 1
+                ratio = 1.0 / ratio
+    x, V, H, steps, conv = sols[0]
     R = cv2.Rodrigues(x[:3])[0]
     npts = obj.shape[0]
     dof = 2 * npts - 6

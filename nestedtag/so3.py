@@ -5,6 +5,8 @@ Pure functions on numpy arrays. chi is a rotation vector (axis x angle, rad).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["hat", "rotation_from_rotvec", "rotvec_from_rotation", "left_jacobian", "angle_between"]
@@ -47,28 +49,22 @@ def rotvec_from_rotation(R: np.ndarray) -> np.ndarray:
 
 
 def left_jacobian(chi: np.ndarray) -> np.ndarray:
-    """J_l(chi): exp(psi(chi + d)) = exp(psi(J_l d)) exp(psi(chi)) to first order in d."""
-    chi = np.asarray(chi, float)
-    t2 = float(chi @ chi)
-    theta = np.sqrt(t2)
-    if theta < 1e-5:
+    """J_l(chi): exp(psi(chi + d)) = exp(psi(J_l d)) exp(psi(chi)) to first order in d.
+
+    J_l = I + a K + b K^2 with K = psi(chi), a = (1 - cos th) / th^2, b = (th - sin th) / th^3;
+    written out with K^2 = chi chi^T - th^2 I (scalar arithmetic: it runs in every PnP solve).
+    """
+    x, y, z = np.ravel(chi).tolist()
+    t2 = x * x + y * y + z * z
+    if t2 < 1e-10:
         a, b = 0.5, 1.0 / 6.0
     else:
-        a, b = (1 - np.cos(theta)) / t2, (theta - np.sin(theta)) / (t2 * theta)
-    # I + a K + b K^2 with K^2 = chi chi^T - theta^2 I
-    J = b * np.outer(chi, chi)
-    x, y, z = chi
+        theta = math.sqrt(t2)
+        a, b = (1 - math.cos(theta)) / t2, (theta - math.sin(theta)) / (t2 * theta)
     d = 1.0 - b * t2
-    J[0, 0] += d
-    J[1, 1] += d
-    J[2, 2] += d
-    J[0, 1] -= a * z
-    J[1, 0] += a * z
-    J[0, 2] += a * y
-    J[2, 0] -= a * y
-    J[1, 2] -= a * x
-    J[2, 1] += a * x
-    return J
+    return np.array([[d + b * x * x, b * x * y - a * z, b * x * z + a * y],
+                     [b * x * y + a * z, d + b * y * y, b * y * z - a * x],
+                     [b * x * z - a * y, b * y * z + a * x, d + b * z * z]])
 
 
 def angle_between(Ra: np.ndarray, Rb: np.ndarray) -> float:

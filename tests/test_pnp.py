@@ -42,6 +42,24 @@ def test_reaches_cv2_iterative_minimum(rng, spec, layers):
         assert abs(reprojection_rms(obj, img, K, res.R, res.t) - res.reproj_px) < 1e-4
 
 
+def test_reaches_cv2_iterative_minimum_on_noisy_small_tags(rng, spec):
+    """Far, tiny, noisy tags: both IPPE seeds are poor and either may converge lower.
+
+    The second seed is only partly integrated (skipped or predicted); this pins that
+    shortcut to the minimum, measuring both poses with the same function.
+    """
+    edge_on = np.array([[777.071, 369.077], [800.577, 339.297], [845.842, 293.366], [818.216, 321.638]])
+    cases = [(spec.layers[0].corners_m, edge_on)]  # nearly collinear: seed errors 1e5 and 5e5 px^2
+    for _ in range(300):
+        obj, img, _, _ = _view(rng, spec, rng.uniform(4, 32), (0,), noise=rng.choice([1.0, 2.0, 3.0]), tilt=30)
+        cases.append((obj, img))
+    for obj, img in cases:
+        res = solve_pnp(obj, img, K)
+        _, rv, tv = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+        ref = reprojection_rms(obj, img, K, cv2.Rodrigues(rv)[0], tv)
+        assert reprojection_rms(obj, img, K, res.R, res.t) <= ref + 1e-3
+
+
 def test_plain_gradient_flow_reaches_the_same_minimum(rng, spec):
     """(34) with M = I, small steps: the paper's flow converges where Gauss-Newton does."""
     obj, img, _, _ = _view(rng, spec, 1.5, (0, 1), noise=0.5)
