@@ -284,6 +284,10 @@ class DetectorParams:
     max_hamming: bits corrected when decoding. Default 1 on purpose: with 2,
         libapriltag builds a quick-decode table for tagCustom48h12 that takes
         about 4.5 GB and 8 s to set up (measured figures in docs/apriltag.md).
+    min_white_black_diff: local contrast (grey levels) below which libapriltag skips a
+        region before segmenting it (``qtp.min_white_black_diff``); 5 is libapriltag's
+        default, kept here so the plain detector is the benchmark's raw peer. The
+        :class:`~nestedtag.detect.Detector` raises it to 30 (see docs/detector.md).
     """
 
     quad_decimate: float = 2.0
@@ -292,6 +296,7 @@ class DetectorParams:
     refine_edges: bool = True
     decode_sharpening: float = 0.25
     max_hamming: int = 1
+    min_white_black_diff: int = 5
 
     def __post_init__(self) -> None:
         if not self.quad_decimate >= 1.0:
@@ -302,6 +307,8 @@ class DetectorParams:
             raise ValueError(f"nthreads must be >= 1, got {self.nthreads}")
         if self.decode_sharpening < 0:
             raise ValueError(f"decode_sharpening must be >= 0, got {self.decode_sharpening}")
+        if not 0 <= self.min_white_black_diff <= 255:
+            raise ValueError(f"min_white_black_diff must be in 0..255 grey levels, got {self.min_white_black_diff}")
         if self.max_hamming not in (0, 1, 2, 3):
             raise ValueError(
                 f"max_hamming must be 0, 1, 2 or 3, got {self.max_hamming}; "
@@ -377,6 +384,7 @@ class AprilTagDetector:
         td.nthreads = params.nthreads
         td.refine_edges = params.refine_edges
         td.decode_sharpening = params.decode_sharpening
+        td.qtp.min_white_black_diff = params.min_white_black_diff
         self._lib.apriltag_detector_add_family_bits(self._td, self._family, params.max_hamming)
 
     def detect(self, image: np.ndarray) -> list[Detection]:

@@ -213,21 +213,16 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
         })
     raw.close()
     det.close()
-    # the same detector with libapriltag on both cores (the machine has 2): frames per second
-    from dataclasses import replace as _replace
-
-    from .apriltag import DetectorParams
+    # libapriltag alone with the detector's settings, on the same frames: how much of the
+    # difference to the raw peer is the decoder's contrast floor and how much the rest
     from .detect import DetectorConfig
 
-    det2 = Detector(spec, camera, _replace(DetectorConfig(), apriltag=DetectorParams(nthreads=2)))
-    t2 = []
+    tuned = AprilTagDetector(DetectorConfig().apriltag)
     for r in rows:
-        if r["f"].degraded:
-            det2.reset()
-            t0 = time.perf_counter()
-            det2.detect(r["f"].image)
-            t2.append(time.perf_counter() - t0)
-    det2.close()
+        t0 = time.perf_counter()
+        tuned.detect(r["f"].image)
+        r["t_tuned"] = time.perf_counter() - t0
+    tuned.close()
 
     def range_err(t_est, f):
         return float(np.linalg.norm(t_est) - np.linalg.norm(f.t_cp)) / float(np.linalg.norm(f.t_cp)) * 100
@@ -252,8 +247,9 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
     }
     out["ratio"] = out["detect_ms"] / out["apriltag_ms"]
     out["fps_noisy"] = 1e3 / out["detect_ms_noisy"]
-    out["detect_ms_noisy_2threads"] = _median_ms(t2)
-    out["fps_noisy_2threads"] = 1e3 / out["detect_ms_noisy_2threads"]
+    out["apriltag_tuned_min_white_black_diff"] = DetectorConfig().apriltag.min_white_black_diff
+    out["apriltag_tuned_ms"] = _median_ms([r["t_tuned"] for r in rows])
+    out["apriltag_tuned_ms_noisy"] = _median_ms([r["t_tuned"] for r in rows if r["f"].degraded])
     # detection per layer: rate and range, ours and raw; a regression is raw seeing what we miss
     per_layer = []
     for k in range(n_layers):
@@ -289,10 +285,11 @@ def format_report(r: dict) -> str:
              f"half blurred + noisy (seed {r['seed']})")
     L.append(f"  detect        {r['detect_ms']:7.2f} ms/frame   raw libapriltag {r['apriltag_ms']:7.2f} ms   "
              f"ratio {r['ratio']:.2f}x (target <= 1.5x)")
-    L.append(f"  noisy frames  {r['detect_ms_noisy']:7.2f} ms/frame = {r['fps_noisy']:.0f} frames/s   "
+    L.append(f"  noisy frames  {r['detect_ms_noisy']:7.2f} ms/frame = {r['fps_noisy']:.0f} frames/s (target >= 60)   "
              f"raw {r['apriltag_ms_noisy']:.2f} ms")
-    L.append(f"  noisy frames, libapriltag on 2 threads: {r['detect_ms_noisy_2threads']:.2f} ms/frame = "
-             f"{r['fps_noisy_2threads']:.0f} frames/s (target >= 60)")
+    L.append(f"  libapriltag with the detector's settings (min_white_black_diff "
+             f"{r['apriltag_tuned_min_white_black_diff']}): "
+             f"{r['apriltag_tuned_ms']:.2f} ms all, {r['apriltag_tuned_ms_noisy']:.2f} ms noisy")
     L.append("  stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms"].items()))
     L.append("  layer  id   frames ours/raw   range ours (m)     range raw (m)    regressions")
     for x in r["layers"]:

@@ -111,10 +111,20 @@ def test_not_an_array():
     ({"max_hamming": 4}, "max_hamming must be 0, 1, 2 or 3"),
     ({"quad_sigma": -1}, "quad_sigma must be >= 0"),
     ({"decode_sharpening": -1}, "decode_sharpening must be >= 0"),
+    ({"min_white_black_diff": 300}, "min_white_black_diff must be in 0..255"),
 ])
 def test_params_validated(kwargs, match):
     with pytest.raises(ValueError, match=match):
         DetectorParams(**kwargs)
+
+
+def test_contrast_floor_reaches_libapriltag():
+    """A tag printed at 20 grey levels of contrast decodes under libapriltag's floor (5), not above it."""
+    faint = (118 + _upright(5).astype(np.int16) * 20 // 255).astype(np.uint8)
+    with AprilTagDetector(DetectorParams(min_white_black_diff=5)) as det:
+        assert [d.id for d in det.detect(faint)] == [5]
+    with AprilTagDetector(DetectorParams(min_white_black_diff=30)) as det:
+        assert det.detect(faint) == []
 
 
 def test_closed_detector_refuses():

@@ -36,7 +36,10 @@ class DetectorConfig:
     min_layer_px: layers whose border square is smaller are not used for pose.
     """
 
-    apriltag: DetectorParams = field(default_factory=DetectorParams)
+    # libapriltag's defaults except the local-contrast floor, 5 -> 30 grey levels: low-contrast
+    # water and sensor noise stop reaching segmentation and quad fitting (3x faster on the
+    # benchmark, no decode lost there or on the hard set; docs/detector.md)
+    apriltag: DetectorParams = field(default_factory=lambda: DetectorParams(min_white_black_diff=30))
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     pnp: PnPConfig = field(default_factory=PnPConfig)
     refine_corners: bool = True
