@@ -4,7 +4,7 @@ Runs libapriltag alone (decimate 2, one thread) at each floor on the `nestedtag 
 frames and on the `bench --hard` frames, and counts, per frame, tag ids that the default
 floor (5) decodes and this floor does not. docs/detector.md quotes its output.
 
-Usage: python tools/contrast_floor.py [--floors 5 20 30 40 60] [--hard 200]
+Usage: python tools/contrast_floor.py [--floors 5 20 30 40 60] [--hard 160]
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ def main() -> None:
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--floors", type=int, nargs="+", default=[5, 20, 30, 40, 60])
-    ap.add_argument("--hard", type=int, default=200, help="hard frames (default 200, as bench --hard)")
+    ap.add_argument("--hard", type=int, default=160, help="hard frames (default 160, as bench --hard)")
     a = ap.parse_args()
     spec, cam = PadSpec.nested(), Camera.default()
     bench = bench_frames(spec, cam, BenchConfig())
