@@ -16,6 +16,7 @@ from ..frames import pad_position_in_world
 from .estimator import EstimatorConfig, Measurement, TargetEstimator
 from .gains import HorizontalGains, VerticalGains
 from .horizontal import HorizontalController
+from .navfilter import NavFilter
 from .procedure import Mode, Procedure, ProcedureConfig
 from .vertical import VerticalController
 
@@ -35,6 +36,7 @@ class GuidanceConfig:
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     vision_floor_m: float = 0.01  # added to every vision fix's std: calibration, lever arm, timing
     vision_range_frac: float = 0.005  # plus this share of the range (attitude error x range)
+    nav_filter_s: float = 1.0  # complementary filter on the UAV's position (navfilter.py); 0 = off
 
 
 @dataclass(frozen=True)
@@ -58,6 +60,7 @@ class GuidanceLoop:
                                            touchdown_speed_mps=config.touchdown_speed_mps,
                                            use_deck_motion=config.deck_motion)
         self.deck_altitude_m = deck_altitude_m
+        self.nav = NavFilter(config.nav_filter_s)
         self._fix_this_tick = False
 
     # -- inputs
@@ -69,7 +72,10 @@ class GuidanceLoop:
 
     def add_vision(self, t: float, t_cp: np.ndarray, cov_t_c: np.ndarray, q_nav: np.ndarray, R_wb: np.ndarray,
                    R_bc: np.ndarray, t_bc: np.ndarray) -> bool:
-        """A pose of the pad in the camera captured at t: q_d = tau_c + q (Algorithm 1 step 4)."""
+        """A pose of the pad in the camera captured at t: q_d = tau_c + q (Algorithm 1 step 4).
+
+        q_nav is the navigation position at capture; the filtered track is used (navfilter.py)."""
+        q_nav = np.asarray(q_nav, float) + self.nav.correction_at(t)
         z = pad_position_in_world(q_nav, R_wb, R_bc, t_bc, t_cp)
         R_wc = R_wb @ R_bc
         rng = float(np.linalg.norm(t_cp))
@@ -82,6 +88,7 @@ class GuidanceLoop:
 
     def tick(self, t: float, q_nav: np.ndarray, p_nav: np.ndarray, dt: float, contact: bool = False) -> TickOutput:
         fix, self._fix_this_tick = self._fix_this_tick, False
+        q_nav = self.nav.update(t, q_nav, p_nav, dt)
         if not self.estimator.initialised:
             return TickOutput(np.zeros(3), self.procedure.mode, float("nan"), float("nan"), {})
         qd, vd = self.estimator.state_at(t)
