@@ -80,13 +80,14 @@ def clutter_frames(camera: Camera, n: int, seed: int = 12):
 
 
 def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | None = None,
-                   camera: Camera | None = None, progress: bool = True, config=None) -> dict:
+                   camera: Camera | None = None, progress: bool = True, config=None, seed: int = 11) -> dict:
+    """Hard frames drawn with ``seed``, clutter frames with ``seed + 1`` (defaults: 11 and 12)."""
     from .detect import Detector, DetectorConfig
 
     config = config or DetectorConfig()
     spec = spec or PadSpec.nested()
     camera = camera or Camera.default()
-    frames = hard_frames(spec, camera, n_frames)
+    frames = hard_frames(spec, camera, n_frames, seed)
     raw = AprilTagDetector()
     plain = Detector(spec, camera, config, verifier=None)
     cnn = Detector(spec, camera, config)
@@ -127,7 +128,7 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
                 layer["cnn"][k] += b.layer(k) is not None
     false_poses, false_layers = 0, 0
     clutter_times = []
-    cl = clutter_frames(camera, n_clutter)
+    cl = clutter_frames(camera, n_clutter, seed + 1)
     if progress:
         from tqdm import tqdm
 
@@ -142,7 +143,7 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
     n = len(frames)
     tot = {k: sum(s[k] for s in stats.values()) for k in ("raw_pose", "plain_pose", "cnn_pose")}
     return {
-        "frames": n, "by_kind": stats,
+        "frames": n, "seed": seed, "by_kind": stats,
         "raw_pose_rate": tot["raw_pose"] / n, "plain_pose_rate": tot["plain_pose"] / n,
         "cnn_pose_rate": tot["cnn_pose"] / n,
         "gain_pp": 100 * (tot["cnn_pose"] - tot["raw_pose"]) / n,
@@ -155,7 +156,8 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
 
 
 def format_hard(r: dict) -> str:
-    lines = [f"hard frames: {r['frames']} (motion blur, glare, occlusion up to 1/3, low contrast), 1280x720"]
+    lines = [f"hard frames: {r['frames']} (motion blur, glare, occlusion up to 1/3, low contrast), 1280x720, "
+             f"seed {r['seed']}"]
     lines.append("  pose rate:  raw libapriltag decodes {:.1f} %   detector without CNN {:.1f} %   with CNN {:.1f} %"
                  "   gain {:+.1f} pp (target >= +20)".format(100 * r["raw_pose_rate"], 100 * r["plain_pose_rate"],
                                                              100 * r["cnn_pose_rate"], r["gain_pp"]))

@@ -103,7 +103,8 @@ def _detect(a) -> int:
 def _bench_args(p):
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.add_argument("--frames", type=int, default=160, help="seeded frames to render (default 160)")
-    p.add_argument("--seed", type=int, default=7)
+    p.add_argument("--seed", type=int, default=None,
+                   help="frame seed (default 7; --hard: 11 for its frames, seed + 1 for the clutter)")
     p.add_argument("--hard", action="store_true", help="the verifier's benchmark: hard frames and 1000 clutter frames")
     p.add_argument("--clutter", type=int, default=1000, help="--hard: background-only frames (default 1000)")
 
@@ -116,12 +117,12 @@ def _bench(a) -> int:
     if a.hard:
         from .bench_hard import format_hard, run_hard_bench
 
-        r = run_hard_bench(a.frames, a.clutter, progress=not a.json)
+        r = run_hard_bench(a.frames, a.clutter, progress=not a.json, seed=11 if a.seed is None else a.seed)
         print(json.dumps(r) if a.json else format_hard(r))
         return 0
     from .bench import BenchConfig, format_report, run_bench
 
-    r = run_bench(BenchConfig(frames=a.frames, seed=a.seed), progress=not a.json)
+    r = run_bench(BenchConfig(frames=a.frames, seed=7 if a.seed is None else a.seed), progress=not a.json)
     print(json.dumps(r) if a.json else format_report(r))
     return 0
 

@@ -144,6 +144,54 @@ def test_cell_read_separates_the_right_code(spec, cam):
     assert known >= 90 and bad <= 1
     assert cell_agreement(r.image, c, spec.layers[2])[1] >= 12  # another id: tagCustom48h12 codes differ >= 12 bits
     assert cell_agreement(r.image, np.roll(c, 1, axis=0), spec.layers[1])[1] >= 12
+    # code cells only: the shared rings are not evidence; a bare black ring on white reads as
+    # the rings but not as the code
+    known, bad = cell_agreement(r.image, c, spec.layers[1], data_only=True)
+    assert known == 48 and bad <= 1
+    assert cell_agreement(r.image, c, spec.layers[2], data_only=True)[1] >= 12
+    ring = np.full((400, 400), 230, np.uint8)
+    sq = np.array([[100, 300], [300, 300], [300, 100], [100, 100]], float)  # the border square
+    cv2.rectangle(ring, (67, 67), (333, 333), 20, -1)  # black ring: one cell (33 px) around it
+    cv2.rectangle(ring, (100, 100), (300, 300), 230, -1)
+    _, bad_all = cell_agreement(ring, sq, spec.layers[1])
+    _, bad_data = cell_agreement(ring, sq, spec.layers[1], data_only=True)
+    assert bad_data >= 12 and bad_all - bad_data <= 2  # the rings match; the mismatches are code cells
+
+
+class _MidScoreVerifier:
+    """Every candidate is layer 2 at the given corners, with a score below the plain threshold."""
+
+    def __init__(self, corners, score=0.6):
+        self.corners, self.score = corners, score
+
+    def __call__(self, gray, quads):
+        return [Verdict(2, self.score, self.corners) for _ in quads]
+
+
+def test_mid_score_needs_the_code_to_read(spec, cam):
+    """Between verifier_confirm_threshold and verifier_threshold, a candidate counts only if its
+    cells read as the layer's code: the CNN proposes, the code confirms."""
+    from nestedtag import PadSpec
+
+    R, t = look_at((0.02, 0.01, 0.45), (0, 0, 0))
+    for printed_id, want in ((2, True), (7, False)):
+        # the innermost tag printed as id 2 (the pad's) or as id 7 (any other tag of the family)
+        r = render_pad(PadSpec.nested(ids=(0, 1, printed_id)), cam, R, t, 0.5)
+        img = r.image.copy()
+        inner = r.layers[2].corners
+        # a thin scratch across the inner tag: libapriltag misses it, its cells still read
+        cv2.line(img, tuple(np.round(inner[0]).astype(int)), tuple(np.round(inner[2]).astype(int)), 128, 2)
+        assert Detector(spec, cam, verifier=None).detect(img).layer(2) is None  # the decoder can't
+        mid = Detector(spec, cam, verifier=_MidScoreVerifier(inner)).detect(img)
+        assert (mid.layer(2) is not None) == want
+        if want:
+            assert not mid.layer(2).decoded and 2 in mid.pose.layers
+        # at a high score the CNN alone is enough (the cells are not read); below the
+        # confirm threshold the candidate is not looked at
+        high = Detector(spec, cam, verifier=_MidScoreVerifier(inner, score=0.95)).detect(img)
+        assert high.layer(2) is not None
+        low = Detector(spec, cam, verifier=_MidScoreVerifier(inner, score=0.3)).detect(img)
+        assert low.layer(2) is None
 
 
 def test_bundled_verifier_only_for_its_pad(cam):

@@ -227,7 +227,7 @@ def test_nav_filter_averages_noise_and_follows_bias(rng):
 
     nf = NavFilter(tau_s=1.0)
     dt, v = 0.05, np.array([1.2, 0.0, -0.3])
-    errs, lag = [], []
+    errs = []
     for k in range(2000):
         t = k * dt
         q = v * t

@@ -72,14 +72,20 @@ def find_candidates(gray: np.ndarray, cfg: CandidateConfig = CandidateConfig(),
             q = q[::-1].copy()
         quads.append((abs(area), q))
     quads.sort(key=lambda aq: -aq[0])
-    taken = [(_size(e), e.mean(axis=0)) for e in exclude]
+    explained = [(_size(e), e.mean(axis=0)) for e in exclude]
     out: list[np.ndarray] = []
+    kept: list[tuple[float, np.ndarray]] = []
     for area, q in quads:
         sq, cq = np.sqrt(area), q.mean(axis=0)
-        if any(_same(sq, cq, se, ce) for se, ce in taken):
+        # an explained layer covers its own rings and outline (up to 10/6 of its size); among
+        # candidates only near-duplicates go: an undecoded tag's outline (10 cells) must not
+        # hide its border square (6 cells), the quad the verifier knows
+        if any(_same(sq, cq, se, ce) for se, ce in explained):
+            continue
+        if any(_same(sq, cq, se, ce, centre_tol=0.1, scale_tol=1.15) for se, ce in kept):
             continue
         out.append(q)
-        taken.append((sq, cq))
+        kept.append((sq, cq))
         if len(out) >= cfg.max_candidates:
             break
     return out

@@ -18,8 +18,12 @@ from ..pad import HOLE, Layer
 __all__ = ["cell_agreement"]
 
 
-def cell_agreement(gray: np.ndarray, corners: np.ndarray, layer: Layer) -> tuple[int, int]:
-    """(known cells, mismatching cells) over the 10x10 cells outside the hole."""
+def cell_agreement(gray: np.ndarray, corners: np.ndarray, layer: Layer, data_only: bool = False) -> tuple[int, int]:
+    """(known cells, mismatching cells) over the 10x10 cells outside the hole.
+
+    data_only: count only the 48 code cells, not the black and white rings every tag of
+    the family shares (those only set the threshold).
+    """
     import cv2
 
     src = layer.corners_m[:, :2].astype(np.float32)
@@ -42,6 +46,8 @@ def cell_agreement(gray: np.ndarray, corners: np.ndarray, layer: Layer) -> tuple
         return 0, 0
     mid = (dark + bright) / 2
     known = inside & (want != HOLE) & (vals < 250) & (vals > 5)  # saturated or black-clipped: unknown
+    if data_only:
+        known &= ~(ring | white).reshape(-1)
     got = vals > mid
     mism = known & (got != (want == 1))
     return int(known.sum()), int(mism.sum())

@@ -47,17 +47,23 @@ class DetectorConfig:
     prior_timeout_s: float = 0.5
     verified_alone_layers: int = 2  # a pose from CNN-verified layers only needs this many that agree,
     # or a decoded fix within prior_timeout_s, or its cells read as the layer's code (cells.py)
-    alone_min_known_cells: int = 60  # of 96 (100 cells minus the hole)
-    alone_max_mismatch: int = 7  # measured: the right code <= 6 under occlusion; another id >= 14, rotated >= 20
+    code_min_known: int = 24  # of the 48 code cells (rings excluded: every tag shares them)
+    code_max_mismatch: int = 5  # measured (bench --hard): the pad's layers <= 5 with good corners;
+    # 623 CNN-accepted clutter quads >= 12; codes of the family differ in >= 12
+    verifier_confirm_threshold: float = 0.5  # below verifier_threshold, a candidate is accepted
+    # only if its cells also read as the layer's code: two independent pieces of evidence
     min_layer_px: float = 8.0
     verifier_threshold: float = 0.9
-    max_verify: int = 8  # candidates per frame the CNN sees (nested predictions first, then the largest)
+    max_verify: int = 16  # candidates per frame the CNN sees (nested predictions first, then the largest)
 
     def __post_init__(self) -> None:
         if not 0 < self.layer_tol < 1:
             raise ValueError(f"layer_tol must be in (0, 1), got {self.layer_tol}")
         if not 0 <= self.verifier_threshold <= 1:
             raise ValueError(f"verifier_threshold must be in [0, 1], got {self.verifier_threshold}")
+        if not 0 <= self.verifier_confirm_threshold <= self.verifier_threshold:
+            raise ValueError(f"verifier_confirm_threshold must be in [0, verifier_threshold], got "
+                             f"{self.verifier_confirm_threshold}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -168,11 +174,15 @@ class Detector:
 
         if self.verifier is not None and quads:
             for verdict in self.verifier(gray, quads[:cfg.max_verify]):
-                if (verdict.layer is not None and verdict.corners is not None
-                        and verdict.score >= cfg.verifier_threshold and 0 <= verdict.layer < len(self.pad.layers)
-                        and not any(quad_overlaps(verdict.corners, d.corners) for d in dets)):
-                    dets.append(LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
-                                               np.asarray(verdict.corners, float), False, verdict.score))
+                if (verdict.layer is None or verdict.corners is None or not 0 <= verdict.layer < len(self.pad.layers)
+                        or verdict.score < cfg.verifier_confirm_threshold
+                        or any(quad_overlaps(verdict.corners, d.corners) for d in dets)):
+                    continue
+                d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
+                                   np.asarray(verdict.corners, float), False, verdict.score)
+                if verdict.score >= cfg.verifier_threshold or self._cells_agree(
+                        gray, LayerDetection(d.tag_id, d.layer, refine_corners(gray, d.corners), False, d.score)):
+                    dets.append(d)
         t3 = time.perf_counter()
         timings["verify"] = (t3 - t2) * 1e3
 
@@ -245,8 +255,8 @@ class Detector:
     def _cells_agree(self, gray: np.ndarray, d: LayerDetection) -> bool:
         from .cells import cell_agreement
 
-        known, mism = cell_agreement(gray, d.corners, self.pad.layers[d.layer])
-        return known >= self.config.alone_min_known_cells and mism <= self.config.alone_max_mismatch
+        known, mism = cell_agreement(gray, d.corners, self.pad.layers[d.layer], data_only=True)
+        return known >= self.config.code_min_known and mism <= self.config.code_max_mismatch
 
     def _recently_decoded(self, t: float | None) -> bool:
         if self._decoded is None:
