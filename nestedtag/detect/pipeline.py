@@ -180,8 +180,8 @@ class Detector:
                     continue
                 d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
                                    np.asarray(verdict.corners, float), False, verdict.score)
-                if verdict.score >= cfg.verifier_threshold or self._cells_agree(
-                        gray, LayerDetection(d.tag_id, d.layer, refine_corners(gray, d.corners), False, d.score)):
+                if verdict.score >= cfg.verifier_threshold or self._code_reads(
+                        gray, refine_corners(gray, d.corners), d.layer):
                     dets.append(d)
         t3 = time.perf_counter()
         timings["verify"] = (t3 - t2) * 1e3
@@ -196,8 +196,10 @@ class Detector:
 
         pose = None
         use = [i for i in kept if _size_px(und[i]) >= cfg.min_layer_px]
+        # CNN-verified layers alone make a pose only with corroboration (see verified_alone_layers)
         if use and not any(dets[i].decoded for i in use) and len(use) < cfg.verified_alone_layers \
-                and not self._recently_decoded(t) and not all(self._cells_agree(gray, dets[i]) for i in use):
+                and not self._recently_decoded(t) \
+                and not all(self._code_reads(gray, dets[i].corners, dets[i].layer) for i in use):
             rejected += use
             kept = [i for i in kept if i not in use]
             use = []
@@ -252,10 +254,11 @@ class Detector:
             out.append(refine_corners(gray, corners))
         return out
 
-    def _cells_agree(self, gray: np.ndarray, d: LayerDetection) -> bool:
+    def _code_reads(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> bool:
+        """The quad's code cells read as this layer's code (cells.py)."""
         from .cells import cell_agreement
 
-        known, mism = cell_agreement(gray, d.corners, self.pad.layers[d.layer], data_only=True)
+        known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True)
         return known >= self.config.code_min_known and mism <= self.config.code_max_mismatch
 
     def _recently_decoded(self, t: float | None) -> bool:
