@@ -240,27 +240,27 @@ def _planar_seeds(obj, img, K):
     return [(rvecs[k], tvecs[k], V[k]) for k in range(n)]
 
 
-def _other_error(obj, img, K, rvec, tvec, V_seed, V_seed_best, V_best, cfg: PnPConfig) -> float:
-    """Error the second planar seed converges to, as far as the choice needs it.
+def _second_seed(obj, img, K, rvec, tvec, V_seed, V_seed_best, V_best, cfg: PnPConfig):
+    """The second planar seed, worked only as far as the choice needs: (its error, its
+    integrated solution as refine_pose returns it, or None where it was not integrated).
 
     Its seed error, when that already rules it out (over 4x the ambiguity ratio times
-    the first seed's error: seeds far from any minimum can both be poor);
-    the plain flow integrates it; Gauss-Newton predicts it from one evaluation
-    (V - g^T d / 2, exact to second order) when that step is short (corners move
-    < 0.5 px RMS); else, or when the prediction is within 1.5x of V_best, it is
-    integrated (the caller integrates it again only if it could win).
+    the first seed's error: seeds far from any minimum can both be poor); the plain flow
+    integrates it; Gauss-Newton predicts the error from one evaluation (V - g^T d / 2,
+    exact to second order) when that step is short (corners move < 0.5 px RMS), and
+    integrates it otherwise or when the prediction is within 1.5x of V_best.
     """
     if V_seed > 4 * cfg.ambiguity_ratio * V_seed_best:
-        return float(V_seed)
-    if cfg.flow == "gradient":
-        return refine_pose(obj, img, K, rvec, tvec, cfg)[1]
-    x = np.concatenate([np.ravel(rvec), np.ravel(tvec)]).astype(float)
-    V, d, H = _evaluate(obj, img.reshape(-1), K, x, cfg)
-    gd = float(H @ d @ d)
-    V_pred = V - 0.5 * gd
-    if gd > 0.25 * (img.size // 2) or V_pred < 1.5 * V_best:
-        return refine_pose(obj, img, K, rvec, tvec, cfg)[1]
-    return max(V_pred, 0.0)
+        return float(V_seed), None
+    if cfg.flow == "gauss-newton":
+        x = np.concatenate([np.ravel(rvec), np.ravel(tvec)]).astype(float)
+        V, d, H = _evaluate(obj, img.reshape(-1), K, x, cfg)
+        gd = float(H @ d @ d)
+        V_pred = V - 0.5 * gd
+        if gd <= 0.25 * (img.size // 2) and V_pred >= 1.5 * V_best:
+            return max(V_pred, 0.0), None
+    sol = refine_pose(obj, img, K, rvec, tvec, cfg)
+    return sol[1], sol
 
 
 def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = PnPConfig(),
@@ -288,9 +288,9 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
     if len(seeds) > 1:
         rv2, tv2, V0_2 = seeds[1]
         V_best = sols[0][1]
-        V_other = _other_error(obj, img, K, rv2, tv2, V0_2, seeds[0][2], V_best, cfg)
+        V_other, second = _second_seed(obj, img, K, rv2, tv2, V0_2, seeds[0][2], V_best, cfg)
         if V_other < V_best or (prior_R is not None and V_other < cfg.ambiguity_ratio * V_best):
-            sols.append(refine_pose(obj, img, K, rv2, tv2, cfg))
+            sols.append(second if second is not None else refine_pose(obj, img, K, rv2, tv2, cfg))
             sols.sort(key=lambda s: s[1])
             V_other = sols[1][1]
         ratio = V_other / max(sols[0][1], 1e-18)
