@@ -227,21 +227,22 @@ def test_nav_filter_averages_noise_and_follows_bias(rng):
 
     nf = NavFilter(tau_s=1.0)
     dt, v = 0.05, np.array([1.2, 0.0, -0.3])
-    errs = []
+    errs, corr = [], {}
     for k in range(2000):
         t = k * dt
         q = v * t
         bias = np.array([0.5, 0.0, 0.0]) * min(t / 60.0, 1.0)  # 0.5 m over a minute
         q_nav = q + bias + 0.03 * rng.normal(size=3)
         qs = nf.update(t, q_nav, v + 0.03 * rng.normal(size=3), dt)
+        corr[k] = qs - q_nav
         if k > 100:
             errs.append(qs - q - bias)
     errs = np.array(errs)
     assert np.std(errs[:, 1]) < 0.3 * 0.03  # white noise: cut by more than 3x
     assert abs(np.mean(errs[:, 0])) < 0.02  # the bias (8 mm/s) is followed, lag about tau * rate
     # the correction at a past tick is what that tick's filtered - raw was
-    c = nf.correction_at((2000 - 5) * dt)
-    assert c.shape == (3,) and np.all(np.abs(c) < 0.2)
+    np.testing.assert_array_equal(nf.correction_at((2000 - 5) * dt + 0.01), corr[1995])  # nearest tick
+    assert len(nf._hist) <= 41  # only history_s (2 s) of ticks is kept
     assert np.all(NavFilter().correction_at(0.0) == 0)
     # tau 0 passes the position through
     nf0 = NavFilter(tau_s=0.0)
