@@ -135,7 +135,8 @@ def _land_args(p):
                    "`nestedtag fly` talks to a real autopilot)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--scenario", default="paper", help="paper (default), rough, calm")
-    p.add_argument("--controller", default="tuned", help="tuned (default) or paper (k1..k6 as published)")
+    p.add_argument("--controller", default="tuned", help="tuned (default); paper: k1..k6 as published, in the PI "
+                   "form (24) of Remark 2; paper-im: the same gains in the full internal-model law (9)")
     p.add_argument("--runs", type=int, default=1, help="a Monte Carlo campaign of N seeded runs")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes for --runs")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -194,7 +195,8 @@ def _fly_args(p):
     p.add_argument("--pad", required=True, help="pad spec YAML")
     p.add_argument("--camera-info", help="camera_info YAML (default: the bundled Zenmuse Z3)")
     p.add_argument("--boat", help="boat GPS: udp:HOST:PORT (JSON lat/lon or x/y) or mavlink:CONNECT[@SYSID]")
-    p.add_argument("--controller", default="tuned", help="tuned (default) or paper")
+    p.add_argument("--controller", default="tuned",
+                   help="tuned (default), paper or paper-im (see nestedtag land --help)")
     p.add_argument("--setpoint", default="accel", choices=["accel", "velocity"])
     p.add_argument("--rate", type=float, default=20.0, help="control rate, Hz (default 20, the paper's)")
     p.add_argument("--deck-alt", type=float, default=0.0, help="deck altitude in the autopilot's local frame, m")

@@ -86,6 +86,27 @@ def test_tracks_a_moving_boat_to_zero_error_despite_a_constant_disturbance(form)
     assert np.linalg.norm(e) < 1e-3
 
 
+@pytest.mark.parametrize("form, slowest", [("internal-model", -0.107), ("pi", -0.5)])
+def test_paper_gains_decay_at_the_slowest_pole_of_each_form(form, slowest):
+    """(9) with the published gains decays as its pair at -0.107 +/- 0.636j; the PI form (24) as
+    s^3 + k2 s^2 + k1 s + k4 = (s + 1)(s^2 + s + 1). The error envelope over one period, measured
+    10 s and 30 s into a chase of a 1.2 m/s boat, falls at the slowest pole's real part."""
+    pi_poles = np.roots([1, PAPER_HORIZONTAL.k2, PAPER_HORIZONTAL.k1, PAPER_HORIZONTAL.k4])
+    expected = max(PAPER_HORIZONTAL.poles.real) if form == "internal-model" else max(pi_poles.real)
+    assert expected == pytest.approx(slowest, abs=1e-3)
+    ctrl = HorizontalController(PAPER_HORIZONTAL, form, max_accel_mps2=1e9)
+    q, p, qd, dt, err = np.array([-9.0, -6.0]), np.zeros(2), np.zeros(2), 0.01, []
+    for _ in range(4000):
+        u = ctrl.step(q - qd, p, dt)
+        p = p + u * dt
+        q = q + p * dt
+        qd = qd + np.array([1.2, 0.0]) * dt
+        err.append(np.linalg.norm(q - qd))
+    err = np.array(err)
+    rate = np.log(err[3000:4000].max() / err[1000:2000].max()) / 20.0
+    assert rate == pytest.approx(expected, rel=0.15)
+
+
 def test_translation_invariant_unlike_9_as_printed():
     """Our form sees only e = q - q_d: the same flight wherever the world origin is. (9) as printed
     feeds the absolute q, so a boat 1 km from the origin gives a far worse transient."""

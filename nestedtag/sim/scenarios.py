@@ -59,8 +59,12 @@ class ControllerPreset:
 
 
 CONTROLLERS = {
-    # k1..k6 as published; the limits are a real airframe's, the paper gives none
-    "paper": ControllerPreset("paper", GuidanceConfig(PAPER_HORIZONTAL, PAPER_VERTICAL, max_descent_mps=1.0)),
+    # k1..k6 as published, in the PI form (24) that Remark 2 gives for a slow boat and real flights
+    # (poles -1, -0.5 +/- 0.87j); the limits are a real airframe's, the paper gives none
+    "paper": ControllerPreset("paper", GuidanceConfig(PAPER_HORIZONTAL, PAPER_VERTICAL, form="pi",
+                                                      max_descent_mps=1.0)),
+    # the same gains in the full internal-model law (9)-(10): a lightly damped pair at -0.107 +/- 0.636j
+    "paper-im": ControllerPreset("paper-im", GuidanceConfig(PAPER_HORIZONTAL, PAPER_VERTICAL, max_descent_mps=1.0)),
     # four poles at -1.5 rad/s: critically damped, far faster than the paper's slow pair at -0.11
     "tuned": ControllerPreset("tuned", GuidanceConfig(design_horizontal(bandwidth_rad_s=1.5), VerticalGains(1.2, 6.0),
                                                       max_descent_mps=1.3, touchdown_speed_mps=0.3)),
