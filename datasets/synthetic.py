@@ -37,7 +37,7 @@ class SynthConfig:
     seed: int = 0
     width: int = 640
     height: int = 360
-    background_only: float = 0.15  # share of frames without the pad (negatives)
+    background_only: float = 0.15  # share of frames without the pad (negatives); 1: a false-positive test set
     max_tilt_deg: float = 35.0
     effects: bool = True
     occluders: bool = True
@@ -45,8 +45,8 @@ class SynthConfig:
     def __post_init__(self) -> None:
         if self.count < 1:
             raise ValueError(f"count must be >= 1, got {self.count}")
-        if not 0 <= self.background_only < 1:
-            raise ValueError(f"background_only must be in [0, 1), got {self.background_only}")
+        if not 0 <= self.background_only <= 1:
+            raise ValueError(f"background_only must be in [0, 1], got {self.background_only}")
 
 
 def backgrounds(width: int, height: int) -> list[np.ndarray]:

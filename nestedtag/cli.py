@@ -248,6 +248,9 @@ def _dataset_args(p):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--shard", default="0/1", help="synth: build only frames i %% n == k (K/N), for parallel jobs")
     p.add_argument("--size", default="640x360", help="synth: frame size WxH (default 640x360)")
+    p.add_argument("--background-only", type=float, default=0.15, metavar="F",
+                   help="synth: share of frames without the pad (default 0.15; 1 = a false-positive test set "
+                   "for `nestedtag eval --all`)")
     p.add_argument("--pad", help="pad spec YAML (default: the 80/16/3.2 cm pad, ids 0 1 2)")
     p.add_argument("--camera", help="import: camera_info YAML")
     p.add_argument("--quiet", action="store_true")
@@ -270,8 +273,10 @@ def _dataset(a) -> int:
             raise ConfigError(f"--shard must be K/N (e.g. 0/4) and --size WxH, got {a.shard!r}, {a.size!r}") from None
         if not 0 <= k < n:
             raise ConfigError(f"--shard {a.shard}: need 0 <= K < N")
-        wrote = build_synthetic(a.out, SynthConfig(count=a.count, seed=a.seed, width=w, height=h), (k, n), pad,
-                                progress=not a.quiet)
+        if not 0 <= a.background_only <= 1:
+            raise ConfigError(f"--background-only must be a share in [0, 1], got {a.background_only}")
+        cfg = SynthConfig(count=a.count, seed=a.seed, width=w, height=h, background_only=a.background_only)
+        wrote = build_synthetic(a.out, cfg, (k, n), pad, progress=not a.quiet)
         print(f"wrote {wrote} frames into {a.out} (shard {k}/{n}); annotations: {a.out}/annotations.json")
         return 0
     if not a.source:

@@ -37,6 +37,17 @@ def test_resume_redraws_only_missing(tmp_path):
     assert build_synthetic(tmp_path, cfg, progress=False) == 1
 
 
+def test_background_only_set_for_false_positives(tmp_path):
+    """--background-only 1: every frame a negative (a false-positive test set), same draws otherwise."""
+    cfg = SynthConfig(count=4, seed=3, background_only=1.0)
+    build_synthetic(tmp_path, cfg, progress=False)
+    assert all(not f.layers for f in load_frames(tmp_path))
+    p, q = frame_params(cfg, 2), frame_params(SynthConfig(count=4, seed=3), 2)
+    assert p["background_only"] and p["height_m"] == q["height_m"]
+    with pytest.raises(ValueError, match=r"background_only must be in \[0, 1\]"):
+        SynthConfig(background_only=1.5)
+
+
 def test_coco_round_trip(tiny):
     coco = json.loads((tiny / "annotations.json").read_text())
     assert len(coco["images"]) == 24
