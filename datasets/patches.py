@@ -44,7 +44,7 @@ def _targets(H: np.ndarray, corners: np.ndarray, r: int) -> np.ndarray:
     return ((p - CANONICAL[(np.arange(4) + r) % 4]) / OFFSET_SCALE).reshape(-1)
 
 
-def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int = 2):
+def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int = 2, progress: bool = False):
     """Arrays: X (N, PATCH, PATCH) uint8, cls (N,), rot (N,), off (N, 8) float32, frame (N,) index."""
     import cv2
 
@@ -62,6 +62,10 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
         F.append(fidx)
 
     cand_cfg = CandidateConfig(max_candidates=16, min_side_px=8.0)
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, desc="cutting patches", unit="frame")
     for f in frames:
         gray = cv2.imread(str(f.path), cv2.IMREAD_GRAYSCALE)
         fidx = int(f.label["index"])
@@ -94,7 +98,7 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
             np.array(F, np.int64))
 
 
-def load_patches(data_dir: str | Path, n_layers: int, seed: int = 0):
+def load_patches(data_dir: str | Path, n_layers: int, seed: int = 0, progress: bool = False):
     """make_patches over a dataset folder, cached in DIR/patches-<hash>.npz (hash of the labels)."""
     from nestedtag.io import atomic_path
 
@@ -106,7 +110,7 @@ def load_patches(data_dir: str | Path, n_layers: int, seed: int = 0):
     if cache.exists():
         z = np.load(cache)
         return z["X"], z["cls"], z["rot"], z["off"], z["frame"]
-    X, C, R, O, F = make_patches(frames, n_layers, seed)
+    X, C, R, O, F = make_patches(frames, n_layers, seed, progress=progress)
     with atomic_path(cache, suffix=".npz") as tmp:
         np.savez_compressed(tmp, X=X, cls=C, rot=R, off=O, frame=F)
     return X, C, R, O, F

@@ -140,7 +140,7 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
     torch.use_deterministic_algorithms(True, warn_only=True)
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // (torch.distributed.get_world_size() if distributed else 1)))
     device = _device(cfg)
-    X, C, R, O, Fr = load_patches(cfg.data, cfg.n_layers, cfg.seed)
+    X, C, R, O, Fr = load_patches(cfg.data, cfg.n_layers, cfg.seed, progress=progress and rank == 0)
     if len(X) == 0:
         raise ValueError(f"{cfg.data} gave no patches: no labelled layer is large enough and in view")
     val = split_frames(Fr, cfg.val_frac, cfg.seed)
