@@ -172,6 +172,7 @@ class Detector:
         t2 = time.perf_counter()
         timings["candidates"] = (t2 - t1) * 1e3
 
+        refined: dict[int, np.ndarray] = {}  # mid-score verdicts: corners refined for their code read
         if self.verifier is not None and quads:
             for verdict in self.verifier(gray, quads[:cfg.max_verify]):
                 if (verdict.layer is None or verdict.corners is None or not 0 <= verdict.layer < len(self.pad.layers)
@@ -180,15 +181,20 @@ class Detector:
                     continue
                 d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
                                    np.asarray(verdict.corners, float), False, verdict.score)
-                if verdict.score >= cfg.verifier_threshold or self._code_reads(
-                        gray, refine_corners(gray, d.corners), d.layer):
+                if verdict.score >= cfg.verifier_threshold:
+                    dets.append(d)
+                    continue
+                rc = refine_corners(gray, d.corners)
+                if self._code_reads(gray, rc, d.layer):
+                    refined[len(dets)] = rc
                     dets.append(d)
         t3 = time.perf_counter()
         timings["verify"] = (t3 - t2) * 1e3
 
+        code_read = set(refined) if cfg.refine_corners else set()  # read on the corners PnP will use
         if cfg.refine_corners:
-            dets = [LayerDetection(d.tag_id, d.layer, refine_corners(gray, d.corners), d.decoded, d.score,
-                                   d.hamming) for d in dets]
+            dets = [LayerDetection(d.tag_id, d.layer, refined[i] if i in refined else refine_corners(gray, d.corners),
+                                   d.decoded, d.score, d.hamming) for i, d in enumerate(dets)]
         und = [cam.undistort_pixels(d.corners) for d in dets]
         kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol)
         t4 = time.perf_counter()
@@ -199,7 +205,7 @@ class Detector:
         # CNN-verified layers alone make a pose only with corroboration (see verified_alone_layers)
         if use and not any(dets[i].decoded for i in use) and len(use) < cfg.verified_alone_layers \
                 and not self._recently_decoded(t) \
-                and not all(self._code_reads(gray, dets[i].corners, dets[i].layer) for i in use):
+                and not all(i in code_read or self._code_reads(gray, dets[i].corners, dets[i].layer) for i in use):
             rejected += use
             kept = [i for i in kept if i not in use]
             use = []
