@@ -291,8 +291,10 @@ def _dataset(a) -> int:
 
 
 def _train_args(p):
-    p.add_argument("--data", required=True, help="dataset folder")
+    p.add_argument("--data", required=True, action="append", help="dataset folder; repeat to train on several "
+                   "(synthetic and your imported footage): each is split 80/20 on its own frames")
     p.add_argument("--out", required=True, help="run folder (checkpoint.pt, metrics.jsonl; resumes if present)")
+    p.add_argument("--init", help="start from this checkpoint's weights (fine-tuning; fresh optimizer and epochs)")
     p.add_argument("--epochs", type=int, default=30)
     p.add_argument("--batch-size", type=int, default=128)
     p.add_argument("--lr", type=float, default=2e-3)
@@ -309,7 +311,9 @@ def _train(a) -> int:
     from .training.train import TrainConfig
     from .training.train import main as train_main
 
-    cfg = TrainConfig(a.data, a.out, a.epochs, a.batch_size, a.lr, loss=a.loss, seed=a.seed, device=a.device)
+    data = a.data[0] if len(a.data) == 1 else tuple(a.data)
+    cfg = TrainConfig(data, a.out, a.epochs, a.batch_size, a.lr, loss=a.loss, seed=a.seed, device=a.device,
+                      init=a.init)
     m = train_main(cfg, progress=not a.quiet)
     print(f"epoch {m.get('epoch')}: train loss {m.get('train_loss', float('nan')):.4f}, "
           f"val accuracy {100 * m.get('val_accuracy', float('nan')):.2f} %")

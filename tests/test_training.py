@@ -124,6 +124,26 @@ def test_training_loss_drops_and_resume_is_exact(tmp_path, tiny):
     assert all(torch.equal(sa[k], sb[k]) for k in sa)
 
 
+def test_fine_tune_on_several_folders(tmp_path, tiny):
+    """--init starts from a run's weights; extra folders (here negatives only) join the data, each
+    split 80/20 on its own frames; a negatives-only folder alone is refused with the reason."""
+    from nestedtag.datasets.format import DatasetError
+    from nestedtag.training.train import TrainConfig, main
+
+    neg = tmp_path / "neg"
+    build_synthetic(neg, SynthConfig(count=4, seed=5, background_only=1.0), progress=False)
+    with pytest.raises(DatasetError, match="no pad patches"):
+        main(TrainConfig(str(neg), str(tmp_path / "x"), epochs=1, batch_size=16), progress=False)
+    base = main(TrainConfig(str(tiny), str(tmp_path / "a"), epochs=3, batch_size=16), progress=False)
+    cold = main(TrainConfig((str(tiny), str(neg)), str(tmp_path / "c"), epochs=1, batch_size=16), progress=False)
+    warm = main(TrainConfig((str(tiny), str(neg)), str(tmp_path / "w"), epochs=1, batch_size=16,
+                            init=str(tmp_path / "a/checkpoint.pt")), progress=False)
+    assert warm["train_loss"] < cold["train_loss"]
+    assert warm["val_loss"] < cold["val_loss"] and base["val_loss"] > 0
+    with pytest.raises(Exception, match="no such checkpoint"):
+        main(TrainConfig(str(tiny), str(tmp_path / "m"), epochs=1, init=str(tmp_path / "nope.pt")), progress=False)
+
+
 def test_onnx_matches_torch_and_verifier_runs(tmp_path, tiny):
     from nestedtag.training.export import export_onnx, max_output_difference
     from nestedtag.training.model import VerifierNet

@@ -29,7 +29,7 @@ __all__ = ["TrainConfig", "train_one_epoch", "evaluate", "main", "loss_fn", "lea
 
 @dataclass(frozen=True)
 class TrainConfig:
-    data: str
+    data: str | tuple  # a dataset folder, or several (each split 80/20 on its own frames)
     out: str
     epochs: int = 30
     batch_size: int = 128
@@ -44,6 +44,7 @@ class TrainConfig:
     val_frac: float = 0.2
     workers: int = 0
     device: str = "auto"
+    init: str | None = None  # start the weights from this checkpoint (fine-tuning); a resume ignores it
 
     def __post_init__(self) -> None:
         if self.loss not in ("mse", "ce"):
@@ -127,8 +128,11 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
     stop_after: leave after this many epochs of this call (an interruption, for tests and
     for sharing a machine); calling again resumes where it stopped.
     """
+    from nestedtag.datasets.format import DatasetError
     from nestedtag.datasets.patches import PatchDataset, load_patches, split_frames
     from torch.utils.data import DataLoader
+
+    from nestedtag.errors import ConfigError
 
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
     rank = 0
@@ -140,10 +144,17 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
     torch.use_deterministic_algorithms(True, warn_only=True)
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // (torch.distributed.get_world_size() if distributed else 1)))
     device = _device(cfg)
-    X, C, R, O, Fr = load_patches(cfg.data, cfg.n_layers, cfg.seed, progress=progress and rank == 0)
-    if len(X) == 0:
-        raise ValueError(f"{cfg.data} gave no patches: no labelled layer is large enough and in view")
-    val = split_frames(Fr, cfg.val_frac, cfg.seed)
+    parts = []
+    for d in ((cfg.data,) if isinstance(cfg.data, str) else tuple(cfg.data)):
+        X, C, R, O, Fr = load_patches(d, cfg.n_layers, cfg.seed, progress=progress and rank == 0)
+        if len(X) == 0:
+            raise DatasetError(f"{d} gave no patches: no labelled layer is large enough and in view, and no "
+                               "candidate quads; add frames (nestedtag dataset synth --count N)")
+        parts.append((X, C, R, O, split_frames(Fr, cfg.val_frac, cfg.seed)))  # each folder's own frames
+    X, C, R, O, val = (np.concatenate(a) for a in zip(*parts))
+    if not (C < cfg.n_layers).any():
+        raise DatasetError(f"{cfg.data} has no pad patches: a negatives-only set (--background-only 1) is for "
+                         "`nestedtag eval --all`, or for training beside a dataset with the pad")
     train_ds = PatchDataset(X[~val], C[~val], R[~val], O[~val], train=True, seed=cfg.seed)
     val_ds = PatchDataset(X[val], C[val], R[val], O[val], train=False)
     sampler = torch.utils.data.DistributedSampler(train_ds, seed=cfg.seed) if distributed else None
@@ -168,6 +179,11 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
         np.random.set_state(ck["rng"]["numpy"])
         g.set_state(ck["loader_rng"])
         start = ck["epoch"] + 1
+    elif cfg.init:
+        if not Path(cfg.init).exists():
+            raise ConfigError(f"--init {cfg.init}: no such checkpoint; give a run's checkpoint.pt")
+        ck = torch.load(cfg.init, map_location=device, weights_only=False)
+        (model.module if distributed else model).load_state_dict(ck["model"])
     metrics = {}
     bar = None
     if progress and rank == 0:
