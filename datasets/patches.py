@@ -4,7 +4,9 @@ Positives: every labelled layer fully in view, cut from the label's corners roll
 by a random rotation and jittered (what an edge candidate looks like), plus the
 edge candidates that do match a label. Negatives: edge candidates that match no
 label (the tag's own inner rings included: a wrong-scale quad is not the tag),
-and candidates from background-only frames. Targets: the class (layer, or
+and candidates from background-only frames. Neither: a candidate near a layer's
+corners, or covering half of a layer (IoU >= 0.5, e.g. three corners right and
+one pulled away by glare): it shows the pad, so it is no "not a pad" example. Targets: the class (layer, or
 ``n_layers`` for not-a-pad), the rotation r (the tag's corner i is the quad's
 corner (i + r) % 4), and the corner offsets in patch units.
 """
@@ -27,7 +29,8 @@ __all__ = ["make_patches", "load_patches", "PatchDataset", "split_frames"]
 MIN_WIDTH_PX = 10.0
 MIN_CONTRAST = 8.0  # std of gray levels over a positive's border square; below: invisible (fog, a leg over it)
 MATCH_MIN_PX = 3.0  # half-resolution candidates are off by up to ~2 px: never match tighter than this
-PATCHES_VERSION = 2  # bump when the sampling changes: it is part of the cache key
+NEAR_PAD_IOU = 0.5  # a candidate covering a layer this much shows the pad: no negative (one corner off, say)
+PATCHES_VERSION = 3  # bump when the sampling changes: it is part of the cache key
 
 
 def _match(quad: np.ndarray, corners: np.ndarray, tol: float) -> int | None:
@@ -36,6 +39,16 @@ def _match(quad: np.ndarray, corners: np.ndarray, tol: float) -> int | None:
         if np.abs(quad[(np.arange(4) + r) % 4] - corners).max() < tol:
             return r
     return None
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    """Intersection over union of two convex quads (px)."""
+    import cv2
+
+    a, b = np.asarray(a, np.float32), np.asarray(b, np.float32)
+    inter, _ = cv2.intersectConvexConvex(a, b)
+    union = abs(cv2.contourArea(a)) + abs(cv2.contourArea(b)) - inter
+    return float(inter / union) if union > 0 else 0.0
 
 
 def _targets(H: np.ndarray, corners: np.ndarray, r: int) -> np.ndarray:
@@ -84,9 +97,10 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
                 if r is not None:
                     hit = (k, r, corners)
                     break
-            # a candidate on any layer (labelled or not, any rotation, even loosely) is no negative
+            # a candidate on any layer (labelled or not, any rotation, even loosely, or one corner
+            # astray but covering the layer) is no negative: it shows the pad
             near_pad = any(_match(quad, np.asarray(L["corners"]), max(0.25 * L["width_px"], 2 * MATCH_MIN_PX))
-                           is not None for L in f.layers)
+                           is not None or _iou(quad, L["corners"]) >= NEAR_PAD_IOU for L in f.layers)
             if hit is not None:
                 add(gray, quad, hit[0], hit[1], hit[2], fidx)
             elif not near_pad:

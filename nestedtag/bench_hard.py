@@ -80,8 +80,10 @@ def clutter_frames(camera: Camera, n: int, seed: int = 12):
 
 
 def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | None = None,
-                   camera: Camera | None = None, progress: bool = True, config=None, seed: int = 11) -> dict:
-    """Hard frames drawn with ``seed``, clutter frames with ``seed + 1`` (defaults: 11 and 12)."""
+                   camera: Camera | None = None, progress: bool = True, config=None, seed: int = 11,
+                   model: str | None = None) -> dict:
+    """Hard frames drawn with ``seed``, clutter frames with ``seed + 1`` (defaults: 11 and 12);
+    ``model``: an ONNX verifier to measure instead of the bundled one."""
     from .detect import Detector, DetectorConfig
 
     config = config or DetectorConfig()
@@ -90,7 +92,17 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
     frames = hard_frames(spec, camera, n_frames, seed)
     raw = AprilTagDetector()
     plain = Detector(spec, camera, config, verifier=None)
-    cnn = Detector(spec, camera, config)
+    if model is not None:
+        from pathlib import Path
+
+        from .detect.onnx_verifier import OnnxVerifier
+        from .errors import ConfigError
+
+        if not Path(model).is_file():
+            raise ConfigError(f"--model {model}: no such file; give an ONNX verifier (nestedtag train --export)")
+        cnn = Detector(spec, camera, config, verifier=OnnxVerifier(model))
+    else:
+        cnn = Detector(spec, camera, config)
     if cnn.verifier is None:
         raise RuntimeError("no bundled verifier model in this install (nestedtag/data/verifier.onnx)")
     L = len(spec.layers)

@@ -107,6 +107,7 @@ def _bench_args(p):
                    help="frame seed (default 7; --hard: 11 for its frames, seed + 1 for the clutter)")
     p.add_argument("--hard", action="store_true", help="the verifier's benchmark: hard frames and 1000 clutter frames")
     p.add_argument("--clutter", type=int, default=1000, help="--hard: background-only frames (default 1000)")
+    p.add_argument("--model", help="--hard: an ONNX verifier to measure instead of the bundled one")
 
 
 @command("bench", "measure the detector against raw libapriltag and cv2.solvePnP on the same frames",
@@ -117,7 +118,8 @@ def _bench(a) -> int:
     if a.hard:
         from .bench_hard import format_hard, run_hard_bench
 
-        r = run_hard_bench(a.frames, a.clutter, progress=not a.json, seed=11 if a.seed is None else a.seed)
+        r = run_hard_bench(a.frames, a.clutter, progress=not a.json, seed=11 if a.seed is None else a.seed,
+                           model=a.model)
         print(json.dumps(r) if a.json else format_hard(r))
         return 0
     from .bench import BenchConfig, format_report, run_bench

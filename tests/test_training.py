@@ -87,6 +87,23 @@ def test_patches_have_both_classes(tiny):
     assert set(np.unique(R[C < 3])) <= {0, 1, 2, 3}
 
 
+def test_a_quad_on_the_pad_with_one_corner_astray_is_no_negative(tiny, monkeypatch):
+    """Glare pulls one corner of a layer's candidate away: it still shows the pad, so it must not be
+    taught (or scored) as "not a pad"; a quad beside the pad still is a negative."""
+    import nestedtag.datasets.patches as patches
+
+    frames = load_frames(tiny)
+    f = next(f for f in frames if any(L["in_view"] and L["width_px"] > 40 for L in f.layers))
+    L = max((L for L in f.layers if L["in_view"]), key=lambda L: L["width_px"])
+    astray = np.asarray(L["corners"], float).copy()
+    astray[2] += 0.4 * L["width_px"] * (astray[2] - astray.mean(0)) / np.linalg.norm(astray[2] - astray.mean(0))
+    beside = np.asarray(L["corners"], float) + [1.3 * L["width_px"], 0]
+    for quad, negatives in ((astray, 0), (beside, 1)):
+        monkeypatch.setattr(patches, "find_candidates", lambda gray, cfg, q=quad: [q])
+        _, C, *_ = patches.make_patches([f], 3, jitter=0)
+        assert int((C == 3).sum()) == negatives
+
+
 def test_adam_is_eq_26():
     """torch's Adam, as configured in training, performs exactly (26) with bias correction."""
     from nestedtag.training.train import TrainConfig
