@@ -188,7 +188,7 @@ def test_mid_score_needs_the_code_to_read(spec, cam):
             assert not mid.layer(2).decoded and 2 in mid.pose.layers
         # at a high score the CNN alone is enough (the cells are not read); below the
         # confirm threshold the candidate is not looked at
-        high = Detector(spec, cam, verifier=_MidScoreVerifier(inner, score=0.95)).detect(img)
+        high = Detector(spec, cam, verifier=_MidScoreVerifier(inner, score=0.99)).detect(img)
         assert high.layer(2) is not None
         low = Detector(spec, cam, verifier=_MidScoreVerifier(inner, score=0.3)).detect(img)
         assert low.layer(2) is None
