@@ -161,6 +161,24 @@ def test_fine_tune_on_several_folders(tmp_path, tiny):
         main(TrainConfig(str(tiny), str(tmp_path / "m"), epochs=1, init=str(tmp_path / "nope.pt")), progress=False)
 
 
+def test_eval_report_of_the_bundled_model(tmp_path, tiny):
+    """nestedtag eval on frames the bundled model never saw (seed 3), and on a negatives-only set:
+    there the report has its false-positive rate but no ROC (it needs both kinds of patch)."""
+    from nestedtag.training.evaluate import evaluate_model, write_report
+
+    from nestedtag.detect.onnx_verifier import DEFAULT_MODEL
+
+    r = evaluate_model(DEFAULT_MODEL, tiny, threshold=0.97, all_frames=True, progress=False)
+    assert np.sum(r["confusion"]) == r["patches"] and r["accuracy"] > 0.95 and r["roc_auc"] > 0.95
+    neg = tmp_path / "neg"
+    build_synthetic(neg, SynthConfig(count=6, seed=5, background_only=1.0), progress=False)
+    n = evaluate_model(DEFAULT_MODEL, neg, threshold=0.97, all_frames=True, progress=False)
+    assert n["negatives"] == n["patches"] > 0 and n["roc"] is None and n["roc_auc"] is None
+    assert 0 <= n["false_positive_rate"] <= 1
+    j, png = write_report(n, tmp_path / "rep")
+    assert json.loads(j.read_text())["roc"] is None and png.stat().st_size > 0
+
+
 def test_onnx_matches_torch_and_verifier_runs(tmp_path, tiny):
     from nestedtag.training.export import export_onnx, max_output_difference
     from nestedtag.training.model import VerifierNet

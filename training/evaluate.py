@@ -48,10 +48,11 @@ def evaluate_model(model_path: str | Path, data_dir: str | Path, threshold: floa
     neg = C == n_layers
     fpr = float(accepted[neg].mean()) if neg.any() else float("nan")
     score = 1 - P[:, n_layers]
-    thr = np.unique(np.concatenate([[0.0, 1.0], np.quantile(score, np.linspace(0, 1, 200))]))[::-1]
-    roc = [(float((score[neg] >= s).mean()) if neg.any() else 0.0,
-            float((score[~neg] >= s).mean()) if (~neg).any() else 0.0) for s in thr]
-    auc = float(np.trapezoid([t for _, t in roc], [f for f, _ in roc]))
+    roc, auc = None, None  # a ROC needs both kinds (a negatives-only set has only its false-positive rate)
+    if neg.any() and (~neg).any():
+        thr = np.unique(np.concatenate([[0.0, 1.0], np.quantile(score, np.linspace(0, 1, 200))]))[::-1]
+        roc = [(float((score[neg] >= s).mean()), float((score[~neg] >= s).mean())) for s in thr]
+        auc = float(np.trapezoid([t for _, t in roc], [f for f, _ in roc]))
     # corner error in patch px of correctly classified pads (rotation right), then image px via the frame scale
     pad_ok = (C < n_layers) & (pred_op == C) & (Rp == R)
     err = np.linalg.norm((Op - O).reshape(-1, 4, 2), axis=2)[pad_ok] * OFFSET_SCALE
@@ -89,13 +90,17 @@ def plot_report(report: dict, path: str | Path) -> Path:
     ax.set_xlabel("predicted")
     ax.set_ylabel("true")
     ax.set_title(f"accuracy {100 * report['accuracy']:.2f} %, FPR {report['false_positive_rate']:.1e}", fontsize=9)
-    f, t = zip(*report["roc"])
-    axes[1].plot(f, t, color="tab:blue")
-    axes[1].set_xscale("symlog", linthresh=1e-4)
-    axes[1].set_xlabel("false-positive rate (not-a-pad patches)")
-    axes[1].set_ylabel("true-positive rate (pad patches)")
-    axes[1].set_title(f"ROC, AUC {report['roc_auc']:.4f}", fontsize=9)
-    axes[1].grid(alpha=0.3)
+    if report["roc"]:
+        f, t = zip(*report["roc"])
+        axes[1].plot(f, t, color="tab:blue")
+        axes[1].set_xscale("symlog", linthresh=1e-4)
+        axes[1].set_xlabel("false-positive rate (not-a-pad patches)")
+        axes[1].set_ylabel("true-positive rate (pad patches)")
+        axes[1].set_title(f"ROC, AUC {report['roc_auc']:.4f}", fontsize=9)
+        axes[1].grid(alpha=0.3)
+    else:
+        axes[1].axis("off")
+        axes[1].text(0.5, 0.5, "no ROC: the set has one kind of patch only", ha="center", va="center")
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110)
