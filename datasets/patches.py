@@ -6,9 +6,10 @@ edge candidates that do match a label. Negatives: edge candidates that match no
 label (the tag's own inner rings included: a wrong-scale quad is not the tag),
 and candidates from background-only frames. Neither: a candidate near a layer's
 corners, or covering half of a layer (IoU >= 0.5, e.g. three corners right and
-one pulled away by glare): it shows the pad, so it is no "not a pad" example. Targets: the class (layer, or
-``n_layers`` for not-a-pad), the rotation r (the tag's corner i is the quad's
-corner (i + r) % 4), and the corner offsets in patch units.
+one pulled away by glare): it shows the pad, so it is no "not a pad" example.
+Targets: the class (layer, or ``n_layers`` for not-a-pad), the rotation r (the
+tag's corner i is the quad's corner (i + r) % 4), and the corner offsets in
+patch units.
 """
 
 from __future__ import annotations

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from nestedtag.camera import Camera
+from nestedtag.errors import ConfigError
 from nestedtag.io import atomic_write_bytes, atomic_write_text
 from nestedtag.pad import PadSpec
 
@@ -46,7 +47,8 @@ class SynthConfig:
         if self.count < 1:
             raise ValueError(f"count must be >= 1, got {self.count}")
         if not 0 <= self.background_only <= 1:
-            raise ValueError(f"background_only must be in [0, 1], got {self.background_only}")
+            raise ConfigError(f"background_only (--background-only) must be a share in [0, 1], got "
+                              f"{self.background_only}")
 
 
 def backgrounds(width: int, height: int) -> list[np.ndarray]:

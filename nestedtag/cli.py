@@ -275,8 +275,6 @@ def _dataset(a) -> int:
             raise ConfigError(f"--shard must be K/N (e.g. 0/4) and --size WxH, got {a.shard!r}, {a.size!r}") from None
         if not 0 <= k < n:
             raise ConfigError(f"--shard {a.shard}: need 0 <= K < N")
-        if not 0 <= a.background_only <= 1:
-            raise ConfigError(f"--background-only must be a share in [0, 1], got {a.background_only}")
         cfg = SynthConfig(count=a.count, seed=a.seed, width=w, height=h, background_only=a.background_only)
         wrote = build_synthetic(a.out, cfg, (k, n), pad, progress=not a.quiet)
         print(f"wrote {wrote} frames into {a.out} (shard {k}/{n}); annotations: {a.out}/annotations.json")

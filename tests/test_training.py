@@ -44,7 +44,7 @@ def test_background_only_set_for_false_positives(tmp_path):
     assert all(not f.layers for f in load_frames(tmp_path))
     p, q = frame_params(cfg, 2), frame_params(SynthConfig(count=4, seed=3), 2)
     assert p["background_only"] and p["height_m"] == q["height_m"]
-    with pytest.raises(ValueError, match=r"background_only must be in \[0, 1\]"):
+    with pytest.raises(ValueError, match=r"must be a share in \[0, 1\]"):
         SynthConfig(background_only=1.5)
 
 
@@ -147,17 +147,19 @@ def test_fine_tune_on_several_folders(tmp_path, tiny):
     from nestedtag.datasets.format import DatasetError
     from nestedtag.training.train import TrainConfig, main
 
+    from nestedtag.errors import ConfigError
+
     neg = tmp_path / "neg"
     build_synthetic(neg, SynthConfig(count=4, seed=5, background_only=1.0), progress=False)
     with pytest.raises(DatasetError, match="no pad patches"):
         main(TrainConfig(str(neg), str(tmp_path / "x"), epochs=1, batch_size=16), progress=False)
-    base = main(TrainConfig(str(tiny), str(tmp_path / "a"), epochs=3, batch_size=16), progress=False)
+    main(TrainConfig(str(tiny), str(tmp_path / "a"), epochs=3, batch_size=16), progress=False)
     cold = main(TrainConfig((str(tiny), str(neg)), str(tmp_path / "c"), epochs=1, batch_size=16), progress=False)
     warm = main(TrainConfig((str(tiny), str(neg)), str(tmp_path / "w"), epochs=1, batch_size=16,
                             init=str(tmp_path / "a/checkpoint.pt")), progress=False)
     assert warm["train_loss"] < cold["train_loss"]
-    assert warm["val_loss"] < cold["val_loss"] and base["val_loss"] > 0
-    with pytest.raises(Exception, match="no such checkpoint"):
+    assert warm["val_loss"] < cold["val_loss"]
+    with pytest.raises(ConfigError, match="no such checkpoint"):
         main(TrainConfig(str(tiny), str(tmp_path / "m"), epochs=1, init=str(tmp_path / "nope.pt")), progress=False)
 
 

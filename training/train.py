@@ -144,8 +144,9 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
     torch.use_deterministic_algorithms(True, warn_only=True)
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // (torch.distributed.get_world_size() if distributed else 1)))
     device = _device(cfg)
+    folders = (cfg.data,) if isinstance(cfg.data, str) else tuple(cfg.data)
     parts = []
-    for d in ((cfg.data,) if isinstance(cfg.data, str) else tuple(cfg.data)):
+    for d in folders:
         X, C, R, O, Fr = load_patches(d, cfg.n_layers, cfg.seed, progress=progress and rank == 0)
         if len(X) == 0:
             raise DatasetError(f"{d} gave no patches: no labelled layer is large enough and in view, and no "
@@ -153,8 +154,9 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
         parts.append((X, C, R, O, split_frames(Fr, cfg.val_frac, cfg.seed)))  # each folder's own frames
     X, C, R, O, val = (np.concatenate(a) for a in zip(*parts))
     if not (C < cfg.n_layers).any():
-        raise DatasetError(f"{cfg.data} has no pad patches: a negatives-only set (--background-only 1) is for "
-                         "`nestedtag eval --all`, or for training beside a dataset with the pad")
+        raise DatasetError(f"{', '.join(map(str, folders))} has no pad patches: a negatives-only set "
+                           "(--background-only 1) is for `nestedtag eval --all`, or for training beside a "
+                           "dataset with the pad")
     train_ds = PatchDataset(X[~val], C[~val], R[~val], O[~val], train=True, seed=cfg.seed)
     val_ds = PatchDataset(X[val], C[val], R[val], O[val], train=False)
     sampler = torch.utils.data.DistributedSampler(train_ds, seed=cfg.seed) if distributed else None

@@ -53,8 +53,8 @@ class DetectorConfig:
     verifier_confirm_threshold: float = 0.5  # below verifier_threshold, a candidate is accepted
     # only if its cells also read as the layer's code: two independent pieces of evidence
     min_layer_px: float = 8.0
-    verifier_threshold: float = 0.97  # the CNN alone: false-positive rate 7.8e-5 on 64k held-out not-a-pad
-    # patches with the bundled model, accuracy 99.59 % (MODEL_CARD.md; at 0.9: 1.1e-4 and 99.70 %)
+    verifier_threshold: float = 0.97  # the CNN alone: false-positive rate 6.9e-5 on 102k held-out not-a-pad
+    # patches with the bundled model, validation accuracy 99.59 % (MODEL_CARD.md; at 0.9: 1.1e-4, 99.70 %)
     max_verify: int = 16  # candidates per frame the CNN sees (nested predictions first, then the largest)
 
     def __post_init__(self) -> None:
