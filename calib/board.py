@@ -9,17 +9,15 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
 from nestedtag.errors import ConfigError
-from nestedtag.io import atomic_path, atomic_write_text
+from nestedtag.io import atomic_write_text, load_yaml, pyplot, save_figure
+from nestedtag.pad.paper import PAPER_MM, page_axes, scale_bar
 
 __all__ = ["BoardSpec", "BoardError", "write_board_pdf", "board_cells"]
 
-MM_PER_INCH = 25.4
-PAPER_MM = {"a4": (210.0, 297.0), "a3": (297.0, 420.0), "letter": (215.9, 279.4)}
 
 
 class BoardError(ConfigError):
@@ -104,15 +102,8 @@ class BoardSpec:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> BoardSpec:
-        import yaml
 
-        try:
-            d = yaml.safe_load(Path(path).read_text())
-        except OSError as exc:
-            raise BoardError(f"can't read board spec {path}: {exc.strerror}; make one with "
-                             "`nestedtag calib board --out DIR`") from None
-        except yaml.YAMLError as exc:
-            raise BoardError(f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+        d = load_yaml(path, BoardError, "board spec", "make one with `nestedtag calib board --out DIR`")
         try:
             cols, rows = d["squares"]
             return cls(d.get("type", "charuco"), int(cols), int(rows), float(d["square_mm"]),
@@ -141,11 +132,9 @@ def board_cells(spec: BoardSpec, px_per_square: int = 32) -> np.ndarray:
 
 def write_board_pdf(spec: BoardSpec, path: str | os.PathLike, paper: str | None = "a4") -> None:
     """The board at exact size on a page (paper size, or just large enough), with a 50 mm scale bar."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
     from matplotlib.patches import Rectangle
+
+    plt = pyplot()
 
     margin = 15.0
     need_w, need_h = spec.width_mm + 2 * margin, spec.height_mm + 2 * margin + 15
@@ -160,11 +149,7 @@ def write_board_pdf(spec: BoardSpec, path: str | os.PathLike, paper: str | None 
         if need_w > pw or need_h > ph:
             raise BoardError(f"a {spec.width_mm:g} x {spec.height_mm:g} mm board does not fit on {paper}; "
                              "use a smaller --square-mm, a larger --paper, or --paper none")
-    fig = plt.figure(figsize=(pw / MM_PER_INCH, ph / MM_PER_INCH))
-    ax = fig.add_axes((0, 0, 1, 1))
-    ax.set_xlim(0, pw)
-    ax.set_ylim(0, ph)
-    ax.set_axis_off()
+    fig, ax = page_axes(plt, pw, ph, (0, pw), (0, ph))
     x0, y0 = (pw - spec.width_mm) / 2, (ph - spec.height_mm) / 2 + 5
     cells = board_cells(spec, 8 if spec.type == "chessboard" else 64)
     n_r, n_c = cells.shape
@@ -182,13 +167,8 @@ def write_board_pdf(spec: BoardSpec, path: str | os.PathLike, paper: str | None 
                 ax.add_patch(Rectangle((x0 + start * sx, y0 + spec.height_mm - (r + 1) * sy), (c - start) * sx,
                                        sy * 1.001, facecolor="black", edgecolor="none", linewidth=0))
             c += 1
-    for i in range(5):
-        ax.add_patch(Rectangle((x0 + i * 10, y0 - 12), 10, 3, facecolor="black" if i % 2 == 0 else "white",
-                               edgecolor="black", linewidth=0.3))
-    ax.text(x0 + 53, y0 - 10.5, "50 mm: check after printing at 100 %", fontsize=6, va="center")
+    scale_bar(ax, x0, y0 - 12, 50, "50 mm: check after printing at 100 %", fontsize=6)
     ax.text(x0, y0 + spec.height_mm + 4,
             f"{spec.type} {spec.cols}x{spec.rows} squares ({spec.inner_corners[0]}x{spec.inner_corners[1]} inner "
             f"corners), square {spec.square_mm:g} mm", fontsize=6)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="pdf")
-    plt.close(fig)
+    save_figure(fig, path, format="pdf")

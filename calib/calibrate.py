@@ -1,6 +1,6 @@
 """Camera calibration from board views: pick sharp, well-spread views, run OpenCV, report.
 
-Writes ROS ``camera_info`` YAML that :meth:`nestedtag.camera.Camera.load` reads.
+Writes ROS ``camera_info`` YAML that :meth:`nestedtag.geometry.camera.Camera.load` reads.
 """
 
 from __future__ import annotations
@@ -9,8 +9,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nestedtag.camera import Camera
 from nestedtag.errors import ConfigError
+from nestedtag.geometry.camera import Camera
 
 from .board import BoardSpec
 

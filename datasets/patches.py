@@ -22,6 +22,7 @@ import numpy as np
 
 from nestedtag.detect.candidates import CandidateConfig, find_candidates
 from nestedtag.detect.patch import CANONICAL, OFFSET_SCALE, PATCH, cut_patch
+from nestedtag.geometry.quad import apply_homography
 
 from .format import Frame, load_frames
 
@@ -53,8 +54,7 @@ def _iou(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _targets(H: np.ndarray, corners: np.ndarray, r: int) -> np.ndarray:
-    p = np.hstack([corners, np.ones((4, 1))]) @ H.T
-    p = p[:, :2] / p[:, 2:3]
+    p = apply_homography(H, corners)
     return ((p - CANONICAL[(np.arange(4) + r) % 4]) / OFFSET_SCALE).reshape(-1)
 
 

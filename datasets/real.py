@@ -17,7 +17,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nestedtag.camera import Camera
+from nestedtag.geometry.camera import Camera
+from nestedtag.geometry.quad import mean_side
 from nestedtag.io import atomic_write_bytes, atomic_write_text
 from nestedtag.pad import PadSpec
 
@@ -33,8 +34,7 @@ def _track(prev_gray, gray, pts):
     back, st2, _ = cv2.calcOpticalFlowPyrLK(gray, prev_gray, nxt, None, winSize=(21, 21), maxLevel=3)
     ok = st.ravel().astype(bool) & st2.ravel().astype(bool)
     fb = np.linalg.norm(back.reshape(-1, 2) - pts.reshape(-1, 2), axis=1)  # forward-backward check
-    size = float(np.mean(np.linalg.norm(pts - np.roll(pts, 1, axis=0), axis=1)))
-    if not ok.all() or fb.max() > max(1.5, 0.03 * size):
+    if not ok.all() or fb.max() > max(1.5, 0.03 * mean_side(pts)):
         return None
     return nxt.reshape(-1, 2).astype(np.float64)
 
@@ -97,7 +97,7 @@ def import_footage(source: str, pad: PadSpec, camera: Camera, out_dir: str | Pat
         for k, v in sorted(labels[i].items()):
             c = v[0]
             inside = bool(np.all(c >= 0) and np.all(c[:, 0] <= w - 1) and np.all(c[:, 1] <= h - 1))
-            width = float(np.mean(np.linalg.norm(c - np.roll(c, 1, axis=0), axis=1)))
+            width = mean_side(c)
             layers.append({"layer": k, "id": pad.layers[k].tag_id, "corners": np.round(c, 3).tolist(),
                            "in_view": inside, "width_px": round(width, 2), "tracked": bool(v[1])})
         if any(L["tracked"] for L in layers):

@@ -20,8 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-from nestedtag.camera import Camera
 from nestedtag.errors import ConfigError
+from nestedtag.geometry.camera import Camera
 from nestedtag.io import atomic_write_bytes, atomic_write_text
 from nestedtag.pad import PadSpec
 
@@ -116,8 +116,9 @@ def render_frame(params: dict, spec: PadSpec, camera: Camera, photos: list[np.nd
     """(BGR uint8 image, label dict) for drawn parameters."""
     import cv2
 
-    from nestedtag.bench import random_view
-    from nestedtag.render import draw_clutter, look_at, render_pad, water_background
+    from nestedtag.scene.backgrounds import draw_clutter, water_background
+    from nestedtag.scene.render import render_pad
+    from nestedtag.scene.views import look_at, random_view
 
     H, W = cfg.height, cfg.width
     if params["background"] < len(photos):

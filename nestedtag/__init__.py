@@ -9,7 +9,8 @@ from __future__ import annotations
 
 __version__ = "0.1.0"
 
-from .camera import Camera, CameraError, Mount
+from nestedtag.geometry.camera import Camera, CameraError, Mount
+
 from .detect import Detector, DetectorConfig, FrameResult, Pose
 from .errors import ConfigError, NestedtagError, SourceError
 from .pad import Layer, PadSpec, PadSpecError

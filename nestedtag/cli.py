@@ -45,7 +45,8 @@ def _pad_args(p):
 @command("pad", "write a printable nested pad: pad.svg, pad.pdf, pad.png, pad.yaml",
          "nestedtag pad --out pad/ --size 0.8 --ids 0 1 2 --paper a4", _pad_args)
 def _pad(a) -> int:
-    from .generate import png_size_px, write_pad
+    from nestedtag.pad.generate import png_size_px, write_pad
+
     from .pad import PadSpec
 
     spec = PadSpec.nested(a.size, a.ids)
@@ -73,7 +74,7 @@ def _detect_args(p):
 
 
 def load_camera(path: str | None):
-    from .camera import Camera
+    from nestedtag.geometry.camera import Camera
 
     return Camera.load(path) if path else Camera.default()
 
@@ -86,7 +87,8 @@ def load_verifier(disabled: bool):
 @command("detect", "detect the pad in a video, image folder or live camera; JSONL + annotated video",
          "nestedtag detect flight.mp4 --pad pad/pad.yaml --out det.jsonl --video annotated.mp4", _detect_args)
 def _detect(a) -> int:
-    from .detect_run import format_summary, run_detection
+    from nestedtag.detect.run import format_summary, run_detection
+
     from .pad import PadSpec
 
     pad = PadSpec.load(a.pad)
@@ -116,13 +118,13 @@ def _bench(a) -> int:
     import json
 
     if a.hard:
-        from .bench_hard import format_hard, run_hard_bench
+        from nestedtag.bench.hard import format_hard, run_hard_bench
 
         r = run_hard_bench(a.frames, a.clutter, progress=not a.json, seed=11 if a.seed is None else a.seed,
                            model=a.model)
         print(json.dumps(r) if a.json else format_hard(r))
         return 0
-    from .bench import BenchConfig, format_report, run_bench
+    from nestedtag.bench.detector import BenchConfig, format_report, run_bench
 
     r = run_bench(BenchConfig(frames=a.frames, seed=7 if a.seed is None else a.seed), progress=not a.json)
     print(json.dumps(r) if a.json else format_report(r))
@@ -151,20 +153,23 @@ def _land(a) -> int:
     import json
     from pathlib import Path
 
+    from nestedtag.guidance.presets import get_controller
+
     from .errors import ConfigError
-    from .sim import get_controller, get_scenario
+    from .sim import get_scenario
 
     if not a.sim:
         raise ConfigError("`nestedtag land` needs --sim; to fly a real drone use `nestedtag fly --connect ...`")
     scenario, controller = get_scenario(a.scenario), get_controller(a.controller)
     if a.runs > 1:
+        from nestedtag.sim.campaign import campaign_summary, run_campaign
+
         from .io import atomic_write_text
-        from .sim.campaign import campaign_summary, run_campaign
 
         runs = run_campaign(scenario, controller, a.runs, a.jobs, a.seed, progress=not a.json)
         summary = campaign_summary(runs)
         if a.plot:
-            from .sim.plots import plot_campaign
+            from nestedtag.sim.plots import plot_campaign
 
             out = Path(a.plot)
             plot_campaign(runs, out / "campaign.png")
@@ -176,7 +181,7 @@ def _land(a) -> int:
     res = simulate(scenario, controller, a.seed)
     s = res.summary
     if a.plot:
-        from .sim.plots import plot_errors, plot_trajectories
+        from nestedtag.sim.plots import plot_errors, plot_trajectories
 
         out = Path(a.plot)
         plot_trajectories(res, out / "fig5_trajectories.png")
@@ -184,6 +189,8 @@ def _land(a) -> int:
     if a.json:
         print(json.dumps(s))
     else:
+        from .sim.report import format_landing
+
         print(format_landing(s))
         if a.plot:
             print(f"figures: {Path(a.plot) / 'fig5_trajectories.png'}, {Path(a.plot) / 'fig7_errors.png'}")
@@ -212,10 +219,12 @@ def _fly_args(p):
 def _fly(a) -> int:
     import logging
 
-    from .fly import FlightLoop, FlyConfig, open_boat
-    from .mavlink import MavlinkLink
+    from nestedtag.flight.boat import open_boat
+    from nestedtag.flight.fly import FlightLoop, FlyConfig
+    from nestedtag.flight.mavlink import MavlinkLink
+    from nestedtag.guidance.presets import get_controller
+
     from .pad import PadSpec
-    from .sim import get_controller
     from .sources import open_source
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
@@ -225,18 +234,6 @@ def _fly(a) -> int:
     with MavlinkLink(a.connect) as link, open_source(a.camera) as src:
         FlightLoop(link, pad, cam, controller, cfg, boat, load_verifier(a.no_verifier)).run(src, a.max_time)
     return 0
-
-
-def format_landing(s: dict) -> str:
-    lines = [f"scenario {s['scenario']}, controller {s['controller']}, seed {s['seed']}: "
-             + ("LANDED" if s["landed"] else f"NOT LANDED ({s['failure']})")]
-    for k in ("time_to_sigma_s", "touchdown_time_s", "touchdown_error_m", "touchdown_speed_mps",
-              "max_descent_mps", "vision_frames"):
-        lines.append(f"  {k:22s} {s[k]}")
-    lines.append("  transitions:")
-    for tr in s["transitions"]:
-        lines.append(f"    {tr['t']:7.2f} s  {tr['frm']} -> {tr['to']}: {tr['reason']}")
-    return "\n".join(lines)
 
 
 # --- datasets and training (need the [train] extra: torch, albumentations)
@@ -266,7 +263,7 @@ def _dataset(a) -> int:
 
     pad = PadSpec.load(a.pad) if a.pad else PadSpec.nested()
     if a.action == "synth":
-        from .datasets.synthetic import SynthConfig, build_synthetic
+        from nestedtag.datasets.synthetic import SynthConfig, build_synthetic
 
         try:
             k, n = (int(v) for v in a.shard.split("/"))
@@ -281,7 +278,7 @@ def _dataset(a) -> int:
         return 0
     if not a.source:
         raise ConfigError("dataset import needs SOURCE: a video or image folder of your flights")
-    from .datasets.real import import_footage
+    from nestedtag.datasets.real import import_footage
 
     r = import_footage(a.source, pad, load_camera(a.camera), a.out, progress=not a.quiet)
     print(f"{r['frames']} frames, {r['labelled']} labelled ({r['tracked_frames']} with tracked layers)")
@@ -308,8 +305,8 @@ def _train_args(p):
 @command("train", "train the verifier CNN (Adam, eq. 26) on a dataset; resumable; torchrun for several GPUs",
          "nestedtag train --data data/synth --out runs/v1 --epochs 30 --export runs/v1/verifier.onnx", _train_args)
 def _train(a) -> int:
-    from .training.train import TrainConfig
-    from .training.train import main as train_main
+    from nestedtag.training.train import TrainConfig
+    from nestedtag.training.train import main as train_main
 
     data = a.data[0] if len(a.data) == 1 else tuple(a.data)
     cfg = TrainConfig(data, a.out, a.epochs, a.batch_size, a.lr, loss=a.loss, seed=a.seed, device=a.device,
@@ -320,7 +317,7 @@ def _train(a) -> int:
     if a.export:
         from pathlib import Path
 
-        from .training.export import export_onnx, load_checkpoint_model
+        from nestedtag.training.export import export_onnx, load_checkpoint_model
 
         export_onnx(load_checkpoint_model(Path(a.out) / "checkpoint.pt"), a.export)
         print(f"wrote {a.export}")
@@ -341,7 +338,7 @@ def _eval(a) -> int:
     import json
     from pathlib import Path
 
-    from .training.evaluate import evaluate_model, write_report
+    from nestedtag.training.evaluate import evaluate_model, write_report
 
     r = evaluate_model(a.model, a.data, a.threshold, all_frames=a.all)
     j, png = write_report(r, a.out or Path(a.model).parent)
@@ -368,7 +365,7 @@ def _calib_args(p):
 def _calib(a) -> int:
     from pathlib import Path
 
-    from .calib.board import BoardSpec, write_board_pdf
+    from nestedtag.calib.board import BoardSpec, write_board_pdf
 
     cols, rows = BoardSpec.parse_squares(a.squares)
     spec = BoardSpec(a.type, cols, rows, a.square_mm)
@@ -392,8 +389,8 @@ def _calibrate_args(p):
 @command("calibrate", "calibrate a camera from board views; writes ROS camera_info YAML",
          "nestedtag calibrate views/ --board board/board.yaml --out camera.yaml", _calibrate_args)
 def _calibrate(a) -> int:
-    from .calib.board import BoardSpec
-    from .calib.calibrate import CalibrationConfig, calibrate_source, format_result
+    from nestedtag.calib.board import BoardSpec
+    from nestedtag.calib.calibrate import CalibrationConfig, calibrate_source, format_result
 
     board = BoardSpec.load(a.board)
     res = calibrate_source(a.source, board, CalibrationConfig(fisheye=a.fisheye), a.max_frames,
@@ -423,7 +420,7 @@ def _demo(a) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from . import __version__
+    from nestedtag import __version__
 
     parser = argparse.ArgumentParser(
         prog="nestedtag",

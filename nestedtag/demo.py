@@ -19,10 +19,11 @@ __all__ = ["run_demo"]
 def run_demo(out_dir: str | Path = "out") -> int:
     import cv2
 
+    from nestedtag.pad.generate import write_pad
+    from nestedtag.pad.texture import pixels_from_pad
+
     from .apriltag import AprilTagDetector
-    from .generate import write_pad
     from .pad import PadSpec
-    from .texture import pixels_from_pad
 
     spec = PadSpec.nested()
     out = write_pad(spec, out_dir, dpi=150)
@@ -47,9 +48,11 @@ def run_demo(out_dir: str | Path = "out") -> int:
         return 1
     import time
 
-    from .cli import format_landing
-    from .sim import get_controller, get_scenario, simulate
-    from .sim.plots import plot_errors, plot_trajectories
+    from nestedtag.guidance.presets import get_controller
+    from nestedtag.sim.plots import plot_errors, plot_trajectories
+    from nestedtag.sim.report import format_landing
+
+    from .sim import get_scenario, simulate
 
     print("\nflying a simulated landing (paper scenario, tuned controller, camera in the loop) ...")
     t0 = time.perf_counter()

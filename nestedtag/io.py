@@ -1,4 +1,9 @@
-"""Atomic file writes: a crash or Ctrl-C never leaves a half-written output."""
+"""Files: atomic writes (a crash or Ctrl-C never leaves a half-written output), reading a
+text or YAML file with one-line errors, the package's data folder, and saving figures.
+
+Every output of nestedtag goes through :func:`atomic_path` or :func:`atomic_open`; every
+YAML input through :func:`load_yaml`; every figure through :func:`save_figure`.
+"""
 
 from __future__ import annotations
 
@@ -7,39 +12,109 @@ import os
 import tempfile
 from pathlib import Path
 
-__all__ = ["atomic_write_bytes", "atomic_write_text", "atomic_path"]
+__all__ = ["DATA_DIR", "atomic_path", "atomic_open", "atomic_write_bytes", "atomic_write_text", "read_text",
+           "load_yaml", "pyplot", "save_figure"]
+
+DATA_DIR = Path(__file__).resolve().parent / "data"
+"""What the package ships: the default camera, the bundled verifier and its model card."""
+
+
+def _umask() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return umask
 
 
 @contextlib.contextmanager
-def atomic_path(path: str | os.PathLike, suffix: str = ""):
+def atomic_path(path: str | os.PathLike, suffix: str = "", keep_partial: bool = False):
     """Yield a temporary path beside ``path``; rename it over ``path`` on success.
 
-    For writers that want a file name (matplotlib, cv2.imwrite). The temporary
+    For writers that want a file name (matplotlib, cv2.imwrite, torch.save). The temporary
     keeps ``suffix`` (or the target's) so such writers pick the right format.
+    keep_partial: rename also when the block raises (a stream of whole records, such as
+    JSONL cut short by Ctrl-C, is worth keeping); otherwise the temporary is removed.
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
     os.close(fd)
-    umask = os.umask(0)
-    os.umask(umask)
+    mode = 0o666 & ~_umask()  # mkstemp makes 0600; give the file normal permissions
     try:
         yield Path(tmp)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the file normal permissions
-        os.replace(tmp, path)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
+        if keep_partial and os.path.exists(tmp):
+            os.chmod(tmp, mode)
+            os.replace(tmp, path)
+        else:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(tmp)
         raise
+    os.chmod(tmp, mode)
+    os.replace(tmp, path)
+
+
+@contextlib.contextmanager
+def atomic_open(path: str | os.PathLike, mode: str = "w", keep_partial: bool = False):
+    """``open`` for writing through :func:`atomic_path`: the target appears whole, or not at all
+    (or, with keep_partial, with every record written before an interruption)."""
+    with atomic_path(path, keep_partial=keep_partial) as tmp:
+        with open(tmp, mode) as f:
+            try:
+                yield f
+            finally:
+                f.flush()
+                os.fsync(f.fileno())
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    with atomic_path(path) as tmp:
-        with open(tmp, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
+    with atomic_open(path, "wb") as f:
+        f.write(data)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def read_text(path: str | os.PathLike, error: type[Exception], what: str, hint: str) -> str:
+    """The file's text, or ``error`` with one line: what could not be read, why, and ``hint``."""
+    path = Path(path)
+    try:
+        return path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise error(f"{path} is not a text file (not UTF-8); {hint}") from None
+    except OSError as exc:
+        raise error(f"can't read {what} {path}: {exc.strerror or exc}; {hint}") from None
+
+
+def load_yaml(path: str | os.PathLike, error: type[Exception], what: str, hint: str, text: str | None = None):
+    """Parse a YAML file with ``yaml.safe_load`` (never code execution); ``error`` on any failure."""
+    import yaml
+
+    if text is None:
+        text = read_text(path, error, what, hint)
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise error(f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+
+
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (files only: no display is needed or opened)."""
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save_figure(fig, path: str | os.PathLike, **savefig_kw) -> Path:
+    """Write a matplotlib figure atomically (format from the suffix, or ``format=``) and close it."""
+    import matplotlib.pyplot as plt
+
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, **savefig_kw)
+    finally:
+        plt.close(fig)
+    return Path(path)

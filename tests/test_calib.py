@@ -3,12 +3,13 @@
 import cv2
 import numpy as np
 import pytest
+
 from nestedtag.calib.board import BoardError, BoardSpec, board_cells, write_board_pdf
 from nestedtag.calib.calibrate import CalibrationError, calibrate_views, detect_board
-
-from nestedtag.camera import Camera
 from nestedtag.cli import main
-from nestedtag.render import look_at, render_plane
+from nestedtag.geometry.camera import Camera
+from nestedtag.scene.render import render_plane
+from nestedtag.scene.views import look_at
 
 TRUTH = Camera.from_intrinsics(900, 905, 650, 355, 1280, 720, dist=np.array([-0.28, 0.09, 0.0005, -0.0003, -0.012]))
 

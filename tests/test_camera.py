@@ -6,8 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from nestedtag.camera import R_BC_DOWNWARD, Camera, CameraError, Mount
-from nestedtag.render import look_at
+from nestedtag.geometry.camera import R_BC_DOWNWARD, Camera, CameraError, Mount
+from nestedtag.scene.views import look_at
 
 
 def test_default_is_the_papers_zenmuse_z3():

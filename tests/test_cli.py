@@ -26,9 +26,10 @@ def test_python_dash_m():
 
 
 def test_flight_side_imports_without_torch():
-    code = ("import sys, nestedtag, nestedtag.cli, nestedtag.pad, nestedtag.apriltag, nestedtag.generate,"
-            " nestedtag.detect, nestedtag.pnp, nestedtag.render, nestedtag.guidance, nestedtag.sim,"
-            " nestedtag.frames, nestedtag.bench, nestedtag.sources, nestedtag.detect_run;"
+    code = ("import sys, nestedtag, nestedtag.cli, nestedtag.pad, nestedtag.apriltag, nestedtag.pad.generate,"
+            " nestedtag.detect, nestedtag.geometry.pnp, nestedtag.scene, nestedtag.guidance, nestedtag.sim,"
+            " nestedtag.geometry.frames, nestedtag.bench.detector, nestedtag.bench.hard, nestedtag.sources,"
+            " nestedtag.detect.run, nestedtag.flight.fly, nestedtag.flight.mavlink, nestedtag.flight.boat;"
             "assert 'torch' not in sys.modules and 'albumentations' not in sys.modules, 'torch imported'")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr

@@ -7,10 +7,11 @@ import numpy as np
 import pytest
 
 from nestedtag import Camera, Detector, DetectorConfig
-from nestedtag.bench import random_view
 from nestedtag.detect import Verdict
 from nestedtag.detect.candidates import find_candidates
-from nestedtag.render import look_at, render_pad, water_background
+from nestedtag.scene.backgrounds import water_background
+from nestedtag.scene.render import render_pad
+from nestedtag.scene.views import look_at, random_view
 
 
 @pytest.fixture(scope="module")

@@ -8,9 +8,9 @@ import numpy as np
 import pytest
 
 from nestedtag.apriltag import AprilTagDetector
-from nestedtag.generate import MARGIN_MM, png_size_px, write_pad, write_png, write_tiles
 from nestedtag.pad import PadSpec, PadSpecError
-from nestedtag.texture import pad_image, pixels_from_pad
+from nestedtag.pad.generate import MARGIN_MM, png_size_px, write_pad, write_png, write_tiles
+from nestedtag.pad.texture import pad_image, pixels_from_pad
 
 
 def _check_decodes(img, spec, npix, offset_px, tol=0.5):
@@ -97,7 +97,7 @@ def test_bad_dpi(tmp_path, spec):
 
 def test_outputs_written_atomically(tmp_path, spec, monkeypatch):
     """A writer that fails leaves neither a partial file nor temporaries behind."""
-    import nestedtag.generate as g
+    import nestedtag.pad.generate as g
 
     def boom(*a, **k):
         raise RuntimeError("disk full")

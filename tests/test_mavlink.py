@@ -11,11 +11,11 @@ from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as m  # noqa: E402
 
 from nestedtag import Camera, PadSpec  # noqa: E402
-from nestedtag.fly import FlightLoop, FlyConfig  # noqa: E402
-from nestedtag.frames import ned_from_enu  # noqa: E402
-from nestedtag.mavlink import TYPE_MASK_ACCEL, TYPE_MASK_VELOCITY, LinkError, MavlinkLink  # noqa: E402
-from nestedtag.render import render_pad  # noqa: E402
-from nestedtag.sim import get_controller  # noqa: E402
+from nestedtag.flight.fly import FlightLoop, FlyConfig  # noqa: E402
+from nestedtag.flight.mavlink import TYPE_MASK_ACCEL, TYPE_MASK_VELOCITY, LinkError, MavlinkLink  # noqa: E402
+from nestedtag.geometry.frames import ned_from_enu  # noqa: E402
+from nestedtag.guidance.presets import get_controller  # noqa: E402
+from nestedtag.scene.render import render_pad  # noqa: E402
 
 
 def _free_port():
@@ -69,8 +69,8 @@ def _flight(link, setpoint="accel"):
 
 def _frame_below(cam, spec, h, pad_offset_enu):
     # level UAV, downward camera: pad at (dx, dy) ENU from the UAV, h below
-    from nestedtag.camera import R_BC_DOWNWARD
-    from nestedtag.frames import rotation_enu_from_frd
+    from nestedtag.geometry.camera import R_BC_DOWNWARD
+    from nestedtag.geometry.frames import rotation_enu_from_frd
 
     R_wb = rotation_enu_from_frd(0, 0, 0)
     R_wc = R_wb @ R_BC_DOWNWARD

@@ -4,10 +4,10 @@ import cv2
 import numpy as np
 import pytest
 
-from nestedtag.camera import Camera
-from nestedtag.pnp import PnPConfig, camera_position_in_pad, reprojection_rms, solve_pnp
-from nestedtag.render import look_at
-from nestedtag.so3 import angle_between, rotvec_from_rotation
+from nestedtag.geometry.camera import Camera
+from nestedtag.geometry.pnp import PnPConfig, camera_position_in_pad, reprojection_rms, solve_pnp
+from nestedtag.geometry.so3 import angle_between, rotvec_from_rotation
+from nestedtag.scene.views import look_at
 
 K = Camera.default().K
 

@@ -4,8 +4,10 @@ import numpy as np
 import pytest
 
 from nestedtag.apriltag import AprilTagDetector
-from nestedtag.camera import Camera
-from nestedtag.render import look_at, render_pad, water_background
+from nestedtag.geometry.camera import Camera
+from nestedtag.scene.backgrounds import water_background
+from nestedtag.scene.render import render_pad
+from nestedtag.scene.views import look_at
 
 
 def _errors(spec, r):

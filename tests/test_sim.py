@@ -6,14 +6,15 @@ import numpy as np
 import pytest
 
 from nestedtag.cli import main
-from nestedtag.frames import (
+from nestedtag.geometry.frames import (
     enu_from_ned,
     euler_from_rotation_ned_frd,
     ned_from_enu,
     pad_position_in_world,
     rotation_enu_from_frd,
 )
-from nestedtag.sim import get_controller, get_scenario, simulate
+from nestedtag.guidance.presets import get_controller
+from nestedtag.sim import get_scenario, simulate
 from nestedtag.sim.campaign import campaign_summary, run_campaign
 from nestedtag.sim.vehicles import attitude_from_accel
 
@@ -50,7 +51,7 @@ def test_frames_pinned():
     np.testing.assert_allclose(R @ [1, 0, 0], [1, 0, 0], atol=1e-12)
     np.testing.assert_allclose(R @ [0, 0, 1], [0, 0, -1], atol=1e-12)
     angles = (0.1, -0.2, 0.3)
-    from nestedtag.frames import rotation_ned_from_frd
+    from nestedtag.geometry.frames import rotation_ned_from_frd
 
     np.testing.assert_allclose(euler_from_rotation_ned_frd(rotation_ned_from_frd(*angles)), angles)
     # hover attitude from zero acceleration is level; accelerating east tilts the nose... down-east
@@ -59,7 +60,7 @@ def test_frames_pinned():
     Ra = attitude_from_accel(np.array([2.0, 0, 0]), 0.0)
     assert (Ra @ [0, 0, -1])[0] > 0  # thrust leans east
     # q_d = tau_c + q: a pad 5 m straight below a level downward camera
-    from nestedtag.camera import R_BC_DOWNWARD
+    from nestedtag.geometry.camera import R_BC_DOWNWARD
 
     qd = pad_position_in_world(np.array([10.0, 20, 5]), Rh, R_BC_DOWNWARD, np.zeros(3), np.array([0, 0, 5.0]))
     np.testing.assert_allclose(qd, [10, 20, 0], atol=1e-12)

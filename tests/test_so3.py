@@ -1,7 +1,7 @@
 import cv2
 import numpy as np
 
-from nestedtag.so3 import angle_between, hat, left_jacobian, rotation_from_rotvec, rotvec_from_rotation
+from nestedtag.geometry.so3 import angle_between, hat, left_jacobian, rotation_from_rotvec, rotvec_from_rotation
 
 
 def test_hat_is_cross(rng):

@@ -145,9 +145,8 @@ def test_fine_tune_on_several_folders(tmp_path, tiny):
     """--init starts from a run's weights; extra folders (here negatives only) join the data, each
     split 80/20 on its own frames; a negatives-only folder alone is refused with the reason."""
     from nestedtag.datasets.format import DatasetError
-    from nestedtag.training.train import TrainConfig, main
-
     from nestedtag.errors import ConfigError
+    from nestedtag.training.train import TrainConfig, main
 
     neg = tmp_path / "neg"
     build_synthetic(neg, SynthConfig(count=4, seed=5, background_only=1.0), progress=False)
@@ -166,9 +165,8 @@ def test_fine_tune_on_several_folders(tmp_path, tiny):
 def test_eval_report_of_the_bundled_model(tmp_path, tiny):
     """nestedtag eval on frames the bundled model never saw (seed 3), and on a negatives-only set:
     there the report has its false-positive rate but no ROC (it needs both kinds of patch)."""
-    from nestedtag.training.evaluate import evaluate_model, write_report
-
     from nestedtag.detect.onnx_verifier import DEFAULT_MODEL
+    from nestedtag.training.evaluate import evaluate_model, write_report
 
     r = evaluate_model(DEFAULT_MODEL, tiny, threshold=0.97, all_frames=True, progress=False)
     assert np.sum(r["confusion"]) == r["patches"] and r["accuracy"] > 0.95 and r["roc_auc"] > 0.95
@@ -182,10 +180,9 @@ def test_eval_report_of_the_bundled_model(tmp_path, tiny):
 
 
 def test_onnx_matches_torch_and_verifier_runs(tmp_path, tiny):
+    from nestedtag.detect.onnx_verifier import OnnxVerifier
     from nestedtag.training.export import export_onnx, max_output_difference
     from nestedtag.training.model import VerifierNet
-
-    from nestedtag.detect.onnx_verifier import OnnxVerifier
 
     torch.manual_seed(0)
     model = VerifierNet().eval()
@@ -212,10 +209,11 @@ def test_ddp_two_cpu_processes(tmp_path, tiny):
 def test_import_footage_tracks_through_glare(tmp_path):
     """Decoded labels propagate by tracking into frames where glare stops the decoder."""
     import cv2
-    from nestedtag.datasets.real import import_footage
 
     from nestedtag import Camera, PadSpec
-    from nestedtag.render import look_at, render_pad
+    from nestedtag.datasets.real import import_footage
+    from nestedtag.scene.render import render_pad
+    from nestedtag.scene.views import look_at
 
     spec, cam = PadSpec.nested(), Camera.default()
     truth = {}

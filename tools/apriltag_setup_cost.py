@@ -22,7 +22,7 @@ det = AprilTagDetector(DetectorParams(max_hamming=int(sys.argv[1])))
 setup_s = time.perf_counter() - t0
 rss1 = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 import cv2
-from nestedtag.generate import write_png
+from nestedtag.pad.generate import write_png
 from nestedtag.pad import PadSpec
 import tempfile, os
 d = tempfile.mkdtemp()

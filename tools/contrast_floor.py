@@ -31,8 +31,8 @@ def _run(images, floor):
 
 def main() -> None:
     from nestedtag import Camera, PadSpec
-    from nestedtag.bench import BenchConfig, bench_frames
-    from nestedtag.bench_hard import KINDS, hard_frames
+    from nestedtag.bench.detector import BenchConfig, bench_frames
+    from nestedtag.bench.hard import KINDS, hard_frames
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--floors", type=int, nargs="+", default=[5, 20, 30, 40, 60])

@@ -19,7 +19,6 @@ def evaluate_model(model_path: str | Path, data_dir: str | Path, threshold: floa
                    seed: int = 0, val_frac: float = 0.2, all_frames: bool = False, progress: bool = True) -> dict:
     """Runs the ONNX model (what flies) on the validation patches (or all with all_frames)."""
     from nestedtag.datasets.patches import load_patches, split_frames
-
     from nestedtag.detect.onnx_verifier import OnnxVerifier, _softmax
     from nestedtag.detect.patch import CANONICAL, OFFSET_SCALE
 
@@ -72,13 +71,9 @@ def evaluate_model(model_path: str | Path, data_dir: str | Path, threshold: floa
 
 
 def plot_report(report: dict, path: str | Path) -> Path:
-    import matplotlib
+    from nestedtag.io import pyplot, save_figure
 
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    from nestedtag.io import atomic_path
-
+    plt = pyplot()
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
     conf = np.array(report["confusion"])
     ax = axes[0]
@@ -102,10 +97,7 @@ def plot_report(report: dict, path: str | Path) -> Path:
         axes[1].axis("off")
         axes[1].text(0.5, 0.5, "no ROC: the set has one kind of patch only", ha="center", va="center")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=110)
 
 
 def write_report(report: dict, out_dir: str | Path) -> tuple[Path, Path]:

@@ -22,6 +22,8 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from nestedtag.io import atomic_path
+
 from .model import VerifierNet
 
 __all__ = ["TrainConfig", "train_one_epoch", "evaluate", "main", "loss_fn", "learning_rate"]
@@ -128,10 +130,10 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
     stop_after: leave after this many epochs of this call (an interruption, for tests and
     for sharing a machine); calling again resumes where it stopped.
     """
-    from nestedtag.datasets.format import DatasetError
-    from nestedtag.datasets.patches import PatchDataset, load_patches, split_frames
     from torch.utils.data import DataLoader
 
+    from nestedtag.datasets.format import DatasetError
+    from nestedtag.datasets.patches import PatchDataset, load_patches, split_frames
     from nestedtag.errors import ConfigError
 
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
@@ -204,9 +206,8 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
         if rank == 0:
             state = {"model": (model.module if distributed else model).state_dict(), "optimizer": optimizer.state_dict(),
                      "epoch": epoch, "config": asdict(cfg), "rng": _rng_state(), "loader_rng": g.get_state()}
-            tmp = out / ".checkpoint.pt.part"
-            torch.save(state, tmp)
-            os.replace(tmp, ckpt_path)  # atomic: an interrupted run resumes from the last whole epoch
+            with atomic_path(ckpt_path) as tmp:  # an interrupted run resumes from the last whole epoch
+                torch.save(state, tmp)
             with open(out / "metrics.jsonl", "a") as f:
                 f.write(json.dumps(metrics) + "\n")
         if bar:

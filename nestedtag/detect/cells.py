@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..pad import HOLE, Layer
+from nestedtag.geometry.quad import apply_homography, homography_from_quads
+from nestedtag.pad import HOLE, Layer
 
 __all__ = ["cell_agreement"]
 
@@ -26,12 +27,10 @@ def cell_agreement(gray: np.ndarray, corners: np.ndarray, layer: Layer, data_onl
     """
     import cv2
 
-    src = layer.corners_m[:, :2].astype(np.float32)
-    H = cv2.getPerspectiveTransform(src, np.asarray(corners, np.float32))
+    H = homography_from_quads(layer.corners_m[:, :2], corners)
     g = layer.cell_corners_m[:, :, :2]
     centres = (g[:-1, :-1] + g[1:, 1:]) / 2  # (10, 10, 2) pad frame, row 0 at the top
-    p = np.concatenate([centres.reshape(-1, 2), np.ones((100, 1))], axis=1) @ H.T
-    px = (p[:, :2] / p[:, 2:3]).astype(np.float32)
+    px = apply_homography(H, centres.reshape(-1, 2)).astype(np.float32)
     h, w = gray.shape
     inside = (px[:, 0] >= 0) & (px[:, 0] <= w - 1) & (px[:, 1] >= 0) & (px[:, 1] <= h - 1)
     vals = cv2.remap(gray, px[:, 0].reshape(10, 10), px[:, 1].reshape(10, 10), cv2.INTER_LINEAR,

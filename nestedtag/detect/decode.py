@@ -6,8 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..apriltag import AprilTagDetector, DetectorParams
-from ..pad import PadSpec
+from nestedtag.apriltag import AprilTagDetector, DetectorParams
+from nestedtag.pad import PadSpec
 
 __all__ = ["LayerDetection", "Decoder"]
 

@@ -13,16 +13,12 @@ import itertools
 
 import numpy as np
 
-from ..pad import PadSpec
+from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
+from nestedtag.pad import PadSpec
+
 from .decode import LayerDetection
 
 __all__ = ["consistent_layers", "prediction_error"]
-
-
-def _homography(obj_xy: np.ndarray, img: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return cv2.getPerspectiveTransform(obj_xy.astype(np.float32), img.astype(np.float32))
 
 
 def prediction_error(pad: PadSpec, outer: LayerDetection, inner: LayerDetection,
@@ -31,12 +27,9 @@ def prediction_error(pad: PadSpec, outer: LayerDetection, inner: LayerDetection,
 
     outer_px, inner_px : (4, 2) undistorted corners.
     """
-    H = _homography(pad.layers[outer.layer].corners_m[:, :2], outer_px)
-    obj = pad.layers[inner.layer].corners_m[:, :2]
-    p = np.hstack([obj, np.ones((4, 1))]) @ H.T
-    pred = p[:, :2] / p[:, 2:3]
-    size = float(np.mean(np.linalg.norm(inner_px - np.roll(inner_px, 1, axis=0), axis=1)))
-    return float(np.linalg.norm(pred - inner_px, axis=1).max()) / max(size, 1e-9)
+    H = homography_from_quads(pad.layers[outer.layer].corners_m[:, :2], outer_px)
+    pred = apply_homography(H, pad.layers[inner.layer].corners_m[:, :2])
+    return float(np.linalg.norm(pred - inner_px, axis=1).max()) / max(mean_side(inner_px), 1e-9)
 
 
 def consistent_layers(pad: PadSpec, dets: list[LayerDetection], undistorted: list[np.ndarray],

@@ -10,12 +10,14 @@ from pathlib import Path
 
 import numpy as np
 
+from nestedtag.io import DATA_DIR
+
 from .patch import corners_from_patch, cut_patch
 from .verify import Verdict
 
 __all__ = ["OnnxVerifier", "load_default_verifier", "DEFAULT_MODEL", "BUNDLED_IDS"]
 
-DEFAULT_MODEL = Path(__file__).resolve().parent.parent / "data" / "verifier.onnx"
+DEFAULT_MODEL = DATA_DIR / "verifier.onnx"
 BUNDLED_IDS = (0, 1, 2)  # the pad the bundled model was trained on (its card says how)
 
 

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from nestedtag.geometry.quad import apply_homography, homography_from_quads
+
 __all__ = ["PATCH", "CANONICAL", "OFFSET_SCALE", "cut_patch", "corners_from_patch"]
 
 PATCH = 48
@@ -18,17 +20,11 @@ OFFSET_SCALE = 4.0
 CANONICAL = np.array([[LO, HI], [HI, HI], [HI, LO], [LO, LO]], np.float64)
 
 
-def _homography(quad: np.ndarray) -> np.ndarray:
-    import cv2
-
-    return cv2.getPerspectiveTransform(np.asarray(quad, np.float32), CANONICAL.astype(np.float32))
-
-
 def cut_patch(gray: np.ndarray, quad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(PATCH, PATCH) uint8 patch of ``quad`` (4, 2) px, and the homography image -> patch."""
     import cv2
 
-    H = _homography(quad)
+    H = homography_from_quads(quad, CANONICAL)
     patch = cv2.warpPerspective(gray, H, (PATCH, PATCH), flags=cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     return patch, H
 
@@ -40,5 +36,4 @@ def corners_from_patch(H: np.ndarray, rotation: int, offsets: np.ndarray) -> np.
     """
     order = (np.arange(4) + rotation) % 4
     pts = CANONICAL[order] + np.asarray(offsets, float).reshape(4, 2) * OFFSET_SCALE
-    p = np.hstack([pts, np.ones((4, 1))]) @ np.linalg.inv(H).T
-    return p[:, :2] / p[:, 2:3]
+    return apply_homography(np.linalg.inv(H), pts)

@@ -13,10 +13,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..apriltag import DetectorParams, as_gray_u8
-from ..camera import Camera
-from ..pad import PadSpec
-from ..pnp import PnPConfig, PnPResult, solve_pnp
+from nestedtag.apriltag import DetectorParams, as_gray_u8
+from nestedtag.geometry.camera import Camera
+from nestedtag.geometry.pnp import PnPConfig, PnPResult, solve_pnp
+from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
+from nestedtag.pad import PadSpec
+
 from .candidates import CandidateConfig, find_candidates, quad_overlaps
 from .decode import Decoder, LayerDetection
 from .layers import consistent_layers
@@ -202,7 +204,7 @@ class Detector:
         timings["layers"] = (t4 - t3) * 1e3
 
         pose = None
-        use = [i for i in kept if _size_px(und[i]) >= cfg.min_layer_px]
+        use = [i for i in kept if mean_side(und[i]) >= cfg.min_layer_px]
         # CNN-verified layers alone make a pose only with corroboration (see verified_alone_layers)
         if use and not any(dets[i].decoded for i in use) and len(use) < cfg.verified_alone_layers \
                 and not self._recently_decoded(t) \
@@ -239,11 +241,8 @@ class Detector:
         """
         if not dets:
             return []
-        import cv2
-
         ref = min(dets, key=lambda d: d.layer)
-        src = self.pad.layers[ref.layer].corners_m[:, :2].astype(np.float32)
-        H = cv2.getPerspectiveTransform(src, cam.undistort_pixels(ref.corners).astype(np.float32))
+        H = homography_from_quads(self.pad.layers[ref.layer].corners_m[:, :2], cam.undistort_pixels(ref.corners))
         h, w = gray.shape
         have = {d.layer for d in dets}
         out = []
@@ -252,11 +251,10 @@ class Detector:
                 continue
             obj = layer.corners_m * (layer.total_width_m / layer.tag_size_m)  # whole tag must be in view
             pts = np.vstack([layer.corners_m, obj])[:, :2]
-            p = np.hstack([pts, np.ones((8, 1))]) @ H.T
-            px = cam.project(np.column_stack([p[:, :2] / p[:, 2:3], np.ones(8)]) @ np.linalg.inv(cam.K).T)
+            px = cam.project(np.column_stack([apply_homography(H, pts), np.ones(8)]) @ np.linalg.inv(cam.K).T)
             corners, outer = px[:4], px[4:]
             if (np.any(outer < 0) or np.any(outer[:, 0] > w - 1) or np.any(outer[:, 1] > h - 1)
-                    or _size_px(corners) < self.config.candidates.min_side_px):
+                    or mean_side(corners) < self.config.candidates.min_side_px):
                 continue
             out.append(refine_corners(gray, corners))
         return out
@@ -296,6 +294,3 @@ class Detector:
     def __exit__(self, *exc) -> None:
         self.close()
 
-
-def _size_px(q: np.ndarray) -> float:
-    return float(np.mean(np.linalg.norm(q - np.roll(q, 1, axis=0), axis=1)))

@@ -2,13 +2,13 @@
 
 from .estimator import EstimatorConfig, Measurement, TargetEstimator
 from .gains import (
-                    PAPER_HORIZONTAL,
-                    PAPER_VERTICAL,
-                    GainError,
-                    HorizontalGains,
-                    VerticalGains,
-                    closed_loop_matrix,
-                    design_horizontal,
+           PAPER_HORIZONTAL,
+           PAPER_VERTICAL,
+           GainError,
+           HorizontalGains,
+           VerticalGains,
+           closed_loop_matrix,
+           design_horizontal,
 )
 from .horizontal import HorizontalController
 from .procedure import Mode, Procedure, ProcedureConfig

@@ -11,7 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..errors import ConfigError
+from nestedtag.errors import ConfigError
 
 __all__ = ["GainError", "HorizontalGains", "VerticalGains", "design_horizontal", "closed_loop_matrix",
            "PAPER_HORIZONTAL", "PAPER_VERTICAL"]

@@ -12,7 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..frames import pad_position_in_world
+from nestedtag.geometry.frames import pad_position_in_world
+
 from .estimator import EstimatorConfig, Measurement, TargetEstimator
 from .gains import HorizontalGains, VerticalGains
 from .horizontal import HorizontalController

@@ -1,6 +1,8 @@
 """The UAV-ASV simulator: vehicles (1)-(2), scenarios, one landing, campaigns."""
 
-from .scenarios import CONTROLLERS, SCENARIOS, ControllerPreset, Scenario, get_controller, get_scenario
+from nestedtag.guidance.presets import CONTROLLERS, ControllerPreset, get_controller
+
+from .scenarios import SCENARIOS, Scenario, get_scenario
 from .world import SimResult, simulate
 
 __all__ = ["CONTROLLERS", "SCENARIOS", "ControllerPreset", "Scenario", "SimResult", "get_controller",

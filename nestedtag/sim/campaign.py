@@ -7,7 +7,9 @@ from dataclasses import replace
 
 import numpy as np
 
-from .scenarios import ControllerPreset, Scenario
+from nestedtag.guidance.presets import ControllerPreset
+
+from .scenarios import Scenario
 from .world import simulate
 
 __all__ = ["run_campaign", "campaign_summary"]

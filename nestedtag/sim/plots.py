@@ -6,19 +6,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ..io import atomic_path
+from nestedtag.io import pyplot, save_figure
+
 from .world import SimResult
 
 __all__ = ["plot_trajectories", "plot_errors", "plot_campaign"]
-
-
-def _plt():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _phase_masks(res: SimResult):
@@ -28,7 +20,7 @@ def _phase_masks(res: SimResult):
 
 def plot_trajectories(res: SimResult, path: str | Path) -> Path:
     """Fig. 5: UAV (black: step 1 GPS tracking, red: step 2 visual landing) and ASV (dashed)."""
-    plt = _plt()
+    plt = pyplot()
     q, qd = res.log["q"], res.log["qd"]
     track, land = _phase_masks(res)
     fig = plt.figure(figsize=(7, 5.5))
@@ -45,15 +37,12 @@ def plot_trajectories(res: SimResult, path: str | Path) -> Path:
                  f"error {s['touchdown_error_m']} m", fontsize=9)
     ax.legend(fontsize=8, loc="upper left")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=120)
 
 
 def plot_errors(res: SimResult, path: str | Path, sigma_m: float = 1.5) -> Path:
     """Fig. 7: e_x, e_y, e_z = q - q_d against time, the switch to step 2 marked."""
-    plt = _plt()
+    plt = pyplot()
     t, e = res.log["t"], res.log["q"] - res.log["qd"]
     fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
     track, _ = _phase_masks(res)
@@ -74,14 +63,11 @@ def plot_errors(res: SimResult, path: str | Path, sigma_m: float = 1.5) -> Path:
     fig.suptitle(f"relative position errors; ||e_xy|| <= {sigma_m} m from "
                  f"{t[inside[0]]:.1f} s" if inside.size else "relative position errors", fontsize=9)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=120)
 
 
 def plot_campaign(summaries: list[dict], path: str | Path) -> Path:
-    plt = _plt()
+    plt = pyplot()
     err = [s["touchdown_error_m"] for s in summaries if s["touchdown_error_m"] is not None]
     tt = [s["touchdown_time_s"] for s in summaries if s["touchdown_time_s"] is not None]
     sp = [s["touchdown_speed_mps"] for s in summaries if s["touchdown_speed_mps"] is not None]
@@ -96,7 +82,4 @@ def plot_campaign(summaries: list[dict], path: str | Path) -> Path:
     axes[0].set_ylabel("runs")
     fig.suptitle(f"{len(summaries)} runs, {sum(s['landed'] for s in summaries)} landed", fontsize=9)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    return Path(path)
+    return save_figure(fig, path, dpi=120)

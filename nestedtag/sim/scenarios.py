@@ -1,4 +1,4 @@
-"""Scenarios (the world) and controller presets (gains and limits) for ``nestedtag land --sim``."""
+"""Scenarios for ``nestedtag land --sim``: the world of one simulated landing (boat, sea, wind, sensors)."""
 
 from __future__ import annotations
 
@@ -6,11 +6,9 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from ..errors import ConfigError
-from ..guidance.gains import PAPER_HORIZONTAL, PAPER_VERTICAL, VerticalGains, design_horizontal
-from ..guidance.loop import GuidanceConfig
+from nestedtag.errors import ConfigError
 
-__all__ = ["Scenario", "ControllerPreset", "SCENARIOS", "CONTROLLERS", "get_scenario", "get_controller"]
+__all__ = ["Scenario", "SCENARIOS", "get_scenario", "randomized"]
 
 
 @dataclass(frozen=True)
@@ -47,42 +45,11 @@ SCENARIOS = {
 }
 
 
-@dataclass(frozen=True)
-class ControllerPreset:
-    """A named guidance configuration (gains and limits) for ``--controller``."""
-
-    name: str
-    config: GuidanceConfig
-
-    def guidance_config(self) -> GuidanceConfig:
-        return self.config
-
-
-CONTROLLERS = {
-    # k1..k6 as published, in the PI form (24) that Remark 2 gives for a slow boat and real flights
-    # (poles -1, -0.5 +/- 0.87j); the limits are a real airframe's, the paper gives none
-    "paper": ControllerPreset("paper", GuidanceConfig(PAPER_HORIZONTAL, PAPER_VERTICAL, form="pi",
-                                                      max_descent_mps=1.0)),
-    # the same gains in the full internal-model law (9)-(10): a lightly damped pair at -0.107 +/- 0.636j
-    "paper-im": ControllerPreset("paper-im", GuidanceConfig(PAPER_HORIZONTAL, PAPER_VERTICAL, max_descent_mps=1.0)),
-    # four poles at -1.5 rad/s: critically damped, far faster than the paper's slow pair at -0.11
-    "tuned": ControllerPreset("tuned", GuidanceConfig(design_horizontal(bandwidth_rad_s=1.5), VerticalGains(1.2, 6.0),
-                                                      max_descent_mps=1.3, touchdown_speed_mps=0.3)),
-}
-
-
 def get_scenario(name: str) -> Scenario:
     try:
         return SCENARIOS[name]
     except KeyError:
         raise ConfigError(f"unknown scenario {name!r}; choose one of {', '.join(SCENARIOS)}") from None
-
-
-def get_controller(name: str) -> ControllerPreset:
-    try:
-        return CONTROLLERS[name]
-    except KeyError:
-        raise ConfigError(f"unknown controller {name!r}; choose one of {', '.join(CONTROLLERS)}") from None
 
 
 def randomized(s: Scenario, rng: np.random.Generator) -> Scenario:

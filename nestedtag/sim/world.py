@@ -13,11 +13,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..camera import Camera, Mount
-from ..guidance.loop import GuidanceLoop
-from ..guidance.procedure import Mode
-from ..pad import PadSpec
-from .scenarios import ControllerPreset, Scenario, randomized
+from nestedtag.geometry.camera import Camera, Mount
+from nestedtag.guidance.loop import GuidanceLoop
+from nestedtag.guidance.presets import ControllerPreset
+from nestedtag.guidance.procedure import Mode
+from nestedtag.pad import PadSpec
+
+from .scenarios import Scenario, randomized
 from .vehicles import Boat, Multirotor, Wind
 
 __all__ = ["SimResult", "simulate", "SIM_CAMERA_HEIGHT_M"]
@@ -42,9 +44,10 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
              camera: Camera | None = None, progress: bool = False) -> SimResult:
     import cv2
 
-    from ..bench import degrade
-    from ..detect import Detector
-    from ..render import render_pad, water_background
+    from nestedtag.detect import Detector
+    from nestedtag.scene.backgrounds import water_background
+    from nestedtag.scene.degrade import degrade
+    from nestedtag.scene.render import render_pad
 
     rng = np.random.default_rng(seed)
     if scenario.randomize:

@@ -10,22 +10,21 @@ over, and says so in the log.
 
 from __future__ import annotations
 
-import json
 import logging
-import socket
 import time
 from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import Camera
-from .detect import Detector
-from .errors import ConfigError
-from .guidance.loop import GuidanceLoop
-from .mavlink import MavlinkLink
-from .pad import PadSpec
+from nestedtag.detect import Detector
+from nestedtag.errors import ConfigError
+from nestedtag.geometry.camera import Camera
+from nestedtag.guidance.loop import GuidanceLoop
+from nestedtag.pad import PadSpec
 
-__all__ = ["FlyConfig", "FlightLoop", "UdpJsonBoat", "MavlinkBoat", "open_boat"]
+from .mavlink import MavlinkLink
+
+__all__ = ["FlyConfig", "FlightLoop"]
 
 log = logging.getLogger("nestedtag.fly")
 
@@ -44,76 +43,6 @@ class FlyConfig:
             raise ConfigError(f"--setpoint must be accel or velocity, got {self.setpoint!r}")
         if not 1 <= self.rate_hz <= 100:
             raise ConfigError(f"--rate must be 1..100 Hz, got {self.rate_hz}")
-
-
-class UdpJsonBoat:
-    """Boat GPS as UDP datagrams of JSON: {"lat": deg, "lon": deg} or {"x": m, "y": m} (local ENU)."""
-
-    def __init__(self, host: str, port: int) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.bind((host, port))
-        self.sock.setblocking(False)
-
-    def poll(self, link: MavlinkLink, now: float, latency_s: float):
-        out = []
-        while True:
-            try:
-                data, _ = self.sock.recvfrom(4096)
-            except BlockingIOError:
-                return out
-            try:
-                d = json.loads(data)
-                xy = (np.array([float(d["x"]), float(d["y"])]) if "x" in d
-                      else link.local_from_global(float(d["lat"]), float(d["lon"])))
-            except (ValueError, KeyError, TypeError):
-                log.warning("boat GPS: ignored a datagram that is not {lat, lon} or {x, y} JSON")
-                continue
-            if xy is not None:
-                out.append((now - latency_s, xy))
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class MavlinkBoat:
-    """Boat GPS as GLOBAL_POSITION_INT from another MAVLink system (the boat's autopilot)."""
-
-    def __init__(self, connect: str, system_id: int) -> None:
-        from pymavlink import mavutil
-
-        self.conn = mavutil.mavlink_connection(connect, source_system=255)
-        self.system_id = system_id
-
-    def poll(self, link: MavlinkLink, now: float, latency_s: float):
-        out = []
-        while True:
-            msg = self.conn.recv_match(type="GLOBAL_POSITION_INT", blocking=False)
-            if msg is None:
-                return out
-            if msg.get_srcSystem() == self.system_id:
-                xy = link.local_from_global(msg.lat * 1e-7, msg.lon * 1e-7)
-                if xy is not None:
-                    out.append((now - latency_s, xy))
-
-    def close(self) -> None:
-        self.conn.close()
-
-
-def open_boat(spec: str | None):
-    """``udp:HOST:PORT`` (JSON) or ``mavlink:CONNECT[@SYSID]``; None: no boat GPS (vision only)."""
-    if not spec:
-        return None
-    if spec.startswith("udp:"):
-        try:
-            _, host, port = spec.split(":")
-            return UdpJsonBoat(host, int(port))
-        except ValueError:
-            raise ConfigError(f"--boat {spec!r}: expected udp:HOST:PORT, e.g. udp:0.0.0.0:5005") from None
-    if spec.startswith("mavlink:"):
-        rest = spec[len("mavlink:"):]
-        conn, _, sysid = rest.partition("@")
-        return MavlinkBoat(conn, int(sysid or 2))
-    raise ConfigError(f"--boat {spec!r}: expected udp:HOST:PORT or mavlink:CONNECT[@SYSID]")
 
 
 class FlightLoop:
@@ -155,7 +84,7 @@ class FlightLoop:
                 mount = self.camera.mount
                 self.loop.add_vision(frame_t, res.pose.t, res.pose.cov[3:, 3:], st.q_enu, st.R_wb, mount.R_bc,
                                      mount.t_bc_m)
-                from .frames import pad_position_in_world
+                from nestedtag.geometry.frames import pad_position_in_world
 
                 pad_w = pad_position_in_world(st.q_enu, st.R_wb, mount.R_bc, mount.t_bc_m, res.pose.t)
                 link.send_landing_target(frame_t, pad_w, res.pose.t, self.pad.size_m)

@@ -15,14 +15,14 @@ from pathlib import Path
 
 import numpy as np
 
-from .io import atomic_path, atomic_write_bytes
-from .pad import PadSpec, PadSpecError
+from nestedtag.io import atomic_path, atomic_write_bytes, pyplot
+
+from .paper import MM_PER_INCH, PAPER_MM, page_axes, scale_bar
+from .spec import PadSpec, PadSpecError
 from .texture import pad_image
 
-__all__ = ["PAPER_MM", "PadOutputs", "png_size_px", "write_pad", "write_png", "write_vector", "write_tiles"]
+__all__ = ["PadOutputs", "png_size_px", "write_pad", "write_png", "write_vector", "write_tiles"]
 
-MM_PER_INCH = 25.4
-PAPER_MM = {"a4": (210.0, 297.0), "a3": (297.0, 420.0), "letter": (215.9, 279.4)}
 MARGIN_MM = 30.0  # page margin around the pad: labels, scale bar, crop marks
 SCALE_BAR_MM = 100.0
 TILE_PRINT_MARGIN_MM = 10.0  # most printers can't print closer to the edge
@@ -41,15 +41,6 @@ class PadOutputs:
     png: Path
     yaml: Path
     tiles: Path | None
-
-
-def _import_pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
 
 
 def _cell_paths(spec: PadSpec):
@@ -85,16 +76,6 @@ def _draw_pad(ax, spec: PadSpec) -> None:
             ax.add_patch(PathPatch(white, facecolor="white", edgecolor="none", linewidth=0))
 
 
-def _page_axes(plt, width_mm: float, height_mm: float, x_range, y_range):
-    """A figure of exactly width x height mm whose single axes maps mm 1:1."""
-    fig = plt.figure(figsize=(width_mm / MM_PER_INCH, height_mm / MM_PER_INCH))
-    ax = fig.add_axes((0, 0, 1, 1))
-    ax.set_xlim(*x_range)
-    ax.set_ylim(*y_range)
-    ax.set_axis_off()
-    return fig, ax
-
-
 def _label(spec: PadSpec) -> str:
     parts = [f"id {layer.tag_id}: {layer.total_width_m * 100:g} cm (tag size {layer.tag_size_m * 100:g} cm)"
              for layer in spec.layers]
@@ -110,21 +91,15 @@ def _crop_marks(ax, half: float, length: float = 12.0, gap: float = 2.0) -> None
 
 
 def _scale_bar(ax, x: float, y: float) -> None:
-    from matplotlib.patches import Rectangle
-
-    for i in range(10):
-        ax.add_patch(Rectangle((x + i * 10, y), 10, 3, facecolor="black" if i % 2 == 0 else "white",
-                               edgecolor="black", linewidth=0.3))
-    ax.text(x + SCALE_BAR_MM + 3, y + 1.5, "100 mm: measure after printing; must be exactly 100 mm",
-            fontsize=7, va="center")
+    scale_bar(ax, x, y, SCALE_BAR_MM, "100 mm: measure after printing; must be exactly 100 mm")
 
 
 def write_vector(spec: PadSpec, svg_path: Path, pdf_path: Path) -> None:
     """pad.svg and pad.pdf: the pad at 100 % on a page with margin, labels, scale bar, crop marks."""
-    plt = _import_pyplot()
+    plt = pyplot()
     half = spec.size_m * 500
     page = 2 * half + 2 * MARGIN_MM
-    fig, ax = _page_axes(plt, page, page, (-half - MARGIN_MM, half + MARGIN_MM),
+    fig, ax = page_axes(plt, page, page, (-half - MARGIN_MM, half + MARGIN_MM),
                          (-half - MARGIN_MM, half + MARGIN_MM))
     _draw_pad(ax, spec)
     _crop_marks(ax, half)
@@ -132,10 +107,12 @@ def write_vector(spec: PadSpec, svg_path: Path, pdf_path: Path) -> None:
     _scale_bar(ax, -half, -half - MARGIN_MM / 2 - 1.5)
     ax.text(half, -half - MARGIN_MM / 2 + 6, "cut along the crop marks; print at 100 % (no fit-to-page)",
             fontsize=6, ha="right", va="center")
-    for path, fmt in ((svg_path, "svg"), (pdf_path, "pdf")):
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format=fmt)
-    plt.close(fig)
+    try:
+        for path, fmt in ((svg_path, "svg"), (pdf_path, "pdf")):
+            with atomic_path(path) as tmp:
+                fig.savefig(tmp, format=fmt)
+    finally:
+        plt.close(fig)
 
 
 def write_png(spec: PadSpec, path: Path, dpi: int) -> int:
@@ -174,7 +151,7 @@ def write_tiles(spec: PadSpec, path: Path, paper: str) -> int:
 
     Page 1 tells how to assemble it. Returns the number of sheets (without page 1).
     """
-    plt = _import_pyplot()
+    plt = pyplot()
     from matplotlib.backends.backend_pdf import PdfPages
     from matplotlib.patches import Rectangle
 
@@ -193,7 +170,7 @@ def write_tiles(spec: PadSpec, path: Path, paper: str) -> int:
     seams_y = [top - r * step_y for r in range(1, nrows)]
 
     with atomic_path(path) as tmp, PdfPages(tmp) as pdf:
-        fig, ax = _page_axes(plt, pw, ph, (0, pw), (0, ph))
+        fig, ax = page_axes(plt, pw, ph, (0, pw), (0, ph))
         lines = [
             f"nestedtag pad on {paper.upper()} sheets: {nrows} rows x {ncols} columns ({nrows * ncols} sheets)",
             _label(spec),

@@ -14,9 +14,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .apriltag import AprilTagDetector
-from .camera import Camera
-from .pad import PadSpec
+from nestedtag.apriltag import AprilTagDetector
+from nestedtag.geometry.camera import Camera
+from nestedtag.pad import PadSpec
+from nestedtag.scene.degrade import degrade
+from nestedtag.scene.views import random_view
 
 __all__ = ["BenchConfig", "BenchFrame", "bench_frames", "run_bench", "format_report"]
 
@@ -42,49 +44,10 @@ class BenchFrame:
     truth: tuple  # LayerTruth per layer
 
 
-def random_view(rng: np.random.Generator, height_m: float, tilt_deg: float, camera: Camera):
-    """A camera ``height_m`` above the pad, optical axis tilted ``tilt_deg`` from vertical,
-    aimed so the pad centre falls somewhere in the inner half of the frame."""
-    from .render import look_at
-
-    az = rng.uniform(0, 2 * np.pi)
-    horiz = height_m * np.tan(np.radians(tilt_deg))
-    pos = np.array([horiz * np.cos(az), horiz * np.sin(az), height_m])
-    # aim point offset: up to a quarter of the field of view around the pad centre
-    half_fov = np.arctan(camera.width / 2 / camera.fx)
-    dist = np.linalg.norm(pos)
-    aim = rng.uniform(-0.25, 0.25, 2) * np.tan(half_fov) * dist
-    yaw = rng.uniform(0, 2 * np.pi)
-    return look_at(pos, (aim[0], aim[1], 0.0), up_p=(np.cos(yaw), np.sin(yaw), 0.0))
-
-
-def motion_blur_kernel(n: int, angle_deg: float) -> np.ndarray:
-    """(n, n) float32 line kernel of length n at angle_deg, summing to 1."""
-    import cv2
-
-    k = np.zeros((n, n), np.float32)
-    k[n // 2, :] = 1.0 / n
-    M = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), angle_deg, 1.0)
-    k = cv2.warpAffine(k, M, (n, n))
-    return k / max(float(k.sum()), 1e-6)
-
-
-def degrade(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Motion or defocus blur and sensor noise, with OpenCV only (the flight side has no albumentations)."""
-    import cv2
-
-    img = image.astype(np.float32)
-    if rng.random() < 0.5:
-        img = cv2.GaussianBlur(img, (0, 0), rng.uniform(0.5, 1.5))
-    else:
-        img = cv2.filter2D(img, -1, motion_blur_kernel(int(rng.integers(3, 8)), rng.uniform(0, 180)))
-    img += rng.normal(0, rng.uniform(2, 6), img.shape)
-    return np.clip(img, 0, 255).astype(np.uint8)
-
-
 def bench_frames(spec: PadSpec, camera: Camera, cfg: BenchConfig):
     """Seeded frames: log-uniform heights, uniform tilts, every other frame degraded."""
-    from .render import render_pad, water_background
+    from nestedtag.scene.backgrounds import water_background
+    from nestedtag.scene.render import render_pad
 
     rng = np.random.default_rng(cfg.seed)
     bgs = [water_background(camera.height, camera.width, np.random.default_rng(cfg.seed + k)) for k in range(4)]
@@ -126,7 +89,7 @@ def _time_pnp(spec, camera, frames, trials):
     """Our solver vs cv2 ITERATIVE and IPPE_SQUARE on the same 4-corner sets."""
     import cv2
 
-    from .pnp import reprojection_rms, solve_pnp
+    from nestedtag.geometry.pnp import reprojection_rms, solve_pnp
 
     obj = spec.layers[0].corners_m
     sets = []
@@ -176,7 +139,7 @@ def _time_pnp(spec, camera, frames, trials):
 
 def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, camera: Camera | None = None,
               progress: bool = True) -> dict:
-    from .detect import Detector
+    from nestedtag.detect import Detector
 
     spec = spec or PadSpec.nested()
     camera = camera or Camera.default()
@@ -215,7 +178,7 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
     det.close()
     # libapriltag alone with the detector's settings, on the same frames: how much of the
     # difference to the raw peer is the decoder's contrast floor and how much the rest
-    from .detect import DetectorConfig
+    from nestedtag.detect import DetectorConfig
 
     tuned = AprilTagDetector(DetectorConfig().apriltag)
     for r in rows:

@@ -26,7 +26,7 @@ SOLVEPNP_IPPE, on all corners) seed the flow; the lower-error result wins,
 unless the two are within ``ambiguity_ratio`` and a previous pose is given, in
 which case the one closer to it wins. The error ratio is reported.
 
-Inputs are undistorted pixels (see :meth:`nestedtag.camera.Camera.undistort_pixels`).
+Inputs are undistorted pixels (see :meth:`nestedtag.geometry.camera.Camera.undistort_pixels`).
 """
 
 from __future__ import annotations

@@ -9,18 +9,19 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from .camera import Camera
-from .detect import Detector, DetectorConfig
-from .errors import SourceError
-from .pad import PadSpec
-from .sources import open_source
+from nestedtag.errors import SourceError
+from nestedtag.geometry.camera import Camera
+from nestedtag.io import atomic_open, atomic_path
+from nestedtag.pad import PadSpec
+from nestedtag.sources import open_source
+
+from .pipeline import Detector, DetectorConfig
 
 __all__ = ["DetectRun", "run_detection", "format_summary"]
 
@@ -48,21 +49,6 @@ class DetectRun:
         }
 
 
-@contextlib.contextmanager
-def _atomic_stream(path: Path | None, mode: str = "w"):
-    if path is None:
-        yield None
-        return
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.part")
-    f = open(tmp, mode)
-    try:
-        yield f
-    finally:
-        f.close()
-        os.replace(tmp, path)  # also on Ctrl-C: every finished line is kept
-
-
 def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | None = None,
                   out_video: str | None = None, max_frames: int | None = None,
                   config: DetectorConfig = DetectorConfig(), verifier="default", progress: bool = True) -> DetectRun:
@@ -73,10 +59,13 @@ def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | No
     jpath = Path(out_jsonl) if out_jsonl else None
     vpath = Path(out_video) if out_video else None
     writer = None
-    vtmp = None
     bar = None
     t_start = time.perf_counter()
-    with src, Detector(pad, camera, config, verifier) as det, _atomic_stream(jpath) as jf:
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(src)
+        det = stack.enter_context(Detector(pad, camera, config, verifier))
+        # outputs appear whole when the run ends, also on Ctrl-C (every finished frame kept)
+        jf = stack.enter_context(atomic_open(jpath, keep_partial=True)) if jpath else None
         total = len(src)
         if max_frames:
             total = min(total, max_frames) if total else max_frames
@@ -102,8 +91,8 @@ def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | No
 
                     img = annotate(frame, res, pad, camera)
                     if writer is None:
-                        vtmp = vpath.with_name(f".{vpath.stem}.part{vpath.suffix or '.mp4'}")
-                        vpath.parent.mkdir(parents=True, exist_ok=True)
+                        vtmp = stack.enter_context(atomic_path(vpath, suffix=vpath.suffix or ".mp4",
+                                                               keep_partial=True))
                         fps = getattr(src, "fps", 30.0) or 30.0
                         writer = cv2.VideoWriter(str(vtmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
                                                  (img.shape[1], img.shape[0]))
@@ -119,7 +108,6 @@ def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | No
                 bar.close()
             if writer is not None:
                 writer.release()
-                os.replace(vtmp, vpath)
             run.dropped = src.dropped
     run.wall_s = time.perf_counter() - t_start
     return run

@@ -1,7 +1,7 @@
 """The autopilot link over MAVLink (pymavlink): vehicle state in, set-points and LANDING_TARGET out.
 
 Frames: MAVLink's local frame is NED; the guidance works in ENU. Every
-conversion goes through :mod:`nestedtag.frames` here, at the link.
+conversion goes through :mod:`nestedtag.geometry.frames` here, at the link.
 
 Sent: HEARTBEAT (1 Hz, MAV_TYPE_ONBOARD_CONTROLLER), SET_POSITION_TARGET_LOCAL_NED
 (acceleration or velocity set-points in MAV_FRAME_LOCAL_NED with the matching
@@ -21,8 +21,8 @@ import numpy as np
 
 os.environ.setdefault("MAVLINK20", "1")  # LANDING_TARGET's position fields are MAVLink 2 extensions
 
-from .errors import NestedtagError  # noqa: E402
-from .frames import enu_from_ned, ned_from_enu, rotation_enu_from_frd  # noqa: E402
+from nestedtag.errors import NestedtagError  # noqa: E402
+from nestedtag.geometry.frames import enu_from_ned, ned_from_enu, rotation_enu_from_frd  # noqa: E402
 
 __all__ = ["MavlinkLink", "VehicleState", "LinkError", "TYPE_MASK_ACCEL", "TYPE_MASK_VELOCITY"]
 

@@ -4,7 +4,7 @@ Tests, datasets, the benchmark and the simulator all draw frames with this one
 renderer. How it stays anti-aliased from a 3.2 cm layer at 0.3 m to an 80 cm
 layer at 30 m:
 
-- the pad texture comes from :func:`nestedtag.texture.pad_image` (exact area
+- the pad texture comes from :func:`nestedtag.pad.texture.pad_image` (exact area
   averages) at a power-of-two resolution picked so one texel is about one
   output sample at the nearest visible point (a mip level, cached);
 - the plane is warped at ``supersample`` x the resolution and box-filtered down
@@ -26,11 +26,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .camera import Camera
-from .pad import PadSpec
-from .texture import pad_image
+from nestedtag.geometry.camera import Camera
+from nestedtag.geometry.quad import mean_side
+from nestedtag.pad import PadSpec
+from nestedtag.pad.texture import pad_image
 
-__all__ = ["LayerTruth", "Rendered", "render_pad", "render_plane", "water_background", "look_at", "draw_clutter"]
+__all__ = ["LayerTruth", "Rendered", "render_pad", "render_plane", "layer_truth"]
 
 PAPER_BLACK = 0.06  # reflectance of printed black and white, as a camera sees matte paper
 PAPER_WHITE = 0.88
@@ -53,61 +54,6 @@ class Rendered:
     layers: tuple[LayerTruth, ...]
     R_cp: np.ndarray
     t_cp: np.ndarray
-
-
-def look_at(camera_pos_p: np.ndarray, target_p=(0.0, 0.0, 0.0), up_p=(0.0, 1.0, 0.0)):
-    """Pose (R_cp, t_cp) of a camera at ``camera_pos_p`` (pad frame) looking at ``target_p``.
-
-    The image's up direction is as close to ``up_p`` as the view allows.
-    """
-    c = np.asarray(camera_pos_p, float)
-    z = np.asarray(target_p, float) - c
-    z /= np.linalg.norm(z)
-    up = np.asarray(up_p, float)
-    x = np.cross(z, up)  # image y (down) ~ -up, so image x = y cross z = z cross up
-    if np.linalg.norm(x) < 1e-9:
-        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R_cp = np.stack([x, y, z])  # rows: camera axes in the pad frame
-    return R_cp, -R_cp @ c
-
-
-def water_background(height: int, width: int, rng: np.random.Generator, level: float = 0.35) -> np.ndarray:
-    """Procedural water: swell, ripples, sky-reflection gradient and glints. (H, W) float32 in [0, 1]."""
-    import cv2
-
-    y, x = np.mgrid[0:height, 0:width].astype(np.float32)
-    img = np.full((height, width), level, np.float32)
-    for _ in range(6):
-        k = rng.uniform(0.005, 0.05)
-        a = rng.uniform(0, np.pi)
-        img += rng.uniform(0.01, 0.05) * np.sin(k * (np.cos(a) * x + np.sin(a) * y) + rng.uniform(0, 6.3))
-    noise = cv2.GaussianBlur(rng.normal(0, 1, (height // 4 + 1, width // 4 + 1)).astype(np.float32), (0, 0), 1.5)
-    img += 0.06 * cv2.resize(noise, (width, height), interpolation=cv2.INTER_CUBIC)
-    img += rng.uniform(-0.1, 0.1) * (y / height - 0.5)
-    glints = (rng.random((height, width)) > 0.9993).astype(np.float32)
-    img += 0.6 * cv2.GaussianBlur(glints, (0, 0), 1.2) * 8
-    return np.clip(img, 0, 1)
-
-
-def draw_clutter(img: np.ndarray, rng: np.random.Generator, count: int) -> np.ndarray:
-    """Quad-like clutter on a (H, W) uint8 or float image in place: boxes, tiles, nested squares
-    (the most pad-like thing there is). Returns img."""
-    import cv2
-
-    h, w = img.shape[:2]
-    scale = 255 if img.dtype == np.uint8 else 1.0
-    for _ in range(count):
-        c = rng.uniform([0, 0], [w, h])
-        s = rng.uniform(8, 160) * w / 1280
-        box = cv2.boxPoints(((float(c[0]), float(c[1])), (float(s), float(s * rng.uniform(0.7, 1.4))),
-                             float(rng.uniform(0, 90))))
-        cv2.fillPoly(img, [np.round(box).astype(np.int32)], float(rng.uniform(0, 1)) * scale)
-        if rng.random() < 0.3:
-            inner = c + (box - c) * rng.uniform(0.3, 0.7)
-            cv2.fillPoly(img, [np.round(inner).astype(np.int32)], float(rng.uniform(0, 1)) * scale)
-    return img
 
 
 @functools.lru_cache(maxsize=8)
@@ -233,6 +179,5 @@ def layer_truth(spec: PadSpec, camera: Camera, R_cp: np.ndarray, t_cp: np.ndarra
         opx = camera.project(oc)
         inside = bool(np.all(oc[:, 2] > 0) and np.all(opx >= 0) and np.all(opx[:, 0] <= camera.width - 1)
                       and np.all(opx[:, 1] <= camera.height - 1))
-        width = float(np.mean(np.linalg.norm(px - np.roll(px, 1, axis=0), axis=1)))
-        out.append(LayerTruth(layer.tag_id, px, inside, width))
+        out.append(LayerTruth(layer.tag_id, px, inside, mean_side(px)))
     return tuple(out)

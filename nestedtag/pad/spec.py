@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
-from .apriltag import load_family
-from .errors import NestedtagError
-from .io import atomic_write_text
+from nestedtag.apriltag import load_family
+from nestedtag.errors import NestedtagError
+from nestedtag.io import atomic_write_text, load_yaml
 
 __all__ = ["Layer", "PadSpec", "PadSpecError", "tag_cells", "HOLE"]
 
@@ -245,19 +244,7 @@ class PadSpec:
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> PadSpec:
-        import yaml
-
-        path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise PadSpecError(
-                f"can't read pad spec {path}: {exc.strerror}; make one with `nestedtag pad --out DIR`"
-            ) from None
-        try:
-            data = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise PadSpecError(f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+        data = load_yaml(path, PadSpecError, "pad spec", "make one with `nestedtag pad --out DIR`")
         return cls.from_dict(data, source=str(path))
 
     def save(self, path: str | os.PathLike) -> None:

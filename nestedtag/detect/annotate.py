@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .camera import Camera
-from .detect import FrameResult
-from .pad import PadSpec
+from nestedtag.geometry.camera import Camera
+from nestedtag.pad import PadSpec
+
+from .pipeline import FrameResult
 
 __all__ = ["annotate"]
 

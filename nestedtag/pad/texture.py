@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .pad import HOLE, HOLE_CELLS, TOTAL_CELLS, PadSpec
+from .spec import HOLE, HOLE_CELLS, TOTAL_CELLS, PadSpec
 
 __all__ = ["pad_cells", "pad_image", "pixels_from_pad"]
 

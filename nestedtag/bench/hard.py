@@ -13,10 +13,11 @@ import time
 
 import numpy as np
 
-from .apriltag import AprilTagDetector
-from .bench import motion_blur_kernel, random_view
-from .camera import Camera
-from .pad import PadSpec
+from nestedtag.apriltag import AprilTagDetector
+from nestedtag.geometry.camera import Camera
+from nestedtag.pad import PadSpec
+from nestedtag.scene.degrade import motion_blur_kernel
+from nestedtag.scene.views import random_view
 
 __all__ = ["hard_frames", "clutter_frames", "run_hard_bench", "format_hard"]
 
@@ -53,7 +54,8 @@ def _degrade_hard(img: np.ndarray, kind: str, truth, rng: np.random.Generator) -
 
 
 def hard_frames(spec: PadSpec, camera: Camera, n: int, seed: int = 11):
-    from .render import render_pad, water_background
+    from nestedtag.scene.backgrounds import water_background
+    from nestedtag.scene.render import render_pad
 
     rng = np.random.default_rng(seed)
     bg = water_background(camera.height, camera.width, np.random.default_rng(seed))
@@ -69,7 +71,7 @@ def hard_frames(spec: PadSpec, camera: Camera, n: int, seed: int = 11):
 
 def clutter_frames(camera: Camera, n: int, seed: int = 12):
     """Background-only frames full of quads: boxes, tiles, nested squares, on water or flat."""
-    from .render import draw_clutter, water_background
+    from nestedtag.scene.backgrounds import draw_clutter, water_background
 
     rng = np.random.default_rng(seed)
     base = (water_background(camera.height, camera.width, rng) * 255).astype(np.uint8)
@@ -84,7 +86,7 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
                    model: str | None = None) -> dict:
     """Hard frames drawn with ``seed``, clutter frames with ``seed + 1`` (defaults: 11 and 12);
     ``model``: an ONNX verifier to measure instead of the bundled one."""
-    from .detect import Detector, DetectorConfig
+    from nestedtag.detect import Detector, DetectorConfig
 
     config = config or DetectorConfig()
     spec = spec or PadSpec.nested()
@@ -95,8 +97,8 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
     if model is not None:
         from pathlib import Path
 
-        from .detect.onnx_verifier import OnnxVerifier
-        from .errors import ConfigError
+        from nestedtag.detect.onnx_verifier import OnnxVerifier
+        from nestedtag.errors import ConfigError
 
         if not Path(model).is_file():
             raise ConfigError(f"--model {model}: no such file; give an ONNX verifier (nestedtag train --export)")

@@ -18,8 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import ConfigError
-from .io import atomic_write_text
+from nestedtag.errors import ConfigError
+from nestedtag.io import DATA_DIR, atomic_write_text, load_yaml, read_text
 
 __all__ = ["Camera", "CameraError", "Mount", "R_BC_DOWNWARD"]
 
@@ -97,7 +97,7 @@ class Camera:
     @classmethod
     def default(cls) -> Camera:
         """The paper's DJI Zenmuse Z3 at 1280x720 (section IV-B), no distortion."""
-        return cls.load(Path(__file__).parent / "data" / "zenmuse_z3_1280x720.yaml")
+        return cls.load(DATA_DIR / "zenmuse_z3_1280x720.yaml")
 
     @classmethod
     def from_intrinsics(cls, fx, fy, cx, cy, width, height, **kw) -> Camera:
@@ -169,21 +169,11 @@ class Camera:
     def load(cls, path: str | os.PathLike) -> Camera:
         """Read a ROS ``camera_info`` YAML or an OpenCV FileStorage YAML."""
         path = Path(path)
-        try:
-            text = path.read_text()
-        except OSError as exc:
-            raise CameraError(
-                f"can't read camera file {path}: {exc.strerror}; calibrate one with "
-                "`nestedtag calibrate` or omit --camera for the built-in Zenmuse Z3"
-            ) from None
+        hint = "calibrate one with `nestedtag calibrate` or omit --camera for the built-in Zenmuse Z3"
+        text = read_text(path, CameraError, "camera file", hint)
         if text.lstrip().startswith("%YAML") or "!!opencv-matrix" in text:
             return cls._load_opencv(path)
-        import yaml
-
-        try:
-            d = yaml.safe_load(text)
-        except yaml.YAMLError as exc:
-            raise CameraError(f"{path} is not valid YAML: {str(exc).splitlines()[0]}") from None
+        d = load_yaml(path, CameraError, "camera file", hint, text=text)
         if not isinstance(d, dict):
             raise CameraError(f"{path}: expected a camera_info mapping, got {type(d).__name__}")
         missing = [k for k in ("image_width", "image_height", "camera_matrix") if k not in d]

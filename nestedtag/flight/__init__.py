@@ -1,0 +1,2 @@
+"""A real flight: the guidance loop against an autopilot over MAVLink (``fly``, ``mavlink``) with
+the boat's GPS (``boat``)."""

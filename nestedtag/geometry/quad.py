@@ -1,0 +1,32 @@
+"""Quadrilaterals and plane homographies: the one place a homography is built or applied.
+
+Pure functions on numpy arrays. A quad is (4, 2) float pixels (or plane coordinates);
+a homography H maps homogeneous points as x' ~ H x.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["homography_from_quads", "apply_homography", "mean_side"]
+
+
+def homography_from_quads(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
+    """(3, 3) H with dst ~ H src from four point pairs, src and dst (4, 2) (OpenCV's solve)."""
+    import cv2
+
+    return cv2.getPerspectiveTransform(np.asarray(src, np.float32).reshape(4, 2),
+                                       np.asarray(dst, np.float32).reshape(4, 2))
+
+
+def apply_homography(H: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """(N, 2) points mapped by H: (N, 2) -> (N, 2)."""
+    pts = np.asarray(points, float).reshape(-1, 2)
+    p = np.hstack([pts, np.ones((len(pts), 1))]) @ np.asarray(H, float).T
+    return p[:, :2] / p[:, 2:3]
+
+
+def mean_side(quad: np.ndarray) -> float:
+    """Mean side length of a closed polygon (4, 2): the size of a layer in pixels."""
+    q = np.asarray(quad, float)
+    return float(np.mean(np.linalg.norm(q - np.roll(q, 1, axis=0), axis=1)))
