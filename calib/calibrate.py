@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from nestedtag.errors import ConfigError
+from nestedtag.errors import ConfigError, check_non_negative
 from nestedtag.geometry.camera import Camera
 
 from .board import BoardSpec
@@ -29,6 +29,16 @@ class CalibrationConfig:
     min_views: int = 8
     min_sharpness: float = 30.0  # variance of the Laplacian over the board; below: blurred, rejected
     grid: int = 6  # coverage is counted on a grid x grid of image cells
+
+    def __post_init__(self) -> None:
+        for name in ("max_views", "min_views", "grid"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise CalibrationError(f"CalibrationConfig.{name} must be an integer >= 1, got {v!r}")
+        if self.min_views > self.max_views:
+            raise CalibrationError(f"CalibrationConfig.min_views ({self.min_views}) exceeds max_views "
+                                   f"({self.max_views})")
+        check_non_negative("CalibrationConfig", min_sharpness=self.min_sharpness)
 
 
 @dataclass

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from nestedtag.detect.candidates import CandidateConfig, find_candidates
-from nestedtag.detect.patch import CANONICAL, OFFSET_SCALE, PATCH, cut_patch
+from nestedtag.detect.patch import CANONICAL, OFFSET_SCALE, PATCH, cut_patch, normalise
 from nestedtag.geometry.quad import apply_homography
 
 from .format import Frame, load_frames
@@ -157,6 +157,6 @@ class PatchDataset:
         if self.train:
             rng = np.random.default_rng([self.seed, self.epoch, i])
             x = np.clip(x * rng.uniform(0.6, 1.4) + rng.uniform(-0.2, 0.2) + rng.normal(0, 0.02, x.shape), 0, 1)
-        x = (x - 0.5) / 0.25
+        x = normalise(x)
         return (torch.from_numpy(x[None].astype(np.float32)), int(self.cls[i]), int(self.rot[i]),
                 torch.from_numpy(self.off[i]))

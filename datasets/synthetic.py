@@ -45,7 +45,7 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         if self.count < 1:
-            raise ValueError(f"count must be >= 1, got {self.count}")
+            raise ConfigError(f"count must be >= 1, got {self.count}")
         if not 0 <= self.background_only <= 1:
             raise ConfigError(f"background_only (--background-only) must be a share in [0, 1], got "
                               f"{self.background_only}")

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import NestedtagError
+from .errors import ConfigError, ImageError, NestedtagError
 
 __all__ = [
     "AprilTagDetector",
@@ -260,7 +260,7 @@ def tag_image(tag_id: int) -> np.ndarray:
     """libapriltag's own ``apriltag_to_image``: (total_width, total_width) uint8, 0 or 255."""
     fam = load_family()
     if not 0 <= tag_id < fam.ncodes:
-        raise ValueError(f"tag id {tag_id} is outside {fam.name}'s range 0..{fam.ncodes - 1}")
+        raise ConfigError(f"tag id {tag_id} is outside {fam.name}'s range 0..{fam.ncodes - 1}")
     lib = _load_library()
     fam_p = lib.tagCustom48h12_create()
     try:
@@ -300,17 +300,17 @@ class DetectorParams:
 
     def __post_init__(self) -> None:
         if not self.quad_decimate >= 1.0:
-            raise ValueError(f"quad_decimate must be >= 1 (1 = full resolution), got {self.quad_decimate}")
+            raise ConfigError(f"quad_decimate must be >= 1 (1 = full resolution), got {self.quad_decimate}")
         if self.quad_sigma < 0:
-            raise ValueError(f"quad_sigma must be >= 0 (0 = no blur), got {self.quad_sigma}")
+            raise ConfigError(f"quad_sigma must be >= 0 (0 = no blur), got {self.quad_sigma}")
         if self.nthreads < 1:
-            raise ValueError(f"nthreads must be >= 1, got {self.nthreads}")
+            raise ConfigError(f"nthreads must be >= 1, got {self.nthreads}")
         if self.decode_sharpening < 0:
-            raise ValueError(f"decode_sharpening must be >= 0, got {self.decode_sharpening}")
+            raise ConfigError(f"decode_sharpening must be >= 0, got {self.decode_sharpening}")
         if not 0 <= self.min_white_black_diff <= 255:
-            raise ValueError(f"min_white_black_diff must be in 0..255 grey levels, got {self.min_white_black_diff}")
+            raise ConfigError(f"min_white_black_diff must be in 0..255 grey levels, got {self.min_white_black_diff}")
         if self.max_hamming not in (0, 1, 2, 3):
-            raise ValueError(
+            raise ConfigError(
                 f"max_hamming must be 0, 1, 2 or 3, got {self.max_hamming}; "
                 "1 is the default, 2 costs about 4.5 GB of memory"
             )
@@ -338,14 +338,14 @@ class Detection:
 def as_gray_u8(image: np.ndarray) -> np.ndarray:
     """Gray, BGR or BGRA uint8 (any strides) -> C-contiguous (H, W) uint8.
 
-    Raises ValueError for anything else, naming what came and what is accepted.
+    Raises ImageError (a ValueError) for anything else, naming what came and what is accepted.
     """
     import cv2  # local: cv2 import is slow and only needed here
 
     if not isinstance(image, np.ndarray):
         raise TypeError(f"image must be a numpy array, got {type(image).__name__}")
     if image.dtype != np.uint8:
-        raise ValueError(
+        raise ImageError(
             f"image must be uint8, got {image.dtype}; convert with "
             "np.clip(img * 255, 0, 255).astype(np.uint8) for [0, 1] floats"
         )
@@ -356,9 +356,9 @@ def as_gray_u8(image: np.ndarray) -> np.ndarray:
     elif image.ndim == 3 and image.shape[2] == 4:
         image = cv2.cvtColor(np.ascontiguousarray(image), cv2.COLOR_BGRA2GRAY)
     elif image.ndim != 2:
-        raise ValueError(f"image must be (H, W), (H, W, 3) or (H, W, 4), got shape {image.shape}")
+        raise ImageError(f"image must be (H, W), (H, W, 3) or (H, W, 4), got shape {image.shape}")
     if image.shape[0] < 8 or image.shape[1] < 8:
-        raise ValueError(f"image is too small to hold a tag: shape {image.shape}, need at least 8x8")
+        raise ImageError(f"image is too small to hold a tag: shape {image.shape}, need at least 8x8")
     return np.ascontiguousarray(image)
 
 

@@ -30,7 +30,7 @@ def test_round_trip_random_poses(spec, cam):
             det.reset()
             res = det.detect(r.image)
             assert res.pose is not None, h
-            assert np.linalg.norm(res.pose.t - t) / np.linalg.norm(t) < 0.01
+            assert np.linalg.norm(res.pose.t_cp - t) / np.linalg.norm(t) < 0.01
             for d in res.layers:  # every detected layer lands on its true corners
                 assert np.abs(d.corners - r.layers[d.layer].corners).max() < 0.5
             # every layer that is fully in view and large enough is found
@@ -50,7 +50,7 @@ def test_accepts_gray_bgr_bgra(spec, cam):
     R, t = look_at((0.2, 0, 3.0), (0, 0, 0))
     g = render_pad(spec, cam, R, t).image
     det = Detector(spec, cam)
-    poses = [det.detect(x).pose.t for x in (g, cv2.cvtColor(g, cv2.COLOR_GRAY2BGR),
+    poses = [det.detect(x).pose.t_cp for x in (g, cv2.cvtColor(g, cv2.COLOR_GRAY2BGR),
                                             cv2.cvtColor(g, cv2.COLOR_GRAY2BGRA))]
     np.testing.assert_allclose(poses[0], poses[1])
     np.testing.assert_allclose(poses[0], poses[2])
@@ -66,7 +66,7 @@ def test_other_frame_size_rescales_and_warns_once(spec, cam):
         res = det.detect(img)
         det.detect(img)
     assert sum("rescaling K" in str(x.message) for x in w) == 1
-    assert np.linalg.norm(res.pose.t - t) < 0.01
+    assert np.linalg.norm(res.pose.t_cp - t) < 0.01
 
 
 class _ForgedVerifier:

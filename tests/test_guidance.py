@@ -24,12 +24,12 @@ def _routh_ok(k1, k2, k3, k4):
 
 
 def test_routh_11_agrees_with_eigenvalues_of_Ac_18(rng):
-    agree = 0
+    n_stable = 0
     for _ in range(2000):
         k = rng.uniform(0.05, 5, 4)
         stable = bool(np.all(np.linalg.eigvals(_Ac(*k)).real < 0))
         assert stable == _routh_ok(*k)
-        agree += 1
+        n_stable += stable
         if _routh_ok(*k):
             g = HorizontalGains(*k)
             np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(closed_loop_matrix(g))),
@@ -37,7 +37,7 @@ def test_routh_11_agrees_with_eigenvalues_of_Ac_18(rng):
         else:
             with pytest.raises(GainError, match=r"gains violate \(11\)"):
                 HorizontalGains(*k)
-    assert agree == 2000
+    assert 200 < n_stable < 1800  # both sides of (11) were exercised
 
 
 def _Ac(k1, k2, k3, k4):
@@ -168,7 +168,7 @@ def test_vertical_regulation_converges_to_the_heaving_deck():
     for k in range(8000):
         t = k * dt
         dz, vz, az = 0.2 * np.sin(t), 0.2 * np.cos(t), -0.2 * np.sin(t)
-        u = v.step(qz - dz, pz - vz, 0.0, az)
+        u = v.step(qz - dz, pz - vz, 0.0, deck_acc=az)
         pz += u * dt
         qz += pz * dt
     assert abs(qz - 0.2 * np.sin(8000 * dt)) < 1e-3  # Theorem 2 with the deck's motion known
@@ -213,16 +213,16 @@ def test_procedure_two_steps_and_failsafes():
     for _ in range(30):  # inside sigma for more than the dwell time, pad locked
         sp = p.update(t, 1.0, 8.0, True, t, False)
         t += 0.05
-    assert p.mode == Mode.DESCEND and sp["target_e_z"] < 0
+    assert p.mode == Mode.DESCEND and sp.target_e_z < 0
     last = t
     for _ in range(15):  # lost for 0.75 s: hold
         sp = p.update(t, 0.2, 4.0, False, last, False)
         t += 0.05
-    assert sp["max_descent"] == 0.0
+    assert sp.max_descent == 0.0
     for _ in range(40):  # lost for 2.75 s: climb back toward the track height
         sp = p.update(t, 0.2, 4.0, False, last, False)
         t += 0.05
-    assert sp["target_e_z"] == 8.0
+    assert sp.target_e_z == 8.0
     reasons = [tr.reason for tr in p.transitions]
     assert any("pad lost at 4.00 m" in r for r in reasons)
     # repeated losses abort to the safe height
@@ -237,7 +237,7 @@ def test_procedure_two_steps_and_failsafes():
     q = Procedure()
     q.mode = Mode.DESCEND
     sp = q.update(0.0, 0.02, 0.2, False, -1.0, False)
-    assert sp["max_descent"] is None and q.losses == 0
+    assert sp.max_descent is None and q.losses == 0
     sp = q.update(0.1, 0.02, -0.01, False, -1.0, True)
     assert q.mode == Mode.TOUCHDOWN
 
@@ -269,3 +269,36 @@ def test_nav_filter_averages_noise_and_follows_bias(rng):
     nf0 = NavFilter(tau_s=0.0)
     np.testing.assert_array_equal(nf0.update(0.0, np.ones(3), np.zeros(3), dt), np.ones(3))
     np.testing.assert_array_equal(nf0.update(0.05, 2 * np.ones(3), np.zeros(3), dt), 2 * np.ones(3))
+
+
+def test_deck_motion_selects_42_or_the_pd_form_50():
+    """With the deck rising, (42) regulates the relative velocity p_z - qd_z'; the PD form (50)
+    ignores the deck's velocity. The two commands differ by k6 qd_z' (unsaturated)."""
+    from dataclasses import replace
+
+    from nestedtag.geometry.camera import R_BC_DOWNWARD
+    from nestedtag.geometry.frames import rotation_enu_from_frd
+    from nestedtag.guidance.loop import GuidanceLoop
+    from nestedtag.guidance.presets import get_controller
+
+    base = get_controller("tuned").guidance_config()
+    base = replace(base, procedure=replace(base.procedure, sigma_m=10.0, retrack_m=20.0, dwell_s=0.0,
+                                                       lock_frames=1))
+    R_wb = rotation_enu_from_frd(0.0, 0.0, 0.0)
+    u = {}
+    for deck_motion in (True, False):
+        loop = GuidanceLoop(replace(base, deck_motion=deck_motion, nav_filter_s=0.0), track_height_m=3.0,
+                            deck_altitude_m=0.0)
+        for k in range(60):  # 3 s of fixes of a deck rising at 0.4 m/s, the UAV 3 m above it
+            t = 0.05 * k
+            deck_z = 0.4 * t
+            uav = np.array([0.0, 0.0, deck_z + 3.0])
+            loop.add_vision(t, (R_wb @ R_BC_DOWNWARD).T @ np.array([0, 0, -3.0]), np.eye(3) * 1e-6, uav, R_wb,
+                            R_BC_DOWNWARD, np.zeros(3))
+            # descending relative to the deck at the rate limit: the law is then unsaturated
+            out = loop.tick(t, uav, np.array([0.0, 0.0, 0.4 - base.max_descent_mps]), 0.05)
+        assert out.mode == Mode.DESCEND
+        u[deck_motion] = out.u[2]
+        vd = loop.estimator.state_at(t)[1][2]
+    assert vd == pytest.approx(0.4, abs=0.05)
+    assert u[True] - u[False] == pytest.approx(base.vertical.k6 * vd, rel=0.05)

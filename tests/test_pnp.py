@@ -27,8 +27,8 @@ def test_exact_corners_give_exact_pose(rng, spec):
         obj, img, R, t = _view(rng, spec, h, layers)
         res = solve_pnp(obj, img, K)
         assert res.converged and res.reproj_px < 1e-6
-        np.testing.assert_allclose(res.t, t, atol=1e-6 * h)
-        assert angle_between(res.R, R) < 1e-7
+        np.testing.assert_allclose(res.t_cp, t, atol=1e-6 * h)
+        assert angle_between(res.R_cp, R) < 1e-7
 
 
 @pytest.mark.parametrize("layers", [(0,), (0, 1), (0, 1, 2)])
@@ -39,7 +39,7 @@ def test_reaches_cv2_iterative_minimum(rng, spec, layers):
         _, rv, tv = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
         ref = reprojection_rms(obj, img, K, cv2.Rodrigues(rv)[0], tv)
         assert res.reproj_px <= ref + 1e-3
-        assert abs(reprojection_rms(obj, img, K, res.R, res.t) - res.reproj_px) < 1e-4
+        assert abs(reprojection_rms(obj, img, K, res.R_cp, res.t_cp) - res.reproj_px) < 1e-4
 
 
 def test_reaches_cv2_iterative_minimum_on_noisy_small_tags(rng, spec):
@@ -57,7 +57,7 @@ def test_reaches_cv2_iterative_minimum_on_noisy_small_tags(rng, spec):
         res = solve_pnp(obj, img, K)
         _, rv, tv = cv2.solvePnP(obj, img, K, None, flags=cv2.SOLVEPNP_ITERATIVE)
         ref = reprojection_rms(obj, img, K, cv2.Rodrigues(rv)[0], tv)
-        assert reprojection_rms(obj, img, K, res.R, res.t) <= ref + 1e-3
+        assert reprojection_rms(obj, img, K, res.R_cp, res.t_cp) <= ref + 1e-3
 
 
 def test_plain_gradient_flow_reaches_the_same_minimum(rng, spec):
@@ -69,7 +69,7 @@ def test_plain_gradient_flow_reaches_the_same_minimum(rng, spec):
         flow = solve_pnp(obj, img, K, cfg)
         assert flow.converged
         assert abs(flow.reproj_px - gn.reproj_px) < 1e-4  # GN stops at tol_step 1e-5
-        np.testing.assert_allclose(flow.t, gn.t, atol=1e-5)
+        np.testing.assert_allclose(flow.t_cp, gn.t_cp, atol=1e-5)
 
 
 def test_eps_scales_the_step_not_the_result(rng, spec):
@@ -77,7 +77,7 @@ def test_eps_scales_the_step_not_the_result(rng, spec):
     a = solve_pnp(obj, img, K, PnPConfig(eps=1.0))
     b = solve_pnp(obj, img, K, PnPConfig(eps=4.0, dt=1.0, max_steps=200))  # dt/eps = 1/4 per step
     assert b.steps > a.steps
-    np.testing.assert_allclose(a.t, b.t, atol=1e-4)
+    np.testing.assert_allclose(a.t_cp, b.t_cp, atol=1e-4)
 
 
 @pytest.mark.parametrize("layers, sigma, h", [((0,), 0.5, 4.0), ((0, 1, 2), 0.5, 1.0), ((0, 1), 1.0, 2.0)])
@@ -87,8 +87,8 @@ def test_covariance_matches_scatter(rng, spec, layers, sigma, h):
     x, covs = [], []
     for _ in range(300):
         res = solve_pnp(obj, img0 + rng.normal(0, sigma, img0.shape), K, cfg, prior_R=R)
-        d = rotvec_from_rotation(res.R @ R.T)  # rotation error in the camera frame
-        x.append(np.concatenate([d, res.t]))
+        d = rotvec_from_rotation(res.R_cp @ R.T)  # rotation error in the camera frame
+        x.append(np.concatenate([d, res.t_cp]))
         covs.append(res.cov)
     emp = np.mean((np.array(x) - np.concatenate([np.zeros(3), t])) ** 2, axis=0)
     pred = np.diag(np.mean(covs, axis=0))
@@ -107,8 +107,8 @@ def test_planar_ambiguity_resolved_by_prior(rng, spec):
         img = clean + rng.normal(0, 0.2, clean.shape)
         free = solve_pnp(obj, img, K)
         tracked = solve_pnp(obj, img, K, prior_R=R)
-        free_err.append(angle_between(free.R, R))
-        tracked_err.append(angle_between(tracked.R, R))
+        free_err.append(angle_between(free.R_cp, R))
+        tracked_err.append(angle_between(tracked.R_cp, R))
         ratios.append(free.ambiguity)
     assert np.median(ratios) < 3.0  # reported as ambiguous
     assert np.all(np.array(tracked_err) <= np.array(free_err) + 1e-9)

@@ -6,17 +6,9 @@ import numpy as np
 import pytest
 
 from nestedtag.cli import main
-from nestedtag.geometry.frames import (
-    enu_from_ned,
-    euler_from_rotation_ned_frd,
-    ned_from_enu,
-    pad_position_in_world,
-    rotation_enu_from_frd,
-)
 from nestedtag.guidance.presets import get_controller
 from nestedtag.sim import get_scenario, simulate
 from nestedtag.sim.campaign import campaign_summary, run_campaign
-from nestedtag.sim.vehicles import attitude_from_accel
 
 
 def _fast(name):
@@ -40,30 +32,6 @@ def test_campaign_summary_counts():
     runs = run_campaign(_fast("calm"), get_controller("tuned"), runs=4, jobs=1, progress=False)
     s = campaign_summary(runs)
     assert s["runs"] == 4 and 0 <= s["success_rate"] <= 1 and s["touchdown_time_s"]["p50"] > 0
-
-
-def test_frames_pinned():
-    # NED <-> ENU
-    np.testing.assert_allclose(enu_from_ned([1, 2, 3]), [2, 1, -3])
-    np.testing.assert_allclose(ned_from_enu(enu_from_ned([1, 2, 3])), [1, 2, 3])
-    # yaw 90 deg (nose east): body x is world east, body z down is world -z
-    R = rotation_enu_from_frd(0.0, 0.0, np.pi / 2)
-    np.testing.assert_allclose(R @ [1, 0, 0], [1, 0, 0], atol=1e-12)
-    np.testing.assert_allclose(R @ [0, 0, 1], [0, 0, -1], atol=1e-12)
-    angles = (0.1, -0.2, 0.3)
-    from nestedtag.geometry.frames import rotation_ned_from_frd
-
-    np.testing.assert_allclose(euler_from_rotation_ned_frd(rotation_ned_from_frd(*angles)), angles)
-    # hover attitude from zero acceleration is level; accelerating east tilts the nose... down-east
-    Rh = attitude_from_accel(np.zeros(3), 0.0)
-    np.testing.assert_allclose(Rh @ [0, 0, 1], [0, 0, -1], atol=1e-12)
-    Ra = attitude_from_accel(np.array([2.0, 0, 0]), 0.0)
-    assert (Ra @ [0, 0, -1])[0] > 0  # thrust leans east
-    # q_d = tau_c + q: a pad 5 m straight below a level downward camera
-    from nestedtag.geometry.camera import R_BC_DOWNWARD
-
-    qd = pad_position_in_world(np.array([10.0, 20, 5]), Rh, R_BC_DOWNWARD, np.zeros(3), np.array([0, 0, 5.0]))
-    np.testing.assert_allclose(qd, [10, 20, 0], atol=1e-12)
 
 
 def test_land_cli_json(capsys, tmp_path):

@@ -199,8 +199,9 @@ def test_ddp_two_cpu_processes(tmp_path, tiny):
     """torchrun with 2 processes on gloo trains and writes one checkpoint."""
     env = dict(os.environ, OMP_NUM_THREADS="1")
     r = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc_per_node=2", "--master_port=29533",
-                        "-m", "nestedtag.training.train", "--data", str(tiny), "--out", str(tmp_path / "ddp"),
-                        "--epochs", "2", "--batch-size", "16"], capture_output=True, text=True, env=env, timeout=300)
+                        "-m", "nestedtag", "train", "--data", str(tiny), "--out", str(tmp_path / "ddp"),
+                        "--epochs", "2", "--batch-size", "16", "--quiet"],
+                       capture_output=True, text=True, env=env, timeout=300)
     assert r.returncode == 0, r.stderr[-2000:]
     lines = (tmp_path / "ddp/metrics.jsonl").read_text().splitlines()
     assert len(lines) == 2  # rank 0 only

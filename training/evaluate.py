@@ -20,7 +20,7 @@ def evaluate_model(model_path: str | Path, data_dir: str | Path, threshold: floa
     """Runs the ONNX model (what flies) on the validation patches (or all with all_frames)."""
     from nestedtag.datasets.patches import load_patches, split_frames
     from nestedtag.detect.onnx_verifier import OnnxVerifier, _softmax
-    from nestedtag.detect.patch import CANONICAL, OFFSET_SCALE
+    from nestedtag.detect.patch import CANONICAL, OFFSET_SCALE, model_input
 
     X, C, R, O, Fr = load_patches(data_dir, n_layers, seed, progress=progress)
     sel = np.ones(len(X), bool) if all_frames else split_frames(Fr, val_frac, seed)
@@ -28,8 +28,7 @@ def evaluate_model(model_path: str | Path, data_dir: str | Path, threshold: floa
     v = OnnxVerifier(model_path)
     probs, rots, offs = [], [], []
     for i in range(0, len(X), 512):
-        x = ((X[i:i + 512].astype(np.float32) / 255 - 0.5) / 0.25)[:, None]
-        c, r, o = v.session.run(None, {"patch": x})
+        c, r, o = v.session.run(None, {"patch": model_input(X[i:i + 512])})
         probs.append(_softmax(c))
         rots.append(r.argmax(1))
         offs.append(o)

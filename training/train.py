@@ -22,6 +22,7 @@ import numpy as np
 import torch
 from torch.nn import functional as F
 
+from nestedtag.errors import ConfigError
 from nestedtag.io import atomic_path
 
 from .model import VerifierNet
@@ -50,9 +51,9 @@ class TrainConfig:
 
     def __post_init__(self) -> None:
         if self.loss not in ("mse", "ce"):
-            raise ValueError(f"loss must be 'mse' (25) or 'ce', got {self.loss!r}")
+            raise ConfigError(f"loss must be 'mse' (25) or 'ce', got {self.loss!r}")
         if self.epochs < 1 or self.batch_size < 1:
-            raise ValueError("epochs and batch_size must be >= 1")
+            raise ConfigError("epochs and batch_size must be >= 1")
 
 
 def learning_rate(epoch: int, cfg: TrainConfig) -> float:
@@ -75,10 +76,14 @@ def loss_fn(outputs, targets, cfg: TrainConfig) -> torch.Tensor:
     return e.mean()
 
 
-def _device(cfg: TrainConfig) -> torch.device:
-    if cfg.device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(cfg.device)
+def _device(cfg: TrainConfig, local_rank: int | None = None) -> torch.device:
+    """The device of this process; under torchrun each rank its own GPU (LOCAL_RANK), as
+    torchvision's references do."""
+    kind = ("cuda" if torch.cuda.is_available() else "cpu") if cfg.device == "auto" else cfg.device
+    if kind == "cuda" and local_rank is not None:
+        torch.cuda.set_device(local_rank)
+        return torch.device("cuda", local_rank)
+    return torch.device(kind)
 
 
 def train_one_epoch(model, optimizer, loader, device, epoch, cfg: TrainConfig) -> dict:
@@ -134,18 +139,19 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
 
     from nestedtag.datasets.format import DatasetError
     from nestedtag.datasets.patches import PatchDataset, load_patches, split_frames
-    from nestedtag.errors import ConfigError
 
     distributed = int(os.environ.get("WORLD_SIZE", "1")) > 1
-    rank = 0
+    rank, local_rank = 0, None
     if distributed:
-        torch.distributed.init_process_group("gloo" if not torch.cuda.is_available() else "nccl")
+        local_rank = int(os.environ.get("LOCAL_RANK", "0"))
+        use_cuda = torch.cuda.is_available() and cfg.device != "cpu"
+        torch.distributed.init_process_group("nccl" if use_cuda else "gloo")
         rank = torch.distributed.get_rank()
     torch.manual_seed(cfg.seed)
     np.random.seed(cfg.seed)
     torch.use_deterministic_algorithms(True, warn_only=True)
     torch.set_num_threads(max(1, (os.cpu_count() or 1) // (torch.distributed.get_world_size() if distributed else 1)))
-    device = _device(cfg)
+    device = _device(cfg, local_rank)
     folders = (cfg.data,) if isinstance(cfg.data, str) else tuple(cfg.data)
     parts = []
     for d in folders:
@@ -168,7 +174,8 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
     val_dl = DataLoader(val_ds, 512, shuffle=False)
     model = VerifierNet(cfg.n_layers).to(device)
     if distributed:
-        model = torch.nn.parallel.DistributedDataParallel(model)
+        ids = [local_rank] if device.type == "cuda" else None
+        model = torch.nn.parallel.DistributedDataParallel(model, device_ids=ids, output_device=local_rank if ids else None)
     optimizer = torch.optim.Adam(model.parameters(), lr=cfg.lr, betas=cfg.betas, eps=cfg.eps,
                                  weight_decay=cfg.weight_decay)  # (26)
     out = Path(cfg.out)
@@ -218,16 +225,3 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
     if distributed:
         torch.distributed.destroy_process_group()
     return metrics
-
-
-if __name__ == "__main__":  # torchrun -m nestedtag.training.train --data DIR --out runs/x
-    import argparse
-
-    ap = argparse.ArgumentParser()
-    ap.add_argument("--data", required=True)
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--epochs", type=int, default=30)
-    ap.add_argument("--batch-size", type=int, default=128)
-    ap.add_argument("--loss", default="mse")
-    a = ap.parse_args()
-    main(TrainConfig(a.data, a.out, a.epochs, a.batch_size, loss=a.loss), progress=False)

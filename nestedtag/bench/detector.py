@@ -15,7 +15,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from nestedtag.apriltag import AprilTagDetector
+from nestedtag.errors import ConfigError, check_positive, check_range
 from nestedtag.geometry.camera import Camera
+from nestedtag.geometry.pnp import ippe_square_inputs
 from nestedtag.pad import PadSpec
 from nestedtag.scene.degrade import degrade
 from nestedtag.scene.views import random_view
@@ -31,6 +33,18 @@ class BenchConfig:
     max_height_m: float = 30.0
     max_tilt_deg: float = 30.0
     pnp_trials: int = 2000
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.frames, int) and self.frames >= 1):
+            raise ConfigError(f"--frames must be an integer >= 1, got {self.frames!r}")
+        if not (isinstance(self.seed, int) and self.seed >= 0):
+            raise ConfigError(f"--seed must be an integer >= 0, got {self.seed!r}")
+        check_positive("BenchConfig", min_height_m=self.min_height_m, max_height_m=self.max_height_m,
+                       pnp_trials=self.pnp_trials)
+        if not self.min_height_m < self.max_height_m:
+            raise ConfigError(f"BenchConfig: min_height_m {self.min_height_m} must be below max_height_m "
+                              f"{self.max_height_m}")
+        check_range("BenchConfig", "max_tilt_deg", self.max_tilt_deg, 0, 80)
 
 
 @dataclass(frozen=True, eq=False)
@@ -77,10 +91,7 @@ def _peer_pose(spec, camera, dets):
     if not by_layer:
         return None
     k = min(by_layer)
-    layer = spec.layers[k]
-    h = layer.tag_size_m / 2
-    obj = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])  # IPPE_SQUARE order
-    img = by_layer[k].corners[::-1]  # ours BL, BR, TR, TL -> TL, TR, BR, BL
+    obj, img = ippe_square_inputs(by_layer[k].corners, spec.layers[k].tag_size_m)
     ok, rv, tv = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
     return tv.reshape(3) if ok else None
 
@@ -102,13 +113,12 @@ def _time_pnp(spec, camera, frames, trials):
     if not sets:
         return {}
     reps = max(1, trials // len(sets))
-    h = spec.layers[0].tag_size_m / 2
-    sq = np.array([[-h, h, 0], [h, h, 0], [h, -h, 0], [-h, -h, 0]])
 
     fns = {
         "pnp_us": lambda s: solve_pnp(obj, s, camera.K),
         "cv2_iterative_us": lambda s: cv2.solvePnP(obj, s, camera.K, None, flags=cv2.SOLVEPNP_ITERATIVE),
-        "cv2_ippe_square_us": lambda s: cv2.solvePnP(sq, s[::-1], camera.K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE),
+        "cv2_ippe_square_us": lambda s: cv2.solvePnP(*ippe_square_inputs(s, spec.layers[0].tag_size_m), camera.K, None,
+                                                     flags=cv2.SOLVEPNP_IPPE_SQUARE),
     }
     # interleaved rounds, median per solver: a busy machine slows all three alike
     rounds = 7
@@ -130,7 +140,7 @@ def _time_pnp(spec, camera, frames, trials):
         ours = solve_pnp(obj, s, camera.K)
         _, rv, tv = cv2.solvePnP(obj, s, camera.K, None, flags=cv2.SOLVEPNP_ITERATIVE)
         # both measured by the same function at the returned poses
-        gaps.append(reprojection_rms(obj, s, camera.K, ours.R, ours.t)
+        gaps.append(reprojection_rms(obj, s, camera.K, ours.R_cp, ours.t_cp)
                     - reprojection_rms(obj, s, camera.K, cv2.Rodrigues(rv)[0], tv))
     res["pnp_rms_minus_iterative_px_max"] = float(np.max(gaps))
     res["pnp_sets"] = len(sets)
@@ -170,7 +180,7 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
             "f": f, "t_raw": t_raw, "t_det": t_det, "stages": res.timings_ms,
             "raw_layers": [spec.layers[k].tag_id in raw_ids for k in range(n_layers)],
             "our_layers": [res.layer(k) is not None for k in range(n_layers)],
-            "pose_t": None if res.pose is None else res.pose.t,
+            "pose_t": None if res.pose is None else res.pose.t_cp,
             "pose_layers": () if res.pose is None else res.pose.layers,
             "peer_t": _peer_pose(spec, camera, raw_dets),
         })

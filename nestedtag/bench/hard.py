@@ -132,7 +132,7 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
         times["cnn"].append(time.perf_counter() - t0)
         s["raw_pose"] += int(any(spec.layers[k].tag_id in ids for k in range(L)))
         s["plain_pose"] += int(a.pose is not None)
-        ok = b.pose is not None and np.linalg.norm(b.pose.t - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
+        ok = b.pose is not None and np.linalg.norm(b.pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
         s["cnn_pose"] += int(ok)
         for k in range(L):
             if r.layers[k].in_view and r.layers[k].width_px > 12:

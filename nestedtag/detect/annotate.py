@@ -36,7 +36,7 @@ def annotate(frame: np.ndarray, result: FrameResult, pad: PadSpec, camera: Camer
         p = result.pose
         L = pad.layers[min(p.layers)].tag_size_m / 2
         axes = np.array([[0, 0, 0], [L, 0, 0], [0, L, 0], [0, 0, L]], float)
-        px = camera.scaled_to(img.shape[1], img.shape[0]).project(axes @ p.R.T + p.t)
+        px = camera.scaled_to(img.shape[1], img.shape[0]).project(axes @ p.R_cp.T + p.t_cp)
         o = tuple(np.round(px[0]).astype(int))
         for k, col in enumerate([(0, 0, 255), (0, 255, 0), (255, 0, 0)]):  # x red, y green, z blue
             cv2.line(img, o, tuple(np.round(px[k + 1]).astype(int)), col, 2, cv2.LINE_AA)

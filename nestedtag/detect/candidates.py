@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nestedtag.errors import ConfigError
+
 __all__ = ["CandidateConfig", "find_candidates", "quad_overlaps"]
 
 
@@ -29,9 +31,9 @@ class CandidateConfig:
 
     def __post_init__(self) -> None:
         if self.block_px < 3 or self.block_px % 2 == 0:
-            raise ValueError(f"block_px must be odd and >= 3, got {self.block_px}")
+            raise ConfigError(f"block_px must be odd and >= 3, got {self.block_px}")
         if self.min_side_px <= 0 or self.max_candidates < 0:
-            raise ValueError("min_side_px must be > 0 and max_candidates >= 0")
+            raise ConfigError("min_side_px must be > 0 and max_candidates >= 0")
 
 
 def find_candidates(gray: np.ndarray, cfg: CandidateConfig = CandidateConfig(),

@@ -12,7 +12,7 @@ import numpy as np
 
 from nestedtag.io import DATA_DIR
 
-from .patch import corners_from_patch, cut_patch
+from .patch import corners_from_patch, cut_patch, model_input
 from .verify import Verdict
 
 __all__ = ["OnnxVerifier", "load_default_verifier", "DEFAULT_MODEL", "BUNDLED_IDS"]
@@ -43,8 +43,7 @@ class OnnxVerifier:
         if not quads:
             return []
         patches, Hs = zip(*(cut_patch(gray, q) for q in quads))
-        x = ((np.stack(patches).astype(np.float32) / 255.0 - 0.5) / 0.25)[:, None]
-        cls, rot, off = self.session.run(None, {"patch": x})
+        cls, rot, off = self.session.run(None, {"patch": model_input(patches)})
         p = _softmax(cls)
         r = rot.argmax(axis=1)
         out = []

@@ -11,13 +11,24 @@ import numpy as np
 
 from nestedtag.geometry.quad import apply_homography, homography_from_quads
 
-__all__ = ["PATCH", "CANONICAL", "OFFSET_SCALE", "cut_patch", "corners_from_patch"]
+__all__ = ["PATCH", "CANONICAL", "OFFSET_SCALE", "cut_patch", "corners_from_patch", "normalise", "model_input"]
 
 PATCH = 48
 LO, HI = 12.0, 36.0  # the border square inside the patch
 OFFSET_SCALE = 4.0
 # canonical corner i of the patch, in the quad's own order (counter-clockwise on screen from BL)
 CANONICAL = np.array([[LO, HI], [HI, HI], [HI, LO], [LO, LO]], np.float64)
+
+
+def normalise(x01: np.ndarray) -> np.ndarray:
+    """Gray levels in [0, 1] -> the model's input scale. The one definition: training, evaluation
+    and flight must agree on it to the last bit."""
+    return (x01 - 0.5) / 0.25
+
+
+def model_input(patches: np.ndarray | list) -> np.ndarray:
+    """(N, PATCH, PATCH) uint8 patches -> (N, 1, PATCH, PATCH) float32, what the verifier takes."""
+    return normalise(np.asarray(patches).astype(np.float32) / 255.0)[:, None]
 
 
 def cut_patch(gray: np.ndarray, quad: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -1,8 +1,9 @@
 """The detector: a frame in, every visible layer and the pad's pose out.
 
-Stages (Algorithm 1 steps 1-3), each in its own module:
-decode (libapriltag) -> candidates (edges) -> verify (CNN hook) -> layer check
-(nested geometry) -> corner refinement -> PnP over all kept layers (eqs. 31-35).
+Stages (Algorithm 1 steps 1-3), each in its own module, in the order they run:
+decode (libapriltag) -> candidates (edges, nested predictions) -> verify (CNN hook) ->
+corner refinement -> layer check (nested geometry, on the refined corners) -> PnP over
+all kept layers (eqs. 31-35).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nestedtag.apriltag import DetectorParams, as_gray_u8
+from nestedtag.errors import ConfigError
 from nestedtag.geometry.camera import Camera
 from nestedtag.geometry.pnp import PnPConfig, PnPResult, solve_pnp
 from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
@@ -61,23 +63,25 @@ class DetectorConfig:
 
     def __post_init__(self) -> None:
         if not 0 < self.layer_tol < 1:
-            raise ValueError(f"layer_tol must be in (0, 1), got {self.layer_tol}")
+            raise ConfigError(f"layer_tol must be in (0, 1), got {self.layer_tol}")
         if not 0 <= self.verifier_threshold <= 1:
-            raise ValueError(f"verifier_threshold must be in [0, 1], got {self.verifier_threshold}")
+            raise ConfigError(f"verifier_threshold must be in [0, 1], got {self.verifier_threshold}")
         if not 0 <= self.verifier_confirm_threshold <= self.verifier_threshold:
-            raise ValueError(f"verifier_confirm_threshold must be in [0, verifier_threshold], got "
+            raise ConfigError(f"verifier_confirm_threshold must be in [0, verifier_threshold], got "
                              f"{self.verifier_confirm_threshold}")
 
 
 @dataclass(frozen=True, eq=False)
 class Pose:
-    """The pad in the camera: x_c = R x_p + t (t in metres, the pad origin in the camera frame).
+    """The pad in the camera: x_c = R_cp x_p + t_cp (t_cp in metres: the pad origin in the camera frame).
 
-    cov: (6, 6) over (rotation vector [rad], t [m]). layers: indices of the layers used.
+    cov: (6, 6) over (d [rad], t_cp [m]), d the rotation error in the camera frame
+    (R_cp = exp(psi(d)) R_cp_hat), as :class:`~nestedtag.geometry.pnp.PnPResult`.
+    layers: indices of the layers used.
     """
 
-    R: np.ndarray
-    t: np.ndarray
+    R_cp: np.ndarray
+    t_cp: np.ndarray
     reproj_px: float
     cov: np.ndarray
     ambiguity: float
@@ -85,10 +89,10 @@ class Pose:
 
     @property
     def range_m(self) -> float:
-        return float(np.linalg.norm(self.t))
+        return float(np.linalg.norm(self.t_cp))
 
     def to_json(self) -> dict:
-        return {"R": np.round(self.R, 6).tolist(), "t": np.round(self.t, 5).tolist(),
+        return {"R_cp": np.round(self.R_cp, 6).tolist(), "t_cp": np.round(self.t_cp, 5).tolist(),
                 "reproj_px": round(self.reproj_px, 4), "cov": self.cov.tolist(),
                 "ambiguity": None if not np.isfinite(self.ambiguity) else round(self.ambiguity, 3),
                 "layers": list(self.layers)}
@@ -122,7 +126,7 @@ class Detector:
 
     >>> det = Detector(PadSpec.load("pad.yaml"), Camera.default())   # doctest: +SKIP
     >>> res = det.detect(frame, t=0.033)                              # doctest: +SKIP
-    >>> res.pose.t                                                    # doctest: +SKIP
+    >>> res.pose.t_cp                                                    # doctest: +SKIP
     """
 
     def __init__(self, pad: PadSpec, camera: Camera | None = None, config: DetectorConfig = DetectorConfig(),
@@ -220,10 +224,10 @@ class Detector:
                 res: PnPResult = solve_pnp(obj, img, cam.K, cfg.pnp, prior_R)
             except ValueError:
                 res = None
-            if res is not None and res.t[2] > 0:
-                pose = Pose(res.R, res.t, res.reproj_px, res.cov, res.ambiguity,
+            if res is not None and res.t_cp[2] > 0:
+                pose = Pose(res.R_cp, res.t_cp, res.reproj_px, res.cov, res.ambiguity,
                             tuple(sorted(dets[i].layer for i in use)))
-                self._prior = (t, res.R)
+                self._prior = (t, res.R_cp)
                 if any(dets[i].decoded for i in use):
                     self._decoded = (t, True)
         timings["pnp"] = (time.perf_counter() - t4) * 1e3

@@ -2,9 +2,10 @@
 
 tagCustom48h12's detected square is the edge between a full black ring
 (outside) and a full white ring (inside), so each side is one straight step
-edge along its whole length. For every side we find the gradient peak along the
-normal at many points (parabolic sub-pixel fit), fit a line by weighted total
-least squares, and intersect neighbouring lines. The search stays inside one
+edge along its whole length. For every side we sample intensity profiles along
+the normal at many points, place the edge on each from the area under its profile
+(exact for a step blurred by any symmetric kernel; see the comment in the code),
+fit a line by weighted total least squares, and intersect neighbouring lines. The search stays inside one
 ring width so no other edge is seen. The benchmark (``nestedtag bench``)
 measures what this buys over libapriltag's own ``refine_edges``.
 """

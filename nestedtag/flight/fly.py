@@ -82,12 +82,12 @@ class FlightLoop:
             res = self.detector.detect(frame, frame_t)
             if res.pose is not None:
                 mount = self.camera.mount
-                self.loop.add_vision(frame_t, res.pose.t, res.pose.cov[3:, 3:], st.q_enu, st.R_wb, mount.R_bc,
+                self.loop.add_vision(frame_t, res.pose.t_cp, res.pose.cov[3:, 3:], st.q_enu, st.R_wb, mount.R_bc,
                                      mount.t_bc_m)
                 from nestedtag.geometry.frames import pad_position_in_world
 
-                pad_w = pad_position_in_world(st.q_enu, st.R_wb, mount.R_bc, mount.t_bc_m, res.pose.t)
-                link.send_landing_target(frame_t, pad_w, res.pose.t, self.pad.size_m)
+                pad_w = pad_position_in_world(st.q_enu, st.R_wb, mount.R_bc, mount.t_bc_m, res.pose.t_cp)
+                link.send_landing_target(frame_t, pad_w, res.pose.t_cp, self.pad.size_m)
         ok = link.link_ok(now)
         if not ok:
             if self._link_was_ok:

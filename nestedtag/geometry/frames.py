@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["ENU_FROM_NED", "enu_from_ned", "ned_from_enu", "rotation_ned_from_frd", "rotation_enu_from_frd",
-           "euler_from_rotation_ned_frd", "pad_position_in_world"]
+__all__ = ["ENU_FROM_NED", "enu_from_ned", "ned_from_enu", "rotation_x", "rotation_y", "rotation_z",
+           "rotation_ned_from_frd", "rotation_enu_from_frd", "euler_from_rotation_ned_frd", "pad_position_in_world"]
 
 ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # its own inverse
 
@@ -21,6 +21,22 @@ def enu_from_ned(v) -> np.ndarray:
 
 def ned_from_enu(v) -> np.ndarray:
     return ENU_FROM_NED @ np.asarray(v, float)
+
+
+def rotation_x(angle: float) -> np.ndarray:
+    """Rotation by ``angle`` rad about x (right-handed): (3, 3)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+
+
+def rotation_y(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+
+
+def rotation_z(angle: float) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
 def rotation_ned_from_frd(roll: float, pitch: float, yaw: float) -> np.ndarray:

@@ -35,10 +35,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nestedtag.errors import ConfigError
+
 from .so3 import angle_between, left_jacobian
 
 __all__ = ["PnPConfig", "PnPResult", "solve_pnp", "refine_pose", "camera_position_in_pad",
-           "reprojection_rms"]
+           "reprojection_rms", "ippe_square_inputs"]
 
 
 @dataclass(frozen=True)
@@ -80,24 +82,24 @@ class PnPConfig:
 
     def __post_init__(self) -> None:
         if self.flow not in ("gauss-newton", "gradient"):
-            raise ValueError(f"flow must be 'gauss-newton' or 'gradient', got {self.flow!r}")
+            raise ConfigError(f"flow must be 'gauss-newton' or 'gradient', got {self.flow!r}")
         if self.integrator not in ("euler", "rk4"):
-            raise ValueError(f"integrator must be 'euler' or 'rk4', got {self.integrator!r}")
+            raise ConfigError(f"integrator must be 'euler' or 'rk4', got {self.integrator!r}")
         if not self.eps > 0:
-            raise ValueError(f"eps must be > 0, got {self.eps}")
+            raise ConfigError(f"eps must be > 0, got {self.eps}")
         if self.dt is not None and not self.dt > 0:
-            raise ValueError(f"dt must be > 0 or None (automatic), got {self.dt}")
+            raise ConfigError(f"dt must be > 0 or None (automatic), got {self.dt}")
         if self.max_steps < 1:
-            raise ValueError(f"max_steps must be >= 1, got {self.max_steps}")
+            raise ConfigError(f"max_steps must be >= 1, got {self.max_steps}")
         if not self.pixel_sigma > 0:
-            raise ValueError(f"pixel_sigma must be > 0, got {self.pixel_sigma}")
+            raise ConfigError(f"pixel_sigma must be > 0, got {self.pixel_sigma}")
 
 
 @dataclass(frozen=True, eq=False)
 class PnPResult:
-    """Pose of the pad in the camera: x_c = R x_p + t.
+    """Pose of the pad in the camera: x_c = R_cp x_p + t_cp.
 
-    R : (3, 3); t : (3,) metres; rotvec : (3,) chi.
+    R_cp : (3, 3); t_cp : (3,) metres, the pad origin in the camera frame; rotvec : (3,) chi.
     reproj_px : RMS reprojection error over all corners.
     cov : (6, 6) covariance from the Jacobian of (d [rad], t [m]), d the rotation error
         in the camera frame (R = exp(psi(d)) R_hat).
@@ -105,8 +107,8 @@ class PnPResult:
     steps : flow steps taken for the kept solution; converged : a stopping rule fired.
     """
 
-    R: np.ndarray
-    t: np.ndarray
+    R_cp: np.ndarray
+    t_cp: np.ndarray
     rotvec: np.ndarray
     reproj_px: float
     cov: np.ndarray
@@ -212,6 +214,15 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, K: np.ndarray, rvec0: np.ndarr
 _SQUARE_IPPE = np.array([[-1.0, 1.0, 0.0], [1.0, 1.0, 0.0], [1.0, -1.0, 0.0], [-1.0, -1.0, 0.0]])
 
 
+def ippe_square_inputs(corners: np.ndarray, tag_size_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """(object (4, 3), image (4, 2)) for ``cv2.SOLVEPNP_IPPE_SQUARE`` from one layer's corners.
+
+    IPPE_SQUARE wants the square centred at the origin as TL, TR, BR, BL; our corners
+    (libapriltag's) run BL, BR, TR, TL as printed, so the image points are reversed.
+    """
+    return tag_size_m / 2 * _SQUARE_IPPE, np.ascontiguousarray(np.asarray(corners, float)[::-1])
+
+
 def _planar_seeds(obj, img, K):
     """Both IPPE solutions as (rvec, tvec, V), best first (IPPE sorts them by its own RMS).
 
@@ -227,9 +238,8 @@ def _planar_seeds(obj, img, K):
         if (half > 0 and abs(y1 - y0) < tol and abs(x2 - x1) < tol and abs(y3 - y2) < tol
                 and abs(x3 - x0) < tol and abs((y3 - y0) - 2 * half) < tol):
             cx, cy = (x0 + x2) / 2, (y0 + y2) / 2
-            # IPPE_SQUARE wants TL, TR, BR, BL (our BL, BR, TR, TL reversed), centred at the origin
-            n, rvecs, tvecs, errs = cv2.solvePnPGeneric(half * _SQUARE_IPPE, img[::-1], K, None,
-                                                        flags=cv2.SOLVEPNP_IPPE_SQUARE)
+            sq_obj, sq_img = ippe_square_inputs(img, 2 * half)
+            n, rvecs, tvecs, errs = cv2.solvePnPGeneric(sq_obj, sq_img, K, None, flags=cv2.SOLVEPNP_IPPE_SQUARE)
             V = n_pts * errs.reshape(-1) ** 2  # errs: RMS over the 2N coordinates; V = sum r^2 / 2
             if cx == 0 and cy == 0:
                 return [(rvecs[k], tvecs[k], V[k]) for k in range(n)]
@@ -315,7 +325,7 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
     H_inv[:3, :] = Jl @ H_inv[:3, :]
     H_inv[:, :3] = H_inv[:, :3] @ Jl.T
     cov = s2 * H_inv
-    return PnPResult(R=R, t=x[3:].copy(), rotvec=x[:3].copy(),
+    return PnPResult(R_cp=R, t_cp=x[3:].copy(), rotvec=x[:3].copy(),
                      reproj_px=float(np.sqrt(2 * V / npts)), cov=cov, ambiguity=float(ratio),
                      steps=steps, converged=conv, n_points=npts)
 

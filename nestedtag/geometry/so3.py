@@ -31,21 +31,28 @@ def rotation_from_rotvec(chi: np.ndarray) -> np.ndarray:
 
 
 def rotvec_from_rotation(R: np.ndarray) -> np.ndarray:
-    """log map: (3, 3) rotation -> (3,) rotation vector with angle in [0, pi]."""
+    """log map: (3, 3) rotation -> (3,) rotation vector with angle in [0, pi].
+
+    The angle from atan2(|w| / 2, (tr R - 1) / 2), w the skew part's vector (2 sin(th) a):
+    well conditioned at every angle, where arccos loses half the digits near 0 and pi.
+    Near pi, where w vanishes, the axis comes from the symmetric part,
+    (R + R^T) / 2 = cos(th) I + (1 - cos(th)) a a^T, and w only gives its sign.
+    """
     R = np.asarray(R, float)
-    c = np.clip((np.trace(R) - 1) / 2, -1.0, 1.0)
-    theta = float(np.arccos(c))
     w = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
+    s = 0.5 * float(np.sqrt(w @ w))  # sin(theta)
+    c = 0.5 * (float(np.trace(R)) - 1.0)  # cos(theta)
+    theta = math.atan2(s, c)
     if theta < 1e-6:
-        return 0.5 * w
-    if np.pi - theta < 1e-4:  # near pi: axis from the symmetric part
-        B = (R + np.eye(3)) / 2
-        axis = B[:, int(np.argmax(np.diag(B)))]
-        axis = axis / np.linalg.norm(axis)
-        if w @ axis < 0:
-            axis = -axis
-        return theta * axis
-    return theta / (2 * np.sin(theta)) * w
+        return 0.5 * w  # first order: w = 2 theta a
+    if np.pi - theta > 1e-3:
+        return theta / (2 * s) * w
+    aa = (0.5 * (R + R.T) - c * np.eye(3)) / (1.0 - c)  # a a^T
+    k = int(np.argmax(np.diag(aa)))
+    axis = aa[:, k] / np.sqrt(aa[k, k])
+    if w @ axis < 0:
+        axis = -axis
+    return theta * axis
 
 
 def left_jacobian(chi: np.ndarray) -> np.ndarray:

@@ -18,6 +18,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nestedtag.errors import ConfigError, check_positive
+
 __all__ = ["TargetEstimator", "EstimatorConfig", "Measurement"]
 
 
@@ -33,6 +35,14 @@ class EstimatorConfig:
     gate_chi2: float = 16.3
     history_s: float = 2.0
     vision_reset_after: int = 5  # this many vision fixes in a row gated out: trust vision, re-seed
+
+    def __post_init__(self) -> None:
+        check_positive("EstimatorConfig", accel_psd_xy=self.accel_psd_xy, accel_psd_z=self.accel_psd_z,
+                       init_pos_std_m=self.init_pos_std_m, init_vel_std_mps=self.init_vel_std_mps,
+                       gate_chi2=self.gate_chi2, history_s=self.history_s)
+        if not (isinstance(self.vision_reset_after, int) and self.vision_reset_after >= 1):
+            raise ConfigError(f"EstimatorConfig.vision_reset_after must be an integer >= 1, got "
+                              f"{self.vision_reset_after!r}")
 
 
 @dataclass(frozen=True)

@@ -12,13 +12,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nestedtag.errors import ConfigError, check_choice, check_non_negative, check_positive
 from nestedtag.geometry.frames import pad_position_in_world
 
 from .estimator import EstimatorConfig, Measurement, TargetEstimator
 from .gains import HorizontalGains, VerticalGains
 from .horizontal import HorizontalController
 from .navfilter import NavFilter
-from .procedure import Mode, Procedure, ProcedureConfig
+from .procedure import Mode, Procedure, ProcedureConfig, Setpoint
 from .vertical import VerticalController
 
 __all__ = ["GuidanceConfig", "GuidanceLoop", "TickOutput"]
@@ -32,12 +33,21 @@ class GuidanceConfig:
     max_accel_mps2: float = 4.0
     max_descent_mps: float = 1.0
     touchdown_speed_mps: float = 0.35
-    deck_motion: bool = True
+    deck_motion: bool = True  # (42) with the estimated deck velocity; False: the PD form (50)
     procedure: ProcedureConfig = field(default_factory=ProcedureConfig)
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
     vision_floor_m: float = 0.01  # added to every vision fix's std: calibration, lever arm, timing
     vision_range_frac: float = 0.005  # plus this share of the range (attitude error x range)
     nav_filter_s: float = 1.0  # complementary filter on the UAV's position (navfilter.py); 0 = off
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.horizontal, HorizontalGains) or not isinstance(self.vertical, VerticalGains):
+            raise ConfigError("GuidanceConfig needs HorizontalGains and VerticalGains (nestedtag.guidance.gains)")
+        check_choice("GuidanceConfig", "form", self.form, ("internal-model", "pi"))
+        check_positive("GuidanceConfig", max_accel_mps2=self.max_accel_mps2, max_descent_mps=self.max_descent_mps,
+                       touchdown_speed_mps=self.touchdown_speed_mps)
+        check_non_negative("GuidanceConfig", vision_floor_m=self.vision_floor_m,
+                           vision_range_frac=self.vision_range_frac, nav_filter_s=self.nav_filter_s)
 
 
 @dataclass(frozen=True)
@@ -46,7 +56,7 @@ class TickOutput:
     mode: Mode
     horiz_err_m: float
     rel_height_m: float
-    setpoint: dict
+    setpoint: Setpoint | None  # None until the estimator has a first fix
 
 
 class GuidanceLoop:
@@ -58,8 +68,7 @@ class GuidanceLoop:
         self.procedure = Procedure(config.procedure, track_height_m=track_height_m)
         self.horizontal = HorizontalController(config.horizontal, config.form, config.max_accel_mps2)
         self.vertical = VerticalController(config.vertical, max_descent_mps=config.max_descent_mps,
-                                           touchdown_speed_mps=config.touchdown_speed_mps,
-                                           use_deck_motion=config.deck_motion)
+                                           touchdown_speed_mps=config.touchdown_speed_mps)
         self.deck_altitude_m = deck_altitude_m
         self.nav = NavFilter(config.nav_filter_s)
         self._fix_this_tick = False
@@ -91,7 +100,7 @@ class GuidanceLoop:
         fix, self._fix_this_tick = self._fix_this_tick, False
         q_nav = self.nav.update(t, q_nav, p_nav, dt)
         if not self.estimator.initialised:
-            return TickOutput(np.zeros(3), self.procedure.mode, float("nan"), float("nan"), {})
+            return TickOutput(np.zeros(3), self.procedure.mode, float("nan"), float("nan"), None)
         qd, vd = self.estimator.state_at(t)
         e = q_nav - qd
         rel_h = float(q_nav[2] - qd[2])
@@ -100,8 +109,11 @@ class GuidanceLoop:
         u_xy = self.horizontal.step(e[:2], p_nav[:2], dt)  # (9)
         if self.procedure.mode == Mode.TOUCHDOWN:
             return TickOutput(np.zeros(3), self.procedure.mode, horiz, rel_h, sp)
-        if sp["hold_altitude"]:  # step 1: the UAV's own altitude; the deck from GPS is too rough
-            u_z = self.vertical.step(float(q_nav[2] - self.deck_altitude_m), float(p_nav[2]), sp["target_e_z"])
+        if sp.hold_altitude:  # step 1: the UAV's own altitude; the deck from GPS is too rough
+            u_z = self.vertical.step(float(q_nav[2] - self.deck_altitude_m), float(p_nav[2]), sp.target_e_z)
         else:
-            u_z = self.vertical.step(rel_h, float(p_nav[2] - vd[2]), sp["target_e_z"], 0.0, sp["max_descent"])  # (42)
+            # (42) with e_z' = p_z - qd_z' (41) from the estimated deck velocity; the estimator's
+            # constant-velocity model has qd_z'' = 0. deck_motion=False: the PD form (50), qd_z' = 0
+            deck_v = float(vd[2]) if self.config.deck_motion else 0.0
+            u_z = self.vertical.step(rel_h, float(p_nav[2]) - deck_v, sp.target_e_z, sp.max_descent)
         return TickOutput(np.array([u_xy[0], u_xy[1], u_z]), self.procedure.mode, horiz, rel_h, sp)

@@ -17,7 +17,9 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass, field
 
-__all__ = ["Mode", "Procedure", "ProcedureConfig", "Transition"]
+from nestedtag.errors import ConfigError, check_non_negative, check_positive
+
+__all__ = ["Mode", "Procedure", "ProcedureConfig", "Setpoint", "Transition"]
 
 
 class Mode(str, enum.Enum):
@@ -43,6 +45,40 @@ class ProcedureConfig:
     touchdown_push_m: float = 0.15  # aim this far below the deck so contact happens at a finite speed
     final_gate_height_m: float = 0.6  # below this, descend only while centred within final_gate_m
     final_gate_m: float = 0.06
+
+    def __post_init__(self) -> None:
+        check_positive("ProcedureConfig", sigma_m=self.sigma_m, retrack_m=self.retrack_m,
+                       lost_after_s=self.lost_after_s, hold_after_s=self.hold_after_s,
+                       climb_after_s=self.climb_after_s, descend_error_m=self.descend_error_m,
+                       safe_height_m=self.safe_height_m, final_gate_m=self.final_gate_m)
+        check_non_negative("ProcedureConfig", dwell_s=self.dwell_s, commit_height_m=self.commit_height_m,
+                           touchdown_push_m=self.touchdown_push_m, final_gate_height_m=self.final_gate_height_m)
+        for name in ("lock_frames", "max_losses"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                raise ConfigError(f"ProcedureConfig.{name} must be an integer >= 1, got {v!r}")
+        if not self.retrack_m > self.sigma_m:
+            raise ConfigError(f"ProcedureConfig.retrack_m ({self.retrack_m}) must exceed sigma_m ({self.sigma_m}), "
+                              "or the procedure would switch between tracking and descending every tick")
+        if not self.hold_after_s <= self.climb_after_s:
+            raise ConfigError(f"ProcedureConfig.hold_after_s ({self.hold_after_s}) must not exceed climb_after_s "
+                              f"({self.climb_after_s})")
+
+
+@dataclass(frozen=True)
+class Setpoint:
+    """What the procedure asks of the vertical controller this tick.
+
+    target_e_z: relative height (m) to regulate to; max_descent: descent-rate limit (m/s),
+    None for the controller's own, 0 holds the height; visual: vision drives the estimate;
+    hold_altitude: in TRACK/ABORT the height is held on the UAV's own altimeter, not
+    relative to a deck known only from the boat's GPS.
+    """
+
+    target_e_z: float
+    max_descent: float | None
+    visual: bool
+    hold_altitude: bool
 
 
 @dataclass(frozen=True)
@@ -72,20 +108,15 @@ class Procedure:
         self.mode = mode
 
     def update(self, t: float, horiz_err_m: float, rel_height_m: float, vision_fix: bool,
-               last_vision_t: float | None, contact: bool) -> dict:
-        """Advance the state machine; returns the vertical set-point for this tick.
-
-        Returns {"target_e_z": relative height to regulate to, "max_descent": rate limit or None
-        (the controller's), "visual": whether vision drives the estimate, "hold_altitude": in
-        TRACK/ABORT the height is held by the UAV's own altimeter, not relative to a GPS deck}.
-        """
+               last_vision_t: float | None, contact: bool) -> Setpoint:
+        """Advance the state machine; returns the vertical set-point for this tick."""
         c = self.config
         self._streak = self._streak + 1 if vision_fix else 0
         since = float("inf") if last_vision_t is None else t - last_vision_t
         if contact and self.mode != Mode.TOUCHDOWN:
             self._go(t, Mode.TOUCHDOWN, f"contact at relative height {rel_height_m:.2f} m")
         if self.mode == Mode.TOUCHDOWN:
-            return {"target_e_z": rel_height_m, "max_descent": 0.0, "visual": True, "hold_altitude": False}
+            return Setpoint(target_e_z=rel_height_m, max_descent=0.0, visual=True, hold_altitude=False)
         if horiz_err_m <= c.sigma_m:
             self._inside_since = t if self._inside_since is None else self._inside_since
         else:
@@ -97,13 +128,12 @@ class Procedure:
         if self.mode in (Mode.TRACK, Mode.ABORT):
             if dwelt and self._streak >= c.lock_frames:
                 if self.mode == Mode.ABORT:
-                    return {"target_e_z": c.safe_height_m, "max_descent": None, "visual": True,
-                            "hold_altitude": True}
+                    return Setpoint(target_e_z=c.safe_height_m, max_descent=None, visual=True, hold_altitude=True)
                 self._go(t, Mode.DESCEND, f"||e|| = {horiz_err_m:.2f} m <= sigma {c.sigma_m} m for "
                                          f"{c.dwell_s} s and pad locked ({self._streak} frames)")
             else:
-                return {"target_e_z": self.target_height_m, "max_descent": None,
-                        "visual": since < c.lost_after_s, "hold_altitude": True}
+                return Setpoint(target_e_z=self.target_height_m, max_descent=None, visual=since < c.lost_after_s,
+                                hold_altitude=True)
         # DESCEND
         if since > c.lost_after_s and rel_height_m > c.commit_height_m:
             if not self._lost:
@@ -114,13 +144,11 @@ class Procedure:
                 if self.losses >= c.max_losses:
                     self.target_height_m = c.safe_height_m
                     self._go(t, Mode.ABORT, f"pad lost {self.losses} times: abort to {c.safe_height_m} m")
-                    return {"target_e_z": c.safe_height_m, "max_descent": None, "visual": False,
-                            "hold_altitude": True}
+                    return Setpoint(target_e_z=c.safe_height_m, max_descent=None, visual=False, hold_altitude=True)
             if since > c.climb_after_s:
-                return {"target_e_z": self.track_height_m, "max_descent": None, "visual": False,
-                        "hold_altitude": False}
+                return Setpoint(target_e_z=self.track_height_m, max_descent=None, visual=False, hold_altitude=False)
             if since > c.hold_after_s:
-                return {"target_e_z": rel_height_m, "max_descent": 0.0, "visual": False, "hold_altitude": False}
+                return Setpoint(target_e_z=rel_height_m, max_descent=0.0, visual=False, hold_altitude=False)
         elif since <= c.lost_after_s and self._lost:
             self._lost = False
             self.transitions.append(Transition(round(t, 3), "DESCEND", "DESCEND",
@@ -129,6 +157,6 @@ class Procedure:
         # last decimetres only while centred: a gust there is better waited out than landed in
         slow = 1.0 if horiz_err_m <= c.descend_error_m else max(0.0, 1.0 - (horiz_err_m - c.descend_error_m))
         if c.commit_height_m < rel_height_m < c.final_gate_height_m and horiz_err_m > c.final_gate_m:
-            return {"target_e_z": rel_height_m, "max_descent": 0.0, "visual": True, "hold_altitude": False}
-        return {"target_e_z": -c.touchdown_push_m, "max_descent": None if slow >= 1.0 else 1.0 * slow,
-                "visual": True, "hold_altitude": False}
+            return Setpoint(target_e_z=rel_height_m, max_descent=0.0, visual=True, hold_altitude=False)
+        return Setpoint(target_e_z=-c.touchdown_push_m, max_descent=None if slow >= 1.0 else 1.0 * slow,
+                        visual=True, hold_altitude=False)

@@ -7,7 +7,10 @@ u_z = -k6 (e_z' - v_ref) + v_ref' + qd_z'': identical to (42) while v_ref is not
 limit exactly. That lets a real drone bound its descent rate (a 10 m
 start with k5 = 1 would otherwise ask for 10 m/s) and brake along a profile
 sqrt(v_td^2 + 2 a e_z) to its touchdown speed.
-PD form (50): the deck's vertical motion unknown (qd_z' = qd_z'' = 0).
+PD form (50): the deck's vertical motion unknown (qd_z' = qd_z'' = 0); the caller chooses it
+by passing e_z_dot = p_z (``GuidanceConfig.deck_motion = False``). The guidance loop passes
+deck_acc = 0: its target estimator's model is constant velocity (a caller that measures the
+deck's acceleration, a deck IMU say, passes it, and (42) is complete).
 """
 
 from __future__ import annotations
@@ -29,14 +32,13 @@ class VerticalController:
     touchdown_speed_mps: float = 0.35  # descent rate at contact
     brake_mps2: float = 0.8  # descent-rate limit sqrt(v_td^2 + 2 a h): a gentle braking profile
     max_accel_mps2: float = 3.0
-    use_deck_motion: bool = True  # False: the PD form (50)
 
-    def step(self, e_z: float, e_z_dot: float, target_e_z: float = 0.0, deck_acc: float = 0.0,
-             max_descent: float | None = None) -> float:
+    def step(self, e_z: float, e_z_dot: float, target_e_z: float = 0.0, max_descent: float | None = None,
+             deck_acc: float = 0.0) -> float:
         """Vertical acceleration command (m/s^2) to bring the relative height e_z (40) to target_e_z.
 
         e_z_dot: relative vertical velocity p_z - qd_z' (41). max_descent overrides the limit
-        (0 holds the height: the procedure uses it when the pad is lost).
+        (0 holds the height: the procedure uses it when the pad is lost). deck_acc: qd_z''.
         """
         g = self.gains
         v_free = -g.k5 * (e_z - target_e_z)  # (43) with h_z = 0
@@ -45,5 +47,5 @@ class VerticalController:
         limit = min(limit, float(np.sqrt(self.touchdown_speed_mps**2 + 2 * self.brake_mps2 * max(e_z, 0.0))))
         v_ref = float(np.clip(v_free, -limit, self.max_climb_mps))
         v_ref_dot = -g.k5 * e_z_dot if v_ref == v_free else 0.0
-        u = -g.k6 * (e_z_dot - v_ref) + v_ref_dot + (deck_acc if self.use_deck_motion else 0.0)  # (42)
+        u = -g.k6 * (e_z_dot - v_ref) + v_ref_dot + deck_acc  # (42)
         return float(np.clip(u, -self.max_accel_mps2, self.max_accel_mps2))

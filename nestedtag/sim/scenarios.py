@@ -6,7 +6,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from nestedtag.errors import ConfigError
+from nestedtag.errors import ConfigError, check_non_negative, check_positive, check_range
 
 __all__ = ["Scenario", "SCENARIOS", "get_scenario", "randomized"]
 
@@ -35,6 +35,23 @@ class Scenario:
     detect_latency_s: float = 0.03
     camera_in_loop: bool = True
     randomize: bool = False  # campaigns: draw wind direction, wave phases and the start per seed
+
+    def __post_init__(self) -> None:
+        for name in ("boat_velocity_mps", "start_rel_m", "wind_mean_mps"):
+            v = np.asarray(getattr(self, name), float)
+            if v.shape != (3,) or not np.all(np.isfinite(v)):
+                raise ConfigError(f"Scenario.{name} must be 3 finite numbers, got {getattr(self, name)!r}")
+        if not self.start_rel_m[2] > 0:
+            raise ConfigError(f"Scenario.start_rel_m: the UAV must start above the deck, got height "
+                              f"{self.start_rel_m[2]}")
+        check_positive("Scenario", duration_s=self.duration_s, control_rate_hz=self.control_rate_hz,
+                       boat_gps_std_m=self.boat_gps_std_m, boat_gps_rate_hz=self.boat_gps_rate_hz)
+        check_non_negative("Scenario", boat_gps_latency_s=self.boat_gps_latency_s, uav_nav_std_m=self.uav_nav_std_m,
+                           uav_nav_drift_mps=self.uav_nav_drift_mps, gust_std_mps=self.gust_std_mps,
+                           heave_amp_m=self.heave_amp_m, roll_amp_deg=self.roll_amp_deg,
+                           pitch_amp_deg=self.pitch_amp_deg, detect_latency_s=self.detect_latency_s)
+        for name in ("drop_frame_prob", "blur_prob"):
+            check_range("Scenario", name, getattr(self, name), 0.0, 1.0)
 
 
 SCENARIOS = {

@@ -10,6 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from nestedtag.geometry.frames import rotation_x, rotation_y, rotation_z
+
 __all__ = ["Multirotor", "Boat", "Wind"]
 
 G = 9.81
@@ -103,20 +105,4 @@ class Boat:
         roll = np.radians(self.roll_amp_deg) * np.sin(w * 0.83 * t + self.phase[1])
         pitch = np.radians(self.pitch_amp_deg) * np.sin(w * 1.17 * t + self.phase[2])
         heading = np.arctan2(self.v[1], self.v[0]) if np.linalg.norm(self.v[:2]) > 1e-6 else 0.0
-        return pos, vel, _rot_z(heading) @ _rot_y(pitch) @ _rot_x(roll)
-
-
-def _rot_x(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
-
-
-def _rot_y(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
-
-
-def _rot_z(a):
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-
+        return pos, vel, rotation_z(heading) @ rotation_y(pitch) @ rotation_x(roll)

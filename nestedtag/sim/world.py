@@ -114,7 +114,7 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
                 if res.pose is not None:
                     att_noise = cv2.Rodrigues(0.005 * rng.normal(size=3))[0]  # IMU attitude error
                     pending.append((t + scenario.detect_latency_s,
-                                    ("vision", (t, res.pose.t, res.pose.cov[3:, 3:], q_nav, att_noise @ R_wb,
+                                    ("vision", (t, res.pose.t_cp, res.pose.cov[3:, 3:], q_nav, att_noise @ R_wb,
                                                 cam.mount.R_bc, cam.mount.t_bc_m))))
                     fix = True
                     layers = res.pose.layers
