@@ -81,12 +81,17 @@ def test_accepts_bgr_bgra_noncontiguous():
     gray = _upright(3)
     bgr = np.repeat(gray[:, :, None], 3, axis=2)
     bgra = np.concatenate([bgr, np.full_like(gray[:, :, None], 255)], axis=2)
-    strided = np.pad(gray, ((0, 0), (0, gray.shape[1])), constant_values=255)[:, ::2][:, :gray.shape[1]]
+    wide = np.full((gray.shape[0], 2 * gray.shape[1]), 255, np.uint8)
+    wide[:, ::2] = gray
+    strided = wide[:, ::2]  # the same pixels, every other byte of a wider buffer
     with AprilTagDetector() as det:
-        for img in (bgr, bgra, np.asfortranarray(gray), gray[:, :, None]):
-            assert [d.id for d in det.detect(img)] == [3]
+        ref = det.detect(gray)
+        assert [d.id for d in ref] == [3]
         assert not strided.flags["C_CONTIGUOUS"]
-        det.detect(strided)
+        for img in (bgr, bgra, np.asfortranarray(gray), gray[:, :, None], strided):
+            got = det.detect(img)
+            assert [d.id for d in got] == [3]
+            np.testing.assert_allclose(got[0].corners, ref[0].corners, atol=1e-9)
 
 
 @pytest.mark.parametrize("img, match", [

@@ -19,8 +19,7 @@ def cam():
     return Camera.default()
 
 
-def test_round_trip_random_poses(spec, cam):
-    rng = np.random.default_rng(2024)
+def test_round_trip_random_poses(spec, cam, rng):
     bg = water_background(720, 1280, rng)
     with Detector(spec, cam) as det:
         for _ in range(12):
@@ -31,8 +30,10 @@ def test_round_trip_random_poses(spec, cam):
             res = det.detect(r.image)
             assert res.pose is not None, h
             assert np.linalg.norm(res.pose.t_cp - t) / np.linalg.norm(t) < 0.01
-            for d in res.layers:  # every detected layer lands on its true corners
-                assert np.abs(d.corners - r.layers[d.layer].corners).max() < 0.5
+            for d in res.layers:  # every detected layer lands on its true corners; measured over seeds
+                # 0-39: at most 0.12 px from 20 px wide up, 0.93 px below (libapriltag's own, unrefined)
+                tol = 0.25 if r.layers[d.layer].width_px >= 20 else 1.5
+                assert np.abs(d.corners - r.layers[d.layer].corners).max() < tol, (h, d.layer, d.decoded)
             # every layer that is fully in view and large enough is found
             for k, L in enumerate(r.layers):
                 if L.in_view and L.width_px > 30:

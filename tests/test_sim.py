@@ -30,13 +30,25 @@ def test_tuned_lands_in_the_paper_scenario():
 
 def test_campaign_summary_counts():
     runs = run_campaign(_fast("calm"), get_controller("tuned"), runs=4, jobs=1, progress=False)
+    assert [r["seed"] for r in runs] == [0, 1, 2, 3]
+    # one run pushed off the pad and one that never landed: the summary must count both
+    runs[1] = dict(runs[1], touchdown_error_m=0.25)
+    runs[2] = dict(runs[2], landed=False, failure="timeout", touchdown_time_s=None, touchdown_error_m=None,
+                   touchdown_speed_mps=None)
     s = campaign_summary(runs)
-    assert s["runs"] == 4 and 0 <= s["success_rate"] <= 1 and s["touchdown_time_s"]["p50"] > 0
+    assert s["runs"] == 4 and s["success_rate"] == 0.5 and s["landed_rate"] == 0.75
+    assert s["failures"] == {"touchdown error over 0.1 m": 1, "timeout": 1}
+    assert s["touchdown_time_s"]["p50"] == np.percentile([runs[k]["touchdown_time_s"] for k in (0, 1, 3)], 50)
 
 
+@pytest.mark.slow
 def test_land_cli_json(capsys, tmp_path):
+    import json
+
     rc = main(["land", "--sim", "--scenario", "calm", "--controller", "paper", "--json"])
-    assert rc in (0, 1)
+    s = json.loads(capsys.readouterr().out)
+    assert rc == 0 and s["landed"] and s["scenario"] == "calm" and s["controller"] == "paper"
+    assert s["touchdown_error_m"] < 0.1 and s["touchdown_speed_mps"] < 0.7 and s["vision_frames"] > 50
     with pytest.raises(SystemExit):
         main(["land", "--bogus"])
     assert main(["land", "--sim", "--scenario", "stormy"]) == 2

@@ -126,6 +126,7 @@ def test_adam_is_eq_26():
         np.testing.assert_allclose(w.detach().numpy(), ref, rtol=1e-5, atol=1e-7)
 
 
+@pytest.mark.slow
 def test_training_loss_drops_and_resume_is_exact(tmp_path, tiny):
     from nestedtag.training.train import TrainConfig, main
 
@@ -174,7 +175,27 @@ def test_eval_report_of_the_bundled_model(tmp_path, tiny):
     build_synthetic(neg, SynthConfig(count=6, seed=5, background_only=1.0), progress=False)
     n = evaluate_model(DEFAULT_MODEL, neg, threshold=0.97, all_frames=True, progress=False)
     assert n["negatives"] == n["patches"] > 0 and n["roc"] is None and n["roc_auc"] is None
-    assert 0 <= n["false_positive_rate"] <= 1
+    conf = np.array(n["confusion"])  # all patches are not-a-pad (the last class): FPR = off-diagonal share
+    assert n["false_positive_rate"] == pytest.approx(1 - conf[-1, -1] / conf[-1].sum())
+    assert n["false_positive_rate"] == pytest.approx(1 - n["accuracy"])
+    # a model that accepts everything: its FPR against a count made here, on the same patches
+    from nestedtag.detect.onnx_verifier import _softmax
+    from nestedtag.detect.patch import model_input
+    from nestedtag.training.export import export_onnx
+    from nestedtag.training.model import VerifierNet
+
+    torch.manual_seed(3)
+    net = VerifierNet().eval()
+    with torch.no_grad():  # says "layer 0" (at about 0.3) to every patch: all negatives are false positives
+        net.cls.bias.copy_(torch.tensor([1.0, 0.0, 0.0, 0.0]))
+    raw = export_onnx(net, tmp_path / "untrained.onnx")
+    u = evaluate_model(raw, neg, threshold=0.0, all_frames=True, progress=False)
+    X = load_patches(neg, 3)[0]
+    import onnxruntime as ort
+
+    p = _softmax(ort.InferenceSession(str(raw)).run(None, {"patch": model_input(X)})[0])
+    want = float(np.mean(p.argmax(1) < 3))
+    assert want == 1.0 and u["false_positive_rate"] == pytest.approx(want)
     j, png = write_report(n, tmp_path / "rep")
     assert json.loads(j.read_text())["roc"] is None and png.stat().st_size > 0
 
@@ -189,9 +210,16 @@ def test_onnx_matches_torch_and_verifier_runs(tmp_path, tiny):
     path = export_onnx(model, tmp_path / "v.onnx")
     x = np.random.default_rng(0).normal(size=(8, 1, 48, 48)).astype(np.float32)
     assert max_output_difference(model, path, x) < 1e-4
-    gray = np.zeros((100, 100), np.uint8)
-    out = OnnxVerifier(path)(gray, [np.array([[20, 60], [60, 60], [60, 20], [20, 20]], float)])
-    assert len(out) == 1 and 0 <= out[0].score <= 1
+    from nestedtag.detect.patch import cut_patch, model_input
+
+    gray = np.random.default_rng(1).integers(0, 255, (100, 100)).astype(np.uint8)
+    quad = np.array([[20, 60], [60, 60], [60, 20], [20, 20]], float)
+    out = OnnxVerifier(path)(gray, [quad])
+    with torch.no_grad():  # the verdict's score is torch's softmax on the same patch
+        cls = model(torch.from_numpy(model_input([cut_patch(gray, quad)[0]])))[0]
+    p = torch.softmax(cls, 1)[0].numpy()
+    assert len(out) == 1 and out[0].score == pytest.approx(p.max(), abs=1e-5)
+    assert out[0].layer == (None if p.argmax() == 3 else int(p.argmax()))
 
 
 @pytest.mark.slow

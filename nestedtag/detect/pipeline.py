@@ -204,6 +204,13 @@ class Detector:
                                    d.decoded, d.score, d.hamming) for i, d in enumerate(dets)]
         und = [cam.undistort_pixels(d.corners) for d in dets]
         kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol)
+        # integrity: a layer the CNN accepted whose printed tag is cut by the frame edge has corners
+        # the CNN had to guess (2-26 px off, measured): it never enters the pose
+        partial = [i for i in kept if not dets[i].decoded
+                   and not self._whole_tag_in_view(und[i], dets[i].layer, cam, gray.shape)]
+        if partial:
+            kept = [i for i in kept if i not in partial]
+            rejected += partial
         t4 = time.perf_counter()
         timings["layers"] = (t4 - t3) * 1e3
 
@@ -247,21 +254,24 @@ class Detector:
             return []
         ref = min(dets, key=lambda d: d.layer)
         H = homography_from_quads(self.pad.layers[ref.layer].corners_m[:, :2], cam.undistort_pixels(ref.corners))
-        h, w = gray.shape
         have = {d.layer for d in dets}
         out = []
         for k, layer in enumerate(self.pad.layers):
             if k in have:
                 continue
-            obj = layer.corners_m * (layer.total_width_m / layer.tag_size_m)  # whole tag must be in view
-            pts = np.vstack([layer.corners_m, obj])[:, :2]
-            px = cam.project(np.column_stack([apply_homography(H, pts), np.ones(8)]) @ np.linalg.inv(cam.K).T)
-            corners, outer = px[:4], px[4:]
-            if (np.any(outer < 0) or np.any(outer[:, 0] > w - 1) or np.any(outer[:, 1] > h - 1)
-                    or mean_side(corners) < self.config.candidates.min_side_px):
-                continue
+            px = _distorted(cam, apply_homography(H, np.vstack([layer.corners_m, layer.outline_m])[:, :2]))
+            corners, outline = px[:4], px[4:]
+            if not _inside(outline, gray.shape) or mean_side(corners) < self.config.candidates.min_side_px:
+                continue  # the whole tag must be in view
             out.append(refine_corners(gray, corners))
         return out
+
+    def _whole_tag_in_view(self, und_corners: np.ndarray, layer: int, cam: Camera, shape) -> bool:
+        """Whether all 10x10 cells of the layer whose border square is at ``und_corners``
+        (undistorted px) lie inside the frame."""
+        L = self.pad.layers[layer]
+        H = homography_from_quads(L.corners_m[:, :2], und_corners)
+        return _inside(_distorted(cam, apply_homography(H, L.outline_m[:, :2])), shape)
 
     def _code_reads(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> bool:
         """The quad's code cells read as this layer's code (cells.py)."""
@@ -298,3 +308,15 @@ class Detector:
     def __exit__(self, *exc) -> None:
         self.close()
 
+
+def _distorted(cam: Camera, und_px: np.ndarray) -> np.ndarray:
+    """Undistorted pixels -> the camera's distorted pixels (identity without distortion)."""
+    if not cam.has_distortion:
+        return np.asarray(und_px, float)
+    rays = np.column_stack([und_px, np.ones(len(und_px))]) @ np.linalg.inv(cam.K).T
+    return cam.project(rays)
+
+
+def _inside(px: np.ndarray, shape) -> bool:
+    h, w = shape[:2]
+    return bool(np.all(px >= 0) and np.all(px[:, 0] <= w - 1) and np.all(px[:, 1] <= h - 1))

@@ -103,6 +103,14 @@ class Layer:
                          [cx + h, cy + h, 0], [cx - h, cy + h, 0]], float)
 
     @property
+    def outline_m(self) -> np.ndarray:
+        """(4, 3) corners of the whole printed tag (all 10x10 cells), in the order of corners_m."""
+        h = self.total_width_m / 2
+        cx, cy = self.center_m
+        return np.array([[cx - h, cy - h, 0], [cx + h, cy - h, 0],
+                         [cx + h, cy + h, 0], [cx - h, cy + h, 0]], float)
+
+    @property
     def cell_corners_m(self) -> np.ndarray:
         """(11, 11, 3) every cell corner in the pad frame, [row, col], row 0 at the top."""
         g = np.arange(TOTAL_CELLS + 1) * self.cell_m - self.total_width_m / 2
