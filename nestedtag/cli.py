@@ -19,6 +19,29 @@ _TRAIN_EXTRA = {"torch", "torchvision", "albumentations", "skimage", "onnx"}
 _COMMANDS: dict[str, tuple[str, str, Callable, Callable[[argparse.Namespace], int]]] = {}
 
 
+def _number(kind, low=None, high=None, open_low=False):
+    """An argparse type: ``kind`` (int or float), finite, within [low, high] (low excluded with
+    open_low); the parser then says what is wrong in one line."""
+
+    def parse(text: str):
+        import math
+
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not {'an integer' if kind is int else 'a number'}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"{text!r} is not a finite number")
+        if low is not None and (v <= low if open_low else v < low):
+            raise argparse.ArgumentTypeError(f"{text} must be {'>' if open_low else '>='} {low:g}")
+        if high is not None and v > high:
+            raise argparse.ArgumentTypeError(f"{text} must be <= {high:g}")
+        return v
+
+    parse.__name__ = kind.__name__  # argparse names the type in its message
+    return parse
+
+
 def command(name: str, help: str, example: str, add_args: Callable[[argparse.ArgumentParser], None]):
     """Register the decorated runner as subcommand ``name``; ``add_args`` adds its flags."""
 
@@ -138,9 +161,11 @@ def _land_args(p):
     p.add_argument("--sim", action="store_true", help="fly the bundled simulator (the only mode here; "
                    "`nestedtag fly` talks to a real autopilot)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--scenario", default="paper", help="paper (default), rough, calm")
+    p.add_argument("--scenario", default="paper", help="paper (default), rough, calm, autopilot (the vehicle's "
+                   "acceleration 0.4 s late and at most 2.5 m/s^2, as ArduPilot's GUIDED flies it)")
     p.add_argument("--controller", default="tuned", help="tuned (default); paper: k1..k6 as published, in the PI "
-                   "form (24) of Remark 2; paper-im: the same gains in the full internal-model law (9)")
+                   "form (24) of Remark 2; paper-im: the same gains in the full internal-model law (9); autopilot: "
+                   "gains for a real autopilot's inner-loop lag (see --scenario autopilot)")
     p.add_argument("--runs", type=int, default=1, help="a Monte Carlo campaign of N seeded runs")
     p.add_argument("--jobs", type=int, default=1, help="parallel processes for --runs")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -198,42 +223,64 @@ def _land(a) -> int:
 
 
 def _fly_args(p):
-    p.add_argument("--connect", required=True, help="MAVLink connection: udpout:127.0.0.1:14550, "
-                   "udpin:0.0.0.0:14550, tcp:127.0.0.1:5760, /dev/ttyACM0")
-    p.add_argument("--camera", required=True, help="camera device (0, /dev/video0) or a video file for dry runs")
+    p.add_argument("--connect", required=True, help="MAVLink connection: tcp:127.0.0.1:5760 (SITL), "
+                   "udpout:127.0.0.1:14550, udpin:0.0.0.0:14550, /dev/ttyACM0")
+    p.add_argument("--autopilot", default="auto", choices=["auto", "ardupilot", "px4"],
+                   help="what the autopilot accepts (set-point and LANDING_TARGET frames, control mode); "
+                   "auto: from its HEARTBEAT (default)")
+    p.add_argument("--camera", required=True, help="camera device (0, /dev/video0); sim: render the --boat sim pad "
+                   "from the pose the autopilot reports (SITL); a video file or image folder: a dry run")
     p.add_argument("--pad", required=True, help="pad spec YAML")
-    p.add_argument("--camera-info", help="camera_info YAML (default: the bundled Zenmuse Z3)")
-    p.add_argument("--boat", help="boat GPS: udp:HOST:PORT (JSON lat/lon or x/y) or mavlink:CONNECT[@SYSID]")
-    p.add_argument("--controller", default="tuned",
-                   help="tuned (default), paper or paper-im (see nestedtag land --help)")
-    p.add_argument("--setpoint", default="accel", choices=["accel", "velocity"])
-    p.add_argument("--rate", type=float, default=20.0, help="control rate, Hz (default 20, the paper's)")
-    p.add_argument("--deck-alt", type=float, default=0.0, help="deck altitude in the autopilot's local frame, m")
-    p.add_argument("--max-time", type=float, help="stop after this many seconds")
+    p.add_argument("--camera-info", help="camera_info YAML with the mount (default: the bundled Zenmuse Z3)")
+    p.add_argument("--boat", help="boat GPS: udp:HOST:PORT (JSON lat/lon or x/y), mavlink:CONNECT[@SYSID], or "
+                   "sim[:SCENARIO] (the simulator's boat, for SITL)")
+    p.add_argument("--controller", default="autopilot",
+                   help="autopilot (default: gains for an autopilot's 0.3-0.4 s inner-loop lag), tuned, paper or "
+                   "paper-im (see nestedtag land --help)")
+    p.add_argument("--setpoint", default="velaccel", choices=["velaccel", "accel", "velocity"],
+                   help="velaccel (default): the guidance model's velocity with its acceleration fed forward, "
+                   "what ArduPilot's GUIDED and PX4's OFFBOARD track best; accel: the acceleration alone; velocity: "
+                   "measured velocity + acceleration x 0.5 s")
+    p.add_argument("--rate", type=_number(float, 1, 100), default=20.0,
+                   help="control rate, Hz (default 20, the paper's)")
+    p.add_argument("--deck-alt", type=_number(float), default=0.0,
+                   help="deck altitude in the autopilot's local frame (up), m (default 0)")
+    p.add_argument("--max-time", type=_number(float, 0, None, open_low=True), help="stop after this many seconds")
+    p.add_argument("--wait", type=_number(float, 0, None, open_low=True), default=10.0,
+                   help="seconds to wait for the autopilot's HEARTBEAT (default 10)")
+    p.add_argument("--dry-run", action="store_true", help="send no set-point and no LANDING_TARGET; log what "
+                   "would be sent (JSONL). A file camera implies it")
+    p.add_argument("--log", help="write every message sent (or, dry, that would be sent) as JSON lines here "
+                   "(default with --dry-run: standard output)")
+    p.add_argument("--json", action="store_true", help="end with one JSON summary line on standard output")
+    p.add_argument("--seed", type=_number(int, 0, None), default=0, help="seed of --camera sim / --boat sim")
     p.add_argument("--no-verifier", action="store_true")
 
 
 @command("fly", "land a real drone: the guidance loop against an autopilot over MAVLink",
-         "nestedtag fly --connect udpout:127.0.0.1:14550 --camera 0 --pad pad.yaml --boat udp:0.0.0.0:5005",
-         _fly_args)
+         "nestedtag fly --connect tcp:127.0.0.1:5760 --autopilot ardupilot --camera sim --boat sim:paper "
+         "--pad pad.yaml --json", _fly_args)
 def _fly(a) -> int:
+    import json
     import logging
 
-    from nestedtag.flight.boat import open_boat
-    from nestedtag.flight.fly import FlightLoop, FlyConfig
-    from nestedtag.flight.mavlink import MavlinkLink
+    from nestedtag.flight.fly import FlightOptions, fly
     from nestedtag.guidance.presets import get_controller
 
     from .pad import PadSpec
-    from .sources import open_source
 
-    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s")
-    cfg = FlyConfig(rate_hz=a.rate, setpoint=a.setpoint, deck_alt_m=a.deck_alt)
-    pad, cam, controller = PadSpec.load(a.pad), load_camera(a.camera_info), get_controller(a.controller)
-    boat = open_boat(a.boat)
-    with MavlinkLink(a.connect) as link, open_source(a.camera) as src:
-        FlightLoop(link, pad, cam, controller, cfg, boat, load_verifier(a.no_verifier)).run(src, a.max_time)
-    return 0
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
+    opts = FlightOptions(connect=a.connect, autopilot=a.autopilot, camera=a.camera, boat=a.boat,
+                         dry_run=a.dry_run, wait_s=a.wait, max_time_s=a.max_time, log=a.log, seed=a.seed,
+                         rate_hz=a.rate, setpoint=a.setpoint, deck_alt_m=a.deck_alt)
+    s = fly(opts, PadSpec.load(a.pad), load_camera(a.camera_info), get_controller(a.controller),
+            load_verifier(a.no_verifier))
+    if a.json:
+        print(json.dumps(s))
+    else:
+        print(f"landed: {s['landed']}, touchdown error {s['touchdown_error_m']} m, speed {s['touchdown_speed_mps']} "
+              f"m/s, max stray {s['max_stray_m']} m, refused {s['refused']}", file=sys.stderr)
+    return 0 if s["landed"] or s["dry_run"] else 1
 
 
 # --- datasets and training (need the [train] extra: torch, albumentations)

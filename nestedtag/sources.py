@@ -4,7 +4,11 @@ Every source yields ``(index, t, frame)`` with ``t`` the capture time in
 seconds: the video's timestamp, ``index / fps`` for images, and the monotonic
 clock at grab time for a live camera. A live camera is read by a thread that
 keeps only the newest frame, so a slow consumer drops frames instead of
-falling behind (``dropped`` counts them).
+falling behind (``dropped`` counts them). :class:`Realtime` replays a file on the
+monotonic clock (media time rebased at its first frame, paced), for flight dry runs.
+
+Closing is safe from another thread: a capture is never released while a ``read()`` runs
+on it (FFmpeg aborts the process when it is).
 """
 
 from __future__ import annotations
@@ -20,7 +24,7 @@ import numpy as np
 
 from .errors import SourceError
 
-__all__ = ["FrameSource", "open_source", "IMAGE_SUFFIXES"]
+__all__ = ["FrameSource", "Realtime", "open_source", "IMAGE_SUFFIXES"]
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
@@ -76,6 +80,7 @@ class VideoFile(FrameSource):
             raise SourceError(f"can't open video {path}: OpenCV has no decoder for it or it is corrupt")
         self.fps = self.cap.get(cv2.CAP_PROP_FPS) or 30.0
         self.count = int(self.cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0)
+        self._lock = threading.Lock()
 
     def __len__(self) -> int:
         return max(self.count, 0)
@@ -85,15 +90,21 @@ class VideoFile(FrameSource):
 
         i = 0
         while True:
-            ok, frame = self.cap.read()
+            with self._lock:
+                if self.cap is None:
+                    return
+                ok, frame = self.cap.read()
+                ms = self.cap.get(cv2.CAP_PROP_POS_MSEC) if ok else 0.0
             if not ok:
                 break
-            ms = self.cap.get(cv2.CAP_PROP_POS_MSEC)
             yield i, (ms / 1000.0 if ms and ms > 0 else i / self.fps), frame
             i += 1
 
     def close(self) -> None:
-        self.cap.release()
+        with self._lock:  # never inside a read
+            if self.cap is not None:
+                self.cap.release()
+                self.cap = None
 
 
 class LiveCamera(FrameSource):
@@ -114,6 +125,7 @@ class LiveCamera(FrameSource):
         if height:
             self.cap.set(cv2.CAP_PROP_FRAME_HEIGHT, height)
         self._latest: tuple[float, np.ndarray] | None = None
+        self._read_lock = threading.Lock()
         self._cond = threading.Condition()
         self._stop = False
         self._grabbed = 0
@@ -122,7 +134,10 @@ class LiveCamera(FrameSource):
 
     def _run(self) -> None:
         while not self._stop:
-            ok, frame = self.cap.read()
+            with self._read_lock:
+                if self.cap is None:
+                    return
+                ok, frame = self.cap.read()
             t = time.monotonic()  # capture time, as close to the grab as user space gets
             with self._cond:
                 if not ok:
@@ -151,7 +166,44 @@ class LiveCamera(FrameSource):
     def close(self) -> None:
         self._stop = True
         self._thread.join(timeout=2.0)
-        self.cap.release()
+        with self._read_lock:  # never inside a read, even if the thread did not end in time
+            if self.cap is not None:
+                self.cap.release()
+                self.cap = None
+
+
+class Realtime(FrameSource):
+    """A recorded source replayed on the monotonic clock: frame times become
+    ``first arrival + (t - t_first)`` and frames are released when that time comes, as a
+    camera would deliver them. Live sources pass through unchanged."""
+
+    def __init__(self, source: FrameSource) -> None:
+        self.source = source
+        self.live = source.live
+
+    def __len__(self) -> int:
+        return len(self.source)
+
+    @property
+    def dropped(self) -> int:
+        return self.source.dropped
+
+    def __iter__(self):
+        if self.source.live:
+            yield from self.source
+            return
+        offset = None
+        for i, t, frame in self.source:
+            if offset is None:
+                offset = time.monotonic() - t
+            due = t + offset
+            delay = due - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            yield i, due, frame
+
+    def close(self) -> None:
+        self.source.close()
 
 
 def open_source(spec: str, fps: float = 30.0) -> FrameSource:

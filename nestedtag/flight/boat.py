@@ -1,9 +1,16 @@
-"""The boat's GPS for a real flight: UDP JSON datagrams or another MAVLink system."""
+"""The boat's GPS for a real flight: UDP JSON datagrams, another MAVLink system, or the
+simulated boat (``sim[:SCENARIO]``, :mod:`nestedtag.flight.sitl`).
+
+Every source's ``poll(link, now, latency_s)`` returns [(capture time on our clock, xy local
+ENU)]; a fix with NaN/inf or a latitude/longitude out of range is refused, counted in
+``link.refused["boat_nonfinite"]`` and logged once.
+"""
 
 from __future__ import annotations
 
 import json
 import logging
+import math
 import socket
 
 import numpy as np
@@ -34,10 +41,15 @@ class UdpJsonBoat:
                 return out
             try:
                 d = json.loads(data)
-                xy = (np.array([float(d["x"]), float(d["y"])]) if "x" in d
-                      else link.local_from_global(float(d["lat"]), float(d["lon"])))
-            except (ValueError, KeyError, TypeError):
-                log.warning("boat GPS: ignored a datagram that is not {lat, lon} or {x, y} JSON")
+                if "x" in d:
+                    xy = _checked(link, np.array([float(d["x"]), float(d["y"])]))
+                else:
+                    lat, lon = float(d["lat"]), float(d["lon"])
+                    xy = _checked(link, link.local_from_global(lat, lon) if _lat_lon_ok(lat, lon) else np.full(2, np.nan))
+            except (ValueError, KeyError, TypeError, UnicodeDecodeError):
+                if "boat_malformed" not in link.refused:
+                    log.warning("boat GPS: ignored a datagram that is not {lat, lon} or {x, y} JSON (logged once)")
+                link.refused["boat_malformed"] += 1
                 continue
             if xy is not None:
                 out.append((now - latency_s, xy))
@@ -62,7 +74,8 @@ class MavlinkBoat:
             if msg is None:
                 return out
             if msg.get_srcSystem() == self.system_id:
-                xy = link.local_from_global(msg.lat * 1e-7, msg.lon * 1e-7)
+                lat, lon = msg.lat * 1e-7, msg.lon * 1e-7
+                xy = _checked(link, link.local_from_global(lat, lon) if _lat_lon_ok(lat, lon) else np.full(2, np.nan))
                 if xy is not None:
                     out.append((now - latency_s, xy))
 
@@ -70,18 +83,53 @@ class MavlinkBoat:
         self.conn.close()
 
 
-def open_boat(spec: str | None):
-    """``udp:HOST:PORT`` (JSON) or ``mavlink:CONNECT[@SYSID]``; None: no boat GPS (vision only)."""
+def _lat_lon_ok(lat: float, lon: float) -> bool:
+    return math.isfinite(lat) and math.isfinite(lon) and -90 <= lat <= 90 and -180 <= lon <= 180
+
+
+def _checked(link, xy):
+    """xy, or None (refused and counted) when it is not finite; None stays None (no own fix yet)."""
+    if xy is None:
+        return None
+    if not np.all(np.isfinite(xy)):
+        if "boat_nonfinite" not in link.refused:
+            log.warning("boat GPS: refused a fix with NaN/inf or an out-of-range lat/lon (counted; logged once)")
+        link.refused["boat_nonfinite"] += 1
+        return None
+    return xy
+
+
+def open_boat(spec: str | None, seed: int = 0):
+    """``udp:HOST:PORT`` (JSON), ``mavlink:CONNECT[@SYSID]`` or ``sim[:SCENARIO]``; None: no boat GPS."""
     if not spec:
         return None
+    if spec == "sim" or spec.startswith("sim:"):
+        from .sitl import SimBoat, parse_sim_boat
+
+        return SimBoat(parse_sim_boat(spec), seed)
     if spec.startswith("udp:"):
         try:
-            _, host, port = spec.split(":")
-            return UdpJsonBoat(host, int(port))
+            _, host, port_s = spec.split(":")
+            port = int(port_s)
         except ValueError:
             raise ConfigError(f"--boat {spec!r}: expected udp:HOST:PORT, e.g. udp:0.0.0.0:5005") from None
+        if not 1 <= port <= 65535:
+            raise ConfigError(f"--boat {spec!r}: port {port} is not 1..65535")
+        try:
+            return UdpJsonBoat(host, port)
+        except OSError as exc:
+            raise ConfigError(f"--boat {spec!r}: can't listen there ({exc.strerror}); is another program on the "
+                              "port, or the host not an address of this machine?") from None
     if spec.startswith("mavlink:"):
-        rest = spec[len("mavlink:"):]
-        conn, _, sysid = rest.partition("@")
-        return MavlinkBoat(conn, int(sysid or 2))
-    raise ConfigError(f"--boat {spec!r}: expected udp:HOST:PORT or mavlink:CONNECT[@SYSID]")
+        conn, _, sysid_s = spec[len("mavlink:"):].partition("@")
+        try:
+            sysid = int(sysid_s or 2)
+        except ValueError:
+            raise ConfigError(f"--boat {spec!r}: the system id after @ must be an integer 1..255") from None
+        if not 1 <= sysid <= 255:
+            raise ConfigError(f"--boat {spec!r}: system id {sysid} is not 1..255")
+        try:
+            return MavlinkBoat(conn, sysid)
+        except Exception as exc:  # pymavlink raises bare exceptions for bad strings
+            raise ConfigError(f"--boat {spec!r}: can't open {conn!r} ({exc})") from None
+    raise ConfigError(f"--boat {spec!r}: expected udp:HOST:PORT, mavlink:CONNECT[@SYSID] or sim[:SCENARIO]")

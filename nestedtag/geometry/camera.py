@@ -40,11 +40,12 @@ class Mount:
 
     def __post_init__(self) -> None:
         R = np.asarray(self.R_bc, float)
-        if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        if R.shape != (3, 3) or not np.all(np.isfinite(R)) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6) \
+                or np.linalg.det(R) < 0:
             raise CameraError(f"mount R_bc must be a 3x3 rotation matrix, got {R.tolist()}")
         t = np.asarray(self.t_bc_m, float).reshape(-1)
-        if t.shape != (3,):
-            raise CameraError(f"mount t_bc_m must have 3 values (metres, FRD), got {t.tolist()}")
+        if t.shape != (3,) or not np.all(np.isfinite(t)):
+            raise CameraError(f"mount t_bc_m must be 3 finite values (metres, FRD), got {t.tolist()}")
         object.__setattr__(self, "R_bc", R)
         object.__setattr__(self, "t_bc_m", t)
 
@@ -70,6 +71,8 @@ class Camera:
         K = np.asarray(self.K, float)
         if K.shape != (3, 3):
             raise CameraError(f"camera_matrix must be 3x3, got shape {K.shape}")
+        if not np.all(np.isfinite(K)):
+            raise CameraError(f"camera_matrix has NaN or inf: {K.tolist()}; the calibration file is damaged")
         if not (K[0, 0] > 0 and K[1, 1] > 0 and K[2, 2] == 1 and K[1, 0] == K[2, 0] == K[2, 1] == 0):
             raise CameraError(
                 f"camera_matrix must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, "
@@ -83,6 +86,8 @@ class Camera:
                 f"distortion_model {self.distortion_model!r} is not supported; use one of {', '.join(models)}"
             )
         dist = np.asarray(self.dist, float).reshape(-1)
+        if not np.all(np.isfinite(dist)):
+            raise CameraError(f"distortion coefficients have NaN or inf: {dist.tolist()}")
         if self.distortion_model == "equidistant" and dist.size != 4:
             raise CameraError(f"equidistant (fisheye) distortion needs 4 coefficients, got {dist.size}")
         if self.distortion_model != "equidistant" and dist.size not in (4, 5, 8, 12, 14):

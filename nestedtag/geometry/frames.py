@@ -10,7 +10,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["ENU_FROM_NED", "enu_from_ned", "ned_from_enu", "rotation_x", "rotation_y", "rotation_z",
-           "rotation_ned_from_frd", "rotation_enu_from_frd", "euler_from_rotation_ned_frd", "pad_position_in_world"]
+           "rotation_ned_from_frd", "rotation_enu_from_frd", "euler_from_rotation_ned_frd", "pad_position_in_world",
+           "pad_in_camera"]
 
 ENU_FROM_NED = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])  # its own inverse
 
@@ -71,3 +72,13 @@ def pad_position_in_world(q_w: np.ndarray, R_wb: np.ndarray, R_bc: np.ndarray, t
     camera's position in the pad frame, which does).
     """
     return np.asarray(q_w, float) + R_wb @ (np.asarray(t_bc, float) + R_bc @ np.asarray(t_cp, float))
+
+
+def pad_in_camera(q_w: np.ndarray, R_wb: np.ndarray, R_bc: np.ndarray, t_bc: np.ndarray, pad_w: np.ndarray,
+                  R_wp: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R_cp, t_cp): the pad (centre ``pad_w``, axes ``R_wp`` in the world) seen from the camera of
+    a UAV at q_w with attitude R_wb; the inverse of :func:`pad_position_in_world`. The simulator
+    and the SITL camera render with it."""
+    R_wc = R_wb @ R_bc
+    camera_w = np.asarray(q_w, float) + R_wb @ np.asarray(t_bc, float)
+    return R_wc.T @ R_wp, R_wc.T @ (np.asarray(pad_w, float) - camera_w)

@@ -73,6 +73,7 @@ class TargetEstimator:
         self._log: list[Measurement] = []  # fused measurements in time order, within history_s
         self._checkpoints: list[_Checkpoint] = []  # state just before each logged measurement
         self.rejected = {"gps": 0, "vision": 0}
+        self.nonfinite = 0
         self.resets = 0
         self._vision_misses = 0
         self.last_vision_t: float | None = None
@@ -109,7 +110,11 @@ class TargetEstimator:
     # -- public
 
     def add(self, m: Measurement) -> bool:
-        """Fuse a measurement (in or out of time order). Returns False if gated out or too old."""
+        """Fuse a measurement (in or out of time order). Returns False if gated out, too old, or
+        not finite (NaN would pass the gate: ``NaN > gate`` is false)."""
+        if not (np.isfinite(m.t) and np.all(np.isfinite(m.z)) and np.all(np.isfinite(m.R))):
+            self.nonfinite += 1
+            return False
         if self.x is None:
             c = self.config
             self.x = np.concatenate([m.z, np.zeros(3)])

@@ -78,7 +78,7 @@ class GuidanceLoop:
     def add_gps(self, t: float, pad_xy_w: np.ndarray, std_m: float) -> bool:
         """A boat GPS fix of the pad (world ENU, horizontal only: a boat GPS's altitude is no use)."""
         z = np.array([pad_xy_w[0], pad_xy_w[1], 0.0])
-        return self.estimator.add(Measurement(t, z, np.diag([std_m**2, std_m**2, 100.0**2]), "gps"))
+        return self.estimator.add(Measurement(t, z, np.diag([std_m**2, std_m**2, 100.0**2]), "gps"))  # refuses NaN
 
     def add_vision(self, t: float, t_cp: np.ndarray, cov_t_c: np.ndarray, q_nav: np.ndarray, R_wb: np.ndarray,
                    R_bc: np.ndarray, t_bc: np.ndarray) -> bool:
@@ -91,8 +91,9 @@ class GuidanceLoop:
         rng = float(np.linalg.norm(t_cp))
         c = self.config
         cov = R_wc @ cov_t_c @ R_wc.T + np.eye(3) * (c.vision_floor_m**2 + (c.vision_range_frac * rng) ** 2)
-        self._fix_this_tick = True
-        return self.estimator.add(Measurement(t, z, cov, "vision"))
+        ok = self.estimator.add(Measurement(t, z, cov, "vision"))  # refuses NaN/inf and what is too old
+        self._fix_this_tick |= ok  # only a fused fix counts toward "pad locked"
+        return ok
 
     # -- the tick
 

@@ -113,6 +113,8 @@ class Procedure:
         c = self.config
         self._streak = self._streak + 1 if vision_fix else 0
         since = float("inf") if last_vision_t is None else t - last_vision_t
+        if since < -0.05:
+            since = float("inf")  # a fix "from the future" is a clock error, never a fresh fix
         if contact and self.mode != Mode.TOUCHDOWN:
             self._go(t, Mode.TOUCHDOWN, f"contact at relative height {rel_height_m:.2f} m")
         if self.mode == Mode.TOUCHDOWN:

@@ -31,8 +31,9 @@ from nestedtag.geometry.quad import mean_side
 from nestedtag.pad import PadSpec
 from nestedtag.pad.texture import pad_image
 
-__all__ = ["LayerTruth", "Rendered", "render_pad", "render_plane", "layer_truth"]
+__all__ = ["LayerTruth", "Rendered", "render_pad", "render_plane", "layer_truth", "warm_textures"]
 
+_MAX_TEXELS = 8192
 PAPER_BLACK = 0.06  # reflectance of printed black and white, as a camera sees matte paper
 PAPER_WHITE = 0.88
 
@@ -56,10 +57,19 @@ class Rendered:
     t_cp: np.ndarray
 
 
-@functools.lru_cache(maxsize=8)
+@functools.lru_cache(maxsize=16)
 def _pad_texture(spec: PadSpec, npix: int) -> np.ndarray:
     tex = pad_image(spec, npix)
     return (PAPER_BLACK + (PAPER_WHITE - PAPER_BLACK) * tex).astype(np.float32)
+
+
+def warm_textures(spec: PadSpec) -> None:
+    """Build every texture level :func:`render_pad` can ask for now (1.5 s for the finest):
+    a real-time user (the SITL camera) must not stall when the camera first comes close."""
+    npix = 64
+    while npix <= _MAX_TEXELS:
+        _pad_texture(spec, npix)
+        npix *= 2
 
 
 @functools.lru_cache(maxsize=4)
@@ -143,7 +153,7 @@ def _texture_resolution(spec: PadSpec, camera: Camera, R_cp, t_cp, ss: int) -> i
     front = depth[depth > 1e-3]
     z_near = float(front.min()) if front.size == 4 else max(1e-2, float(np.abs(t_cp[2])) * 0.25)
     texels = max(camera.fx, camera.fy) * ss / max(z_near, 1e-2) * spec.size_m
-    return int(np.clip(2 ** np.ceil(np.log2(max(texels, 64))), 64, 8192))
+    return int(np.clip(2 ** np.ceil(np.log2(max(texels, 64))), 64, _MAX_TEXELS))
 
 
 def render_pad(spec: PadSpec, camera: Camera, R_cp: np.ndarray, t_cp: np.ndarray,

@@ -35,6 +35,8 @@ class Scenario:
     detect_latency_s: float = 0.03
     camera_in_loop: bool = True
     randomize: bool = False  # campaigns: draw wind direction, wave phases and the start per seed
+    uav_lag_s: float = 0.08  # commanded -> achieved acceleration (a real autopilot's loops: 0.3-0.5 s)
+    uav_max_accel_mps2: float = 6.0
 
     def __post_init__(self) -> None:
         for name in ("boat_velocity_mps", "start_rel_m", "wind_mean_mps"):
@@ -45,6 +47,7 @@ class Scenario:
             raise ConfigError(f"Scenario.start_rel_m: the UAV must start above the deck, got height "
                               f"{self.start_rel_m[2]}")
         check_positive("Scenario", duration_s=self.duration_s, control_rate_hz=self.control_rate_hz,
+                       uav_lag_s=self.uav_lag_s, uav_max_accel_mps2=self.uav_max_accel_mps2,
                        boat_gps_std_m=self.boat_gps_std_m, boat_gps_rate_hz=self.boat_gps_rate_hz)
         check_non_negative("Scenario", boat_gps_latency_s=self.boat_gps_latency_s, uav_nav_std_m=self.uav_nav_std_m,
                            uav_nav_drift_mps=self.uav_nav_drift_mps, gust_std_mps=self.gust_std_mps,
@@ -57,6 +60,8 @@ class Scenario:
 SCENARIOS = {
     "paper": Scenario("paper"),
     "calm": Scenario("calm", boat_velocity_mps=(0.0, 0.0, 0.0)),
+    # the vehicle as an autopilot flies it (ArduPilot SITL's GUIDED: 0.4 s lag, 2.5 m/s^2), the paper's boat
+    "autopilot": Scenario("autopilot", uav_lag_s=0.4, uav_max_accel_mps2=2.5),
     "rough": Scenario("rough", wind_mean_mps=(3.0, 1.0, 0.0), gust_std_mps=2.0, heave_amp_m=0.3,
                       roll_amp_deg=4.0, pitch_amp_deg=3.0, drop_frame_prob=0.10, blur_prob=0.3),
 }

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from nestedtag.geometry.camera import Camera, Mount
+from nestedtag.geometry.frames import pad_in_camera
 from nestedtag.guidance.loop import GuidanceLoop
 from nestedtag.guidance.presets import ControllerPreset
 from nestedtag.guidance.procedure import Mode
@@ -59,7 +60,8 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
                 roll_amp_deg=scenario.roll_amp_deg, pitch_amp_deg=scenario.pitch_amp_deg,
                 phase=rng.uniform(0, 2 * np.pi, 3))
     pad0, _, _ = boat.pad_pose(0.0)
-    uav = Multirotor(pad0 + np.array(scenario.start_rel_m, float))
+    uav = Multirotor(pad0 + np.array(scenario.start_rel_m, float), lag_s=scenario.uav_lag_s,
+                     max_accel_mps2=scenario.uav_max_accel_mps2)
     wind = Wind(np.array(scenario.wind_mean_mps, float), scenario.gust_std_mps, rng=np.random.default_rng(seed + 1))
     detector = Detector(pad, cam) if scenario.camera_in_loop else None
     bg = water_background(cam.height, cam.width, np.random.default_rng(seed + 2)) if detector else None
@@ -91,10 +93,7 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
         fix = False
         layers = ()
         R_wb = uav.attitude()
-        R_wc = R_wb @ cam.mount.R_bc
-        p_c = uav.q + R_wb @ cam.mount.t_bc_m
-        R_cp = R_wc.T @ R_wp
-        t_cp = R_wc.T @ (qd - p_c)
+        R_cp, t_cp = pad_in_camera(uav.q, R_wb, cam.mount.R_bc, cam.mount.t_bc_m, qd, R_wp)
         if detector is None and rng.random() >= scenario.drop_frame_prob and t_cp[2] > 0.1:
             # no camera in the loop (fast campaigns, tests): a fix wherever the pad centre is in
             # view, with the detector's typical error (0.3 % of range, see `nestedtag bench`)
