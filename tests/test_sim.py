@@ -65,3 +65,15 @@ def test_camera_in_the_loop_landing(tmp_path):
 
     assert plot_trajectories(res, tmp_path / "f5.png").stat().st_size > 10000
     assert plot_errors(res, tmp_path / "f7.png").stat().st_size > 10000
+
+
+def test_autopilot_gains_tolerate_the_inner_loop_lag_tuned_does_not():
+    """A real autopilot achieves the commanded acceleration ~0.4 s late (ArduPilot SITL): the
+    "tuned" gains oscillate about the boat; the "autopilot" preset's, designed for the lag, land."""
+    sc = _fast("autopilot")
+    tuned = [simulate(sc, get_controller("tuned"), seed=k).summary for k in range(3)]
+    # measured: seed 1 never lands, seeds 0 and 2 touch down 10 and 24 cm off
+    assert not all(s["landed"] and s["touchdown_error_m"] < 0.05 for s in tuned)
+    for seed in range(3):
+        s = simulate(sc, get_controller("autopilot"), seed=seed).summary
+        assert s["landed"] and s["touchdown_error_m"] < 0.05 and s["touchdown_speed_mps"] < 0.5
