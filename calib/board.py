@@ -38,11 +38,6 @@ class BoardSpec:
             raise BoardError(f"board type must be 'charuco' or 'chessboard', got {self.type!r}")
         if self.cols < 3 or self.rows < 3:
             raise BoardError(f"a board needs at least 3x3 squares (2x2 inner corners), got {self.cols}x{self.rows}")
-        if self.type == "chessboard" and (self.cols % 2) == (self.rows % 2):
-            raise BoardError(
-                f"a {self.cols}x{self.rows} chessboard is symmetric under a half turn, so its "
-                "orientation is ambiguous; use one odd and one even count (e.g. 9x6)"
-            )
         if not self.square_mm > 0:
             raise BoardError(f"--square-mm must be > 0, got {self.square_mm}")
         if self.marker_mm is not None and not 0 < self.marker_mm < self.square_mm:
@@ -57,6 +52,20 @@ class BoardSpec:
             if n > size:
                 raise BoardError(f"a {self.cols}x{self.rows} ChArUco board needs {n} markers; "
                                  f"{self.dictionary} has {size}")
+
+    @property
+    def symmetric(self) -> bool:
+        """A chessboard with both counts odd or both even looks the same after a half turn: its
+        corners' order, and so the board's pose, is ambiguous. That does not matter for the
+        intrinsics (every view's pose is solved for), which is all calibration uses; a use of the
+        board's orientation must refuse it (:meth:`require_orientation`)."""
+        return self.type == "chessboard" and (self.cols % 2) == (self.rows % 2)
+
+    def require_orientation(self, why: str) -> None:
+        if self.symmetric:
+            raise BoardError(f"a {self.cols}x{self.rows} chessboard is symmetric under a half turn, so its "
+                             f"orientation is ambiguous and {why} needs it; use one odd and one even count "
+                             "(e.g. 9x6 squares) or a ChArUco board")
 
     @property
     def width_mm(self) -> float:

@@ -64,15 +64,52 @@ def _sharpness(gray: np.ndarray, corners: np.ndarray) -> float:
     return float(cv2.Laplacian(roi, cv2.CV_64F).var())
 
 
+def find_chessboard(gray: np.ndarray, inner_corners: tuple[int, int]) -> np.ndarray | None:
+    """(N, 2) inner corners in OpenCV's order, or None. Tried in turn, each only when the one before
+    finds nothing: the sector-based detector with sub-pixel accuracy, the same exhaustively (a
+    hand-held fisheye set: ACCURACY found 1 of 15 views, EXHAUSTIVE 15), and the classic
+    detector refined with cornerSubPix."""
+    import cv2
+
+    for flags in (cv2.CALIB_CB_ACCURACY, cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY):
+        ok, corners = cv2.findChessboardCornersSB(gray, inner_corners, flags=flags)
+        if ok:
+            return corners.reshape(-1, 2).astype(np.float64)
+    ok, corners = cv2.findChessboardCorners(gray, inner_corners,
+                                            flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    if not ok:
+        return None
+    corners = cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1),
+                               (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 1e-3))
+    return corners.reshape(-1, 2).astype(np.float64)
+
+
+def guess_chessboard(gray: np.ndarray, max_squares: int = 16) -> tuple[int, int] | None:
+    """The squares (cols, rows) of a chessboard in this view, trying every size up to max_squares;
+    None if no size fits. For the error message when the given size finds nothing."""
+    import cv2
+
+    found = []
+    for c in range(3, max_squares):
+        for r in range(3, c + 1):
+            ok, _ = cv2.findChessboardCorners(gray, (c, r), flags=cv2.CALIB_CB_FAST_CHECK | cv2.CALIB_CB_ADAPTIVE_THRESH)
+            if ok:
+                found.append((c * r, c, r))
+    if not found:
+        return None
+    _, c, r = max(found)  # the largest grid that fits is the board; smaller ones fit inside it
+    return c + 1, r + 1
+
+
 def detect_board(gray: np.ndarray, board: BoardSpec):
     """(image points (N, 2), object points (N, 3)) of the board's inner corners, or None."""
     import cv2
 
     if board.type == "chessboard":
-        ok, corners = cv2.findChessboardCornersSB(gray, board.inner_corners, flags=cv2.CALIB_CB_ACCURACY)
-        if not ok:
+        corners = find_chessboard(gray, board.inner_corners)
+        if corners is None:
             return None
-        return corners.reshape(-1, 2).astype(np.float64), board.object_points()
+        return corners, board.object_points()
     det = cv2.aruco.CharucoDetector(board.charuco_board())
     ch_corners, ch_ids, _, _ = det.detectBoard(gray)
     if ch_ids is None or len(ch_ids) < 6:
@@ -154,7 +191,7 @@ def calibrate_source(source: str, board: BoardSpec, cfg: CalibrationConfig = Cal
     from nestedtag.sources import open_source
 
     src = open_source(source)
-    views, size, seen, blurred = [], None, 0, 0
+    views, size, seen, blurred, frames, missed = [], None, 0, 0, 0, []
     step = stride or (1 if not len(src) else max(1, len(src) // 200))
     bar = None
     if progress:
@@ -175,8 +212,11 @@ def calibrate_source(source: str, board: BoardSpec, cfg: CalibrationConfig = Cal
             elif size != (gray.shape[1], gray.shape[0]):
                 raise CalibrationError(f"frame {i} is {gray.shape[1]}x{gray.shape[0]} but earlier frames are "
                                        f"{size[0]}x{size[1]}; calibrate one resolution at a time")
+            frames += 1
             found = detect_board(gray, board)
             if found is None:
+                if len(missed) < 3:
+                    missed.append(gray)  # kept to say what board the photos show, if too few views
                 continue
             seen += 1
             if _sharpness(gray, found[0]) < cfg.min_sharpness:
@@ -187,6 +227,13 @@ def calibrate_source(source: str, board: BoardSpec, cfg: CalibrationConfig = Cal
         bar.close()
     if size is None:
         raise CalibrationError(f"{source} gave no frames")
+    if len(views) < cfg.min_views and missed and board.type == "chessboard":
+        guess = next((g for g in map(guess_chessboard, missed) if g is not None), None)
+        if guess is not None and guess != (board.cols, board.rows):
+            raise CalibrationError(
+                f"the {board.cols}x{board.rows}-square board was found in {seen} of {frames} views; these photos "
+                f"look like a {guess[0]}x{guess[1]}-square board ({guess[0] - 1}x{guess[1] - 1} inner corners): "
+                f"make the board file with `nestedtag calib board --type chessboard --squares {guess[0]}x{guess[1]}`")
     if not views and seen == 0:
         raise CalibrationError(f"the board was not found in any frame of {source}; check --board (squares, "
                                "type) matches the printed board")

@@ -12,6 +12,7 @@ import sys
 from collections.abc import Callable
 
 from .errors import NestedtagError
+from .io import check_output_dir, check_output_file
 
 __all__ = ["main", "build_parser"]
 
@@ -57,10 +58,10 @@ def command(name: str, help: str, example: str, add_args: Callable[[argparse.Arg
 
 def _pad_args(p):
     p.add_argument("--out", required=True, help="output folder (created)")
-    p.add_argument("--size", type=float, default=0.8, help="printed width of the outer tag, m (default 0.8)")
-    p.add_argument("--ids", type=int, nargs="+", default=[0, 1, 2],
+    p.add_argument("--size", type=_number(float, 0, 100, open_low=True), default=0.8, help="printed width of the outer tag, m (default 0.8)")
+    p.add_argument("--ids", type=_number(int, 0), nargs="+", default=[0, 1, 2],
                    help="tag ids, outermost first (default 0 1 2); one per layer")
-    p.add_argument("--dpi", type=int, default=300, help="resolution of pad.png (default 300)")
+    p.add_argument("--dpi", type=_number(int, 10, 2400), default=300, help="resolution of pad.png (default 300)")
     p.add_argument("--paper", choices=["a4", "a3", "letter", "none"], default="none",
                    help="also tile the pad over sheets of this size into pad_tiles.pdf")
 
@@ -72,6 +73,7 @@ def _pad(a) -> int:
 
     from .pad import PadSpec
 
+    check_output_dir(a.out, "--out")
     spec = PadSpec.nested(a.size, a.ids)
     out = write_pad(spec, a.out, dpi=a.dpi, paper=a.paper)
     for layer in spec.layers:
@@ -88,18 +90,20 @@ def _pad(a) -> int:
 def _detect_args(p):
     p.add_argument("source", help="video file, image folder or glob, or a camera (0, /dev/video0)")
     p.add_argument("--pad", required=True, help="pad spec YAML (from `nestedtag pad`)")
-    p.add_argument("--camera", help="camera_info YAML (default: the bundled Zenmuse Z3 1280x720)")
+    p.add_argument("--camera", help="camera file: ROS camera_info, OpenCV FileStorage YAML/XML or a Kalibr camchain "
+                   "(default: the bundled Zenmuse Z3 1280x720)")
+    p.add_argument("--camera-name", help="which camera of a Kalibr camchain (default: the first)")
     p.add_argument("--out", help="write one JSON line per frame here")
     p.add_argument("--video", help="write an annotated video here (.mp4)")
-    p.add_argument("--max-frames", type=int, help="stop after N frames")
+    p.add_argument("--max-frames", type=_number(int, 1), help="stop after N frames")
     p.add_argument("--no-verifier", action="store_true", help="decoder only: candidates never reach the pose")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def load_camera(path: str | None):
+def load_camera(path: str | None, name: str | None = None):
     from nestedtag.geometry.camera import Camera
 
-    return Camera.load(path) if path else Camera.default()
+    return Camera.load(path, name) if path else Camera.default()
 
 
 def load_verifier(disabled: bool):
@@ -114,8 +118,10 @@ def _detect(a) -> int:
 
     from .pad import PadSpec
 
+    check_output_file(a.out, "--out")
+    check_output_file(a.video, "--video")
     pad = PadSpec.load(a.pad)
-    cam = load_camera(a.camera)
+    cam = load_camera(a.camera, a.camera_name)
     run = run_detection(a.source, pad, cam, a.out, a.video, a.max_frames,
                         verifier=load_verifier(a.no_verifier), progress=not a.quiet)
     print(format_summary(run, pad))
@@ -127,11 +133,11 @@ def _detect(a) -> int:
 
 def _bench_args(p):
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--frames", type=int, default=160, help="seeded frames to render (default 160)")
-    p.add_argument("--seed", type=int, default=None,
+    p.add_argument("--frames", type=_number(int, 1), default=160, help="seeded frames to render (default 160)")
+    p.add_argument("--seed", type=_number(int, 0), default=None,
                    help="frame seed (default 7; --hard: 11 for its frames, seed + 1 for the clutter)")
     p.add_argument("--hard", action="store_true", help="the verifier's benchmark: hard frames and 1000 clutter frames")
-    p.add_argument("--clutter", type=int, default=1000, help="--hard: background-only frames (default 1000)")
+    p.add_argument("--clutter", type=_number(int, 0), default=1000, help="--hard: background-only frames (default 1000)")
     p.add_argument("--model", help="--hard: an ONNX verifier to measure instead of the bundled one")
 
 
@@ -160,14 +166,14 @@ def _bench(a) -> int:
 def _land_args(p):
     p.add_argument("--sim", action="store_true", help="fly the bundled simulator (the only mode here; "
                    "`nestedtag fly` talks to a real autopilot)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_number(int, 0), default=0)
     p.add_argument("--scenario", default="paper", help="paper (default), rough, calm, autopilot (the vehicle's "
                    "acceleration 0.4 s late and at most 2.5 m/s^2, as ArduPilot's GUIDED flies it)")
     p.add_argument("--controller", default="tuned", help="tuned (default); paper: k1..k6 as published, in the PI "
                    "form (24) of Remark 2; paper-im: the same gains in the full internal-model law (9); autopilot: "
                    "gains for a real autopilot's inner-loop lag (see --scenario autopilot)")
-    p.add_argument("--runs", type=int, default=1, help="a Monte Carlo campaign of N seeded runs")
-    p.add_argument("--jobs", type=int, default=1, help="parallel processes for --runs")
+    p.add_argument("--runs", type=_number(int, 1), default=1, help="a Monte Carlo campaign of N seeded runs")
+    p.add_argument("--jobs", type=_number(int, 1, 256), default=1, help="parallel processes for --runs")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--plot", help="write the figures (Fig. 5, Fig. 7, or the campaign's) into this folder")
 
@@ -185,6 +191,7 @@ def _land(a) -> int:
 
     if not a.sim:
         raise ConfigError("`nestedtag land` needs --sim; to fly a real drone use `nestedtag fly --connect ...`")
+    check_output_dir(a.plot, "--plot")
     scenario, controller = get_scenario(a.scenario), get_controller(a.controller)
     if a.runs > 1:
         from nestedtag.sim.campaign import campaign_summary, run_campaign
@@ -269,6 +276,7 @@ def _fly(a) -> int:
 
     from .pad import PadSpec
 
+    check_output_file(a.log, "--log")
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
     opts = FlightOptions(connect=a.connect, autopilot=a.autopilot, camera=a.camera, boat=a.boat,
                          dry_run=a.dry_run, wait_s=a.wait, max_time_s=a.max_time, log=a.log, seed=a.seed,
@@ -290,11 +298,11 @@ def _dataset_args(p):
     p.add_argument("action", choices=["synth", "import"], help="synth: render frames; import: label your footage")
     p.add_argument("source", nargs="?", help="import: a video or image folder of your flights")
     p.add_argument("--out", required=True, help="dataset folder (resumable: existing frames are kept)")
-    p.add_argument("--count", type=int, default=2000, help="synth: frames (default 2000)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--count", type=_number(int, 1), default=2000, help="synth: frames (default 2000)")
+    p.add_argument("--seed", type=_number(int, 0), default=0)
     p.add_argument("--shard", default="0/1", help="synth: build only frames i %% n == k (K/N), for parallel jobs")
     p.add_argument("--size", default="640x360", help="synth: frame size WxH (default 640x360)")
-    p.add_argument("--background-only", type=float, default=0.15, metavar="F",
+    p.add_argument("--background-only", type=_number(float, 0, 1), default=0.15, metavar="F",
                    help="synth: share of frames without the pad (default 0.15; 1 = a false-positive test set "
                    "for `nestedtag eval --all`)")
     p.add_argument("--pad", help="pad spec YAML (default: the 80/16/3.2 cm pad, ids 0 1 2)")
@@ -308,6 +316,7 @@ def _dataset(a) -> int:
     from .errors import ConfigError
     from .pad import PadSpec
 
+    check_output_dir(a.out, "--out")
     pad = PadSpec.load(a.pad) if a.pad else PadSpec.nested()
     if a.action == "synth":
         from nestedtag.datasets.synthetic import SynthConfig, build_synthetic
@@ -339,11 +348,11 @@ def _train_args(p):
                    "(synthetic and your imported footage): each is split 80/20 on its own frames")
     p.add_argument("--out", required=True, help="run folder (checkpoint.pt, metrics.jsonl; resumes if present)")
     p.add_argument("--init", help="start from this checkpoint's weights (fine-tuning; fresh optimizer and epochs)")
-    p.add_argument("--epochs", type=int, default=30)
-    p.add_argument("--batch-size", type=int, default=128)
-    p.add_argument("--lr", type=float, default=2e-3)
+    p.add_argument("--epochs", type=_number(int, 1), default=30)
+    p.add_argument("--batch-size", type=_number(int, 1), default=128)
+    p.add_argument("--lr", type=_number(float, 0, 1, open_low=True), default=2e-3)
     p.add_argument("--loss", choices=["mse", "ce"], default="mse", help="mse: the paper's (25); ce: cross-entropy")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=_number(int, 0), default=0)
     p.add_argument("--device", default="auto", help="auto (GPU when present), cpu, cuda")
     p.add_argument("--export", help="also write the ONNX model here when done")
     p.add_argument("--quiet", action="store_true")
@@ -355,6 +364,8 @@ def _train(a) -> int:
     from nestedtag.training.train import TrainConfig
     from nestedtag.training.train import main as train_main
 
+    check_output_dir(a.out, "--out")
+    check_output_file(a.export, "--export")
     data = a.data[0] if len(a.data) == 1 else tuple(a.data)
     cfg = TrainConfig(data, a.out, a.epochs, a.batch_size, a.lr, loss=a.loss, seed=a.seed, device=a.device,
                       init=a.init)
@@ -375,7 +386,7 @@ def _eval_args(p):
     p.add_argument("--model", required=True, help="ONNX model (what flies)")
     p.add_argument("--data", required=True)
     p.add_argument("--out", help="folder for eval.json and eval.png (default: beside the model)")
-    p.add_argument("--threshold", type=float, default=0.5)
+    p.add_argument("--threshold", type=_number(float, 0, 1), default=0.5, help="operating threshold in [0, 1]")
     p.add_argument("--all", action="store_true", help="every frame, not only the 20 %% validation split")
 
 
@@ -387,6 +398,7 @@ def _eval(a) -> int:
 
     from nestedtag.training.evaluate import evaluate_model, write_report
 
+    check_output_dir(a.out or Path(a.model).parent, "--out")
     r = evaluate_model(a.model, a.data, a.threshold, all_frames=a.all)
     j, png = write_report(r, a.out or Path(a.model).parent)
     print(json.dumps({k: v for k, v in r.items() if k != "roc"}, indent=1))
@@ -403,7 +415,7 @@ def _calib_args(p):
     p.add_argument("--type", choices=["charuco", "chessboard"], default="charuco")
     p.add_argument("--squares", default="9x6",
                    help="SQUARES across x down (squares, not inner corners: 9x6 has 8x5 inner corners)")
-    p.add_argument("--square-mm", type=float, default=25.0, help="side of one square, mm (default 25)")
+    p.add_argument("--square-mm", type=_number(float, 0, 1000, open_low=True), default=25.0, help="side of one square, mm (default 25)")
     p.add_argument("--paper", default="a4", help="a4 (default), a3, letter, or none (page = board + margin)")
 
 
@@ -414,8 +426,12 @@ def _calib(a) -> int:
 
     from nestedtag.calib.board import BoardSpec, write_board_pdf
 
+    check_output_dir(a.out, "--out")
     cols, rows = BoardSpec.parse_squares(a.squares)
     spec = BoardSpec(a.type, cols, rows, a.square_mm)
+    if spec.symmetric:
+        print(f"note: a {cols}x{rows} chessboard looks the same after a half turn: fine for calibration (only the "
+              "intrinsics are used), not for anything that needs the board's orientation", file=sys.stderr)
     out = Path(a.out)
     write_board_pdf(spec, out / "board.pdf", a.paper)
     spec.save(out / "board.yaml")
@@ -429,7 +445,7 @@ def _calibrate_args(p):
     p.add_argument("--board", required=True, help="board.yaml from `nestedtag calib board`")
     p.add_argument("--out", required=True, help="camera_info YAML to write")
     p.add_argument("--fisheye", action="store_true", help="equidistant (fisheye) model instead of pinhole")
-    p.add_argument("--max-frames", type=int, help="stop reading after N frames (live cameras)")
+    p.add_argument("--max-frames", type=_number(int, 1), help="stop reading after N frames (live cameras)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -439,6 +455,7 @@ def _calibrate(a) -> int:
     from nestedtag.calib.board import BoardSpec
     from nestedtag.calib.calibrate import CalibrationConfig, calibrate_source, format_result
 
+    check_output_file(a.out, "--out")
     board = BoardSpec.load(a.board)
     res = calibrate_source(a.source, board, CalibrationConfig(fisheye=a.fisheye), a.max_frames,
                            progress=not a.quiet)
@@ -460,21 +477,29 @@ def _demo_args(p):
 def _demo(a) -> int:
     from .demo import run_demo
 
+    check_output_dir(a.out, "--out")
     return run_demo(a.out)
 
 
 # --- entry point
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with its errors on one line, naming the command and how to get help."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
     from nestedtag import __version__
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="nestedtag",
         description="Land a multirotor on a moving boat with a printed nested AprilTag pad.",
     )
     parser.add_argument("--version", action="version", version=f"nestedtag {__version__}")
-    sub = parser.add_subparsers(title="commands", metavar="COMMAND")
+    sub = parser.add_subparsers(title="commands", metavar="COMMAND", parser_class=_Parser)
     for name, (help, example, add_args, run) in _COMMANDS.items():
         p = sub.add_parser(name, help=help, description=f"{help}\n\nexample:\n  {example}",
                            formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -13,7 +13,7 @@ import tempfile
 from pathlib import Path
 
 __all__ = ["DATA_DIR", "atomic_path", "atomic_open", "atomic_write_bytes", "atomic_write_text", "read_text",
-           "load_yaml", "pyplot", "save_figure"]
+           "load_yaml", "pyplot", "save_figure", "check_output_file", "check_output_dir", "remove_temp_files"]
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 """What the package ships: the default camera, the bundled verifier and its model card."""
@@ -73,6 +73,64 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def _writable_ancestor(path: Path, flag: str, error: type[Exception]) -> None:
+    """The nearest existing ancestor of ``path`` must be a folder we may write into."""
+    parent = path.parent
+    while not parent.exists():
+        if parent == parent.parent:
+            break
+        parent = parent.parent
+    if not parent.is_dir():
+        raise error(f"{flag} {path}: {parent} is a file, not a folder; choose a path in a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise error(f"{flag} {path}: {parent} is not writable (read-only or another user's); choose another place")
+
+
+def check_output_file(path: str | os.PathLike | None, flag: str) -> None:
+    """Before any work: ``path`` can be written as a file (ConfigError naming ``flag`` otherwise).
+    Nothing is created."""
+    from .errors import ConfigError
+
+    if path is None:
+        return
+    path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"{flag} {path} is a folder; give a file name inside it")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ConfigError(f"{flag} {path} exists and is not writable")
+    _writable_ancestor(path, flag, ConfigError)
+
+
+def check_output_dir(path: str | os.PathLike | None, flag: str) -> None:
+    """Before any work: ``path`` is, or can be made, a writable folder. Nothing is created."""
+    from .errors import ConfigError
+
+    if path is None:
+        return
+    path = Path(path)
+    if path.exists():
+        if not path.is_dir():
+            raise ConfigError(f"{flag} {path} is a file; give a folder")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise ConfigError(f"{flag} {path} is not writable (read-only or another user's); choose another folder")
+        return
+    _writable_ancestor(path, flag, ConfigError)
+
+
+def remove_temp_files(folder: str | os.PathLike) -> int:
+    """Remove what :func:`atomic_path` leaves when a process is killed (``.NAME.XXXXXXXX.SUFFIX``)
+    in ``folder``; returns how many. Resumable jobs call it when they start."""
+    folder = Path(folder)
+    n = 0
+    if folder.is_dir():
+        for p in folder.iterdir():
+            if p.name.startswith(".") and p.is_file() and p.name.count(".") >= 3:
+                with contextlib.suppress(OSError):
+                    p.unlink()
+                    n += 1
+    return n
 
 
 def read_text(path: str | os.PathLike, error: type[Exception], what: str, hint: str) -> str:

@@ -1,11 +1,13 @@
 """Calibration: render board views with a known camera, calibrate, recover it."""
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
 
 from nestedtag.calib.board import BoardError, BoardSpec, board_cells, write_board_pdf
-from nestedtag.calib.calibrate import CalibrationError, calibrate_views, detect_board
+from nestedtag.calib.calibrate import CalibrationConfig, CalibrationError, calibrate_source, calibrate_views, detect_board
 from nestedtag.cli import main
 from nestedtag.geometry.camera import Camera
 from nestedtag.scene.render import render_plane
@@ -80,7 +82,6 @@ def test_too_few_views():
 
 @pytest.mark.parametrize("kw, match", [
     ({"type": "dots"}, "board type must be 'charuco' or 'chessboard'"),
-    ({"type": "chessboard", "cols": 8, "rows": 6}, "symmetric under a half turn"),
     ({"cols": 2}, "at least 3x3 squares"),
     ({"square_mm": 0}, "--square-mm must be > 0"),
     ({"cols": 40, "rows": 30}, "needs 600 markers"),
@@ -120,3 +121,57 @@ def test_fisheye_model():
     r = calibrate_views(views, (1280, 720), CalibrationConfig(fisheye=True))
     assert r.camera.distortion_model == "equidistant"
     assert abs(r.camera.K[0, 0] / 600 - 1) < 0.005 and abs(r.camera.K[1, 2] / 360 - 1) < 0.005
+
+
+REAL = Path(__file__).resolve().parents[2] / "shared" / "realdata"
+OPENCV_DOC = Path("/usr/share/doc/opencv-doc/examples/data")
+
+
+def _real(folder):
+    p = REAL / folder
+    if not p.is_dir():
+        pytest.skip(f"{p} is absent (the project's real third-party photos live beside the checkout)")
+    return p
+
+
+def test_symmetric_board_calibrates_and_refuses_orientation_uses():
+    b = BoardSpec("chessboard", 8, 6)
+    assert b.symmetric
+    with pytest.raises(BoardError, match="symmetric under a half turn, so its orientation is ambiguous and a board pose"):
+        b.require_orientation("a board pose")
+    BoardSpec("chessboard", 9, 6).require_orientation("a board pose")  # asymmetric: fine
+
+
+def test_real_symmetric_8x6_board_calibrates_like_plain_opencv():
+    """14 real photos of an 8x6-square board (symmetric): plain OpenCV gives fx 397.3, fy 384.3."""
+    r = calibrate_source(str(_real("dreameer_8x6_chessboard")), BoardSpec("chessboard", 8, 6), progress=False)
+    assert r.views_seen == 14
+    assert r.camera.fx == pytest.approx(397.3, rel=0.01) and r.camera.fy == pytest.approx(384.3, rel=0.01)
+
+
+def test_real_handheld_fisheye_set_finds_every_view():
+    """15 hand-held wide-angle photos (10x7 squares): the sector detector with ACCURACY found 1;
+    with the EXHAUSTIVE and classic fall-backs all 15. Plain cv2.fisheye on classic corners: 311.2 / 311.0."""
+    r = calibrate_source(str(_real("fisheye_xinningshen")), BoardSpec("chessboard", 10, 7),
+                         CalibrationConfig(fisheye=True), progress=False)
+    assert r.views_seen == 15 and r.camera.distortion_model == "equidistant"
+    assert r.camera.fx == pytest.approx(311.2, rel=0.01) and r.camera.fy == pytest.approx(311.0, rel=0.01)
+
+
+@pytest.mark.slow
+def test_wrong_board_size_is_diagnosed():
+    with pytest.raises(CalibrationError, match="these photos look like a 10x7-square board"):
+        calibrate_source(str(_real("fisheye_xinningshen")), BoardSpec("chessboard", 9, 7),
+                         CalibrationConfig(fisheye=True), progress=False)
+
+
+def test_opencv_sample_photos_match_opencv_published_intrinsics():
+    """OpenCV's own left01..14.jpg (Debian opencv-doc) against its published left_intrinsics.yml
+    (which fixed the aspect ratio; we do not): within 1 %, centre within 3 px."""
+    if not (OPENCV_DOC / "left_intrinsics.yml").is_file():
+        pytest.skip("Debian's opencv-doc is not installed (apt-get install opencv-doc)")
+    ref = Camera.load(OPENCV_DOC / "left_intrinsics.yml")
+    r = calibrate_source(str(OPENCV_DOC / "left[01]*.jpg"), BoardSpec("chessboard", 10, 7), progress=False)
+    assert r.views_seen == 13
+    np.testing.assert_allclose([r.camera.fx, r.camera.fy], [ref.fx, ref.fy], rtol=0.01)
+    np.testing.assert_allclose(r.camera.K[:2, 2], ref.K[:2, 2], atol=3.0)

@@ -76,7 +76,12 @@ def test_frames_pinned():
 
 
 @pytest.mark.parametrize("text, match", [
-    ("image_width: 640\n", "missing image_height, camera_matrix"),
+    ("image_width: 640\n", "no camera_matrix, Camera_Matrix or Kalibr cam0 entry"),
+    ("image_width: 640\ncamera_matrix: [500,0,320,0,500,240,0,0,1]\n",
+     r"c.yaml \(ROS camera_info\): missing image_height"),
+    ("image_width: nan\nimage_height: 480\ncamera_matrix: [500,0,320,0,500,240,0,0,1]\n",
+     "image_width must be a positive whole"),
+    ("image_width: 640\nimage_height: 480\ncamera_matrix: [.inf,0,320,0,500,240,0,0,1]\n", "NaN or inf"),
     ("image_width: 640\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, data: [1, 2]}\n",
      "expected a 3x3 matrix, got 2 values"),
     ("image_width: 640\nimage_height: 480\ncamera_matrix: {rows: 3, cols: 3, data: [0,0,0,0,0,0,0,0,1]}\n",
@@ -95,3 +100,69 @@ def test_bad_camera_files(tmp_path, text, match):
 def test_missing_camera_file(tmp_path):
     with pytest.raises(CameraError, match="can't read camera file .* `nestedtag calibrate`"):
         Camera.load(tmp_path / "none.yaml")
+
+
+K_REF = np.array([[812.5, 0.0, 640.25], [0.0, 810.75, 359.5], [0.0, 0.0, 1.0]])
+D_REF = np.array([-0.21, 0.05, 0.001, -0.0005, 0.0])
+
+
+def _write_opencv(path, matrix_key, dist_key, width_key="image_width", height_key="image_height"):
+    import cv2
+
+    fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_WRITE)
+    fs.write(width_key, 1280)
+    fs.write(height_key, 720)
+    fs.write(matrix_key, K_REF)
+    fs.write(dist_key, D_REF.reshape(5, 1))
+    fs.release()
+
+
+@pytest.mark.parametrize("name, keys", [
+    ("cam.xml", ("camera_matrix", "distortion_coefficients")),
+    ("cam.xml", ("Camera_Matrix", "Distortion_Coefficients", "image_Width", "image_Height")),  # the tutorial's
+    ("cam.yml", ("Camera_Matrix", "Distortion_Coefficients")),
+    ("cam.yml", ("camera_matrix", "distortion_coefficients")),
+])
+def test_opencv_filestorage_xml_and_yaml_in_both_namings(tmp_path, name, keys):
+    _write_opencv(tmp_path / name, *keys)  # written by OpenCV itself
+    cam = Camera.load(tmp_path / name)
+    np.testing.assert_allclose(cam.K, K_REF)
+    np.testing.assert_allclose(cam.dist, D_REF)
+    assert (cam.width, cam.height) == (1280, 720)
+
+
+def test_kalibr_camchain(tmp_path):
+    p = tmp_path / "camchain.yaml"
+    p.write_text("""cam0:
+  camera_model: pinhole
+  intrinsics: [812.5, 810.75, 640.25, 359.5]
+  distortion_model: radtan
+  distortion_coeffs: [-0.21, 0.05, 0.001, -0.0005]
+  resolution: [1280, 720]
+  rostopic: /cam0/image_raw
+cam1:
+  camera_model: pinhole
+  intrinsics: [300.0, 300.0, 320.0, 240.0]
+  distortion_model: equidistant
+  distortion_coeffs: [0.1, 0.01, 0.0, 0.0]
+  resolution: [640, 480]
+""")
+    cam = Camera.load(p)
+    np.testing.assert_allclose(cam.K, K_REF)
+    np.testing.assert_allclose(cam.dist, D_REF[:4])
+    fish = Camera.load(p, camera_name="cam1")
+    assert fish.distortion_model == "equidistant" and fish.width == 640
+    with pytest.raises(CameraError, match=r"Kalibr camchain\): no camera 'cam7'; it has cam0, cam1"):
+        Camera.load(p, camera_name="cam7")
+
+
+def test_nan_in_opencv_file_is_refused_naming_the_format(tmp_path):
+    import cv2
+
+    fs = cv2.FileStorage(str(tmp_path / "c.xml"), cv2.FILE_STORAGE_WRITE)
+    fs.write("image_width", 1280)
+    fs.write("image_height", 720)
+    fs.write("camera_matrix", np.array([[np.inf, 0, 1], [0, 800, 1], [0, 0, 1.0]]))
+    fs.release()
+    with pytest.raises(CameraError, match=r"c.xml \(OpenCV FileStorage XML\): camera_matrix has NaN or inf"):
+        Camera.load(tmp_path / "c.xml")

@@ -265,3 +265,37 @@ def test_import_footage_tracks_through_glare(tmp_path):
         L1 = [L for L in lab["layers"] if L["layer"] == 1][0]
         assert L1["tracked"] and np.abs(np.asarray(L1["corners"]) - truth[i]).max() < 1.0
     load_frames(tmp_path / "ds")  # the format loader accepts it
+
+
+class _Payload:
+    def __reduce__(self):  # what a hostile checkpoint does: run code when unpickled
+        import os
+
+        return (os.system, ("touch " + os.environ["NESTEDTAG_PWNED"],))
+
+
+def test_malicious_checkpoint_is_refused_without_running_code(tmp_path, monkeypatch, tiny, capsys):
+    from nestedtag.cli import main
+
+    flag = tmp_path / "pwned"
+    monkeypatch.setenv("NESTEDTAG_PWNED", str(flag))
+    bad = tmp_path / "evil.pt"
+    torch.save({"model": _Payload(), "config": {}}, bad)
+    rc = main(["train", "--data", str(tiny), "--out", str(tmp_path / "run"), "--init", str(bad), "--quiet"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "is refused: not a nestedtag checkpoint of plain weights" in err and err.count("\n") == 1
+    assert not flag.exists()  # the payload never ran
+    (tmp_path / "run2").mkdir()
+    torch.save({"model": _Payload(), "config": {}}, tmp_path / "run2" / "checkpoint.pt")  # planted in --out
+    assert main(["train", "--data", str(tiny), "--out", str(tmp_path / "run2"), "--quiet"]) == 2
+    assert not flag.exists()
+
+
+def test_resume_with_other_settings_is_refused(tmp_path, tiny):
+    from nestedtag.errors import ConfigError
+    from nestedtag.training.train import TrainConfig, main
+
+    main(TrainConfig(str(tiny), str(tmp_path / "r"), epochs=2, batch_size=32), progress=False, stop_after=1)
+    with pytest.raises(ConfigError, match=r"other settings \(lr 0.002 -> 0.001\)"):
+        main(TrainConfig(str(tiny), str(tmp_path / "r"), epochs=2, batch_size=32, lr=1e-3), progress=False)
+    main(TrainConfig(str(tiny), str(tmp_path / "r"), epochs=3, batch_size=32), progress=False)  # more epochs: fine

@@ -7,15 +7,16 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from .checkpoint import load_checkpoint, load_weights
 from .model import VerifierNet
 
 __all__ = ["export_onnx", "load_checkpoint_model", "max_output_difference"]
 
 
 def load_checkpoint_model(path: str | Path) -> VerifierNet:
-    ck = torch.load(path, map_location="cpu", weights_only=False)
+    ck = load_checkpoint(path, "checkpoint")
     model = VerifierNet(ck["config"]["n_layers"])
-    model.load_state_dict(ck["model"])
+    load_weights(model, ck, str(path))
     return model.eval()
 
 

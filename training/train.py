@@ -23,8 +23,9 @@ import torch
 from torch.nn import functional as F
 
 from nestedtag.errors import ConfigError
-from nestedtag.io import atomic_path
+from nestedtag.io import atomic_path, remove_temp_files
 
+from .checkpoint import load_checkpoint, load_weights, rng_state, set_rng_state
 from .model import VerifierNet
 
 __all__ = ["TrainConfig", "train_one_epoch", "evaluate", "main", "loss_fn", "learning_rate"]
@@ -59,7 +60,7 @@ class TrainConfig:
 def learning_rate(epoch: int, cfg: TrainConfig) -> float:
     """Cosine decay from cfg.lr to cfg.lr / 20 over the run (a pure function of the epoch)."""
     frac = epoch / max(cfg.epochs - 1, 1)
-    return cfg.lr * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * frac)))
+    return float(cfg.lr * (0.05 + 0.95 * 0.5 * (1 + np.cos(np.pi * frac))))  # a plain float: checkpoints hold no numpy
 
 
 def loss_fn(outputs, targets, cfg: TrainConfig) -> torch.Tensor:
@@ -125,8 +126,21 @@ def evaluate(model, loader, device, cfg: TrainConfig) -> dict:
             "val_corner_err_patch_px_median": float(np.median(e) * OFFSET_SCALE)}
 
 
-def _rng_state():
-    return {"torch": torch.get_rng_state(), "numpy": np.random.get_state()}
+RESUMABLE_CHANGES = ("epochs", "init", "workers", "device", "out")  # a resume may change these, nothing else
+
+
+def _same_settings(saved: dict, cfg: TrainConfig, out: Path) -> None:
+    """A resume with other settings would silently mix two runs: refuse it, naming the difference."""
+    now = asdict(cfg)
+    diff = [f"{k} {_show(saved.get(k))} -> {_show(now.get(k))}" for k in sorted(set(saved) | set(now))
+            if k not in RESUMABLE_CHANGES and _show(saved.get(k)) != _show(now.get(k))]
+    if diff:
+        raise ConfigError(f"{out} holds a run with other settings ({'; '.join(diff)}): resume with the same settings "
+                          f"(only {', '.join(RESUMABLE_CHANGES[:1])} may change) or use another --out")
+
+
+def _show(v):
+    return list(v) if isinstance(v, (tuple, list)) else v
 
 
 def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None) -> dict:
@@ -182,19 +196,18 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_path = out / "checkpoint.pt"
     start = 0
+    remove_temp_files(out)  # what a killed run left
     if ckpt_path.exists():
-        ck = torch.load(ckpt_path, map_location=device, weights_only=False)
-        (model.module if distributed else model).load_state_dict(ck["model"])
+        ck = load_checkpoint(ckpt_path, f"{out}: the run's", device)
+        _same_settings(ck["config"], cfg, out)
+        load_weights(model.module if distributed else model, ck, f"{ckpt_path}")
         optimizer.load_state_dict(ck["optimizer"])
-        torch.set_rng_state(ck["rng"]["torch"])
-        np.random.set_state(ck["rng"]["numpy"])
+        set_rng_state(ck["rng"])
         g.set_state(ck["loader_rng"])
         start = ck["epoch"] + 1
     elif cfg.init:
-        if not Path(cfg.init).exists():
-            raise ConfigError(f"--init {cfg.init}: no such checkpoint; give a run's checkpoint.pt")
-        ck = torch.load(cfg.init, map_location=device, weights_only=False)
-        (model.module if distributed else model).load_state_dict(ck["model"])
+        ck = load_checkpoint(cfg.init, "--init", device)
+        load_weights(model.module if distributed else model, ck, f"--init {cfg.init}")
     metrics = {}
     bar = None
     if progress and rank == 0:
@@ -212,7 +225,7 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
         metrics["seconds"] = time.perf_counter() - t0
         if rank == 0:
             state = {"model": (model.module if distributed else model).state_dict(), "optimizer": optimizer.state_dict(),
-                     "epoch": epoch, "config": asdict(cfg), "rng": _rng_state(), "loader_rng": g.get_state()}
+                     "epoch": epoch, "config": asdict(cfg), "rng": rng_state(), "loader_rng": g.get_state()}
             with atomic_path(ckpt_path) as tmp:  # an interrupted run resumes from the last whole epoch
                 torch.save(state, tmp)
             with open(out / "metrics.jsonl", "a") as f:

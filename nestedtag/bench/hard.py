@@ -95,13 +95,8 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
     raw = AprilTagDetector()
     plain = Detector(spec, camera, config, verifier=None)
     if model is not None:
-        from pathlib import Path
-
         from nestedtag.detect.onnx_verifier import OnnxVerifier
-        from nestedtag.errors import ConfigError
 
-        if not Path(model).is_file():
-            raise ConfigError(f"--model {model}: no such file; give an ONNX verifier (nestedtag train --export)")
         cnn = Detector(spec, camera, config, verifier=OnnxVerifier(model))
     else:
         cnn = Detector(spec, camera, config)

@@ -33,11 +33,23 @@ class OnnxVerifier:
     def __init__(self, path: str | Path = DEFAULT_MODEL, threads: int = 1) -> None:
         import onnxruntime as ort
 
+        from nestedtag.errors import ConfigError
+
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
-        self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
-        self.n_layers = self.session.get_outputs()[0].shape[1] - 1
+        if not Path(path).is_file():
+            raise ConfigError(f"verifier model {path}: no such file; export one with `nestedtag train --export`")
+        try:
+            self.session = ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types for unreadable models
+            raise ConfigError(f"verifier model {path} is not an ONNX model ONNX Runtime can load "
+                              f"({str(exc).splitlines()[0][:120]}); export one with `nestedtag train --export`") from None
+        ins, outs = self.session.get_inputs(), self.session.get_outputs()
+        if [i.name for i in ins] != ["patch"] or [o.name for o in outs] != ["cls", "rot", "off"]:
+            raise ConfigError(f"verifier model {path} is not a nestedtag verifier (inputs {[i.name for i in ins]}, "
+                              f"outputs {[o.name for o in outs]}; want patch -> cls, rot, off)")
+        self.n_layers = outs[0].shape[1] - 1
 
     def __call__(self, gray: np.ndarray, quads: list[np.ndarray]) -> list[Verdict]:
         if not quads:

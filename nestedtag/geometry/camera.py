@@ -1,8 +1,7 @@
 """Camera model: intrinsics K (28), distortion, image size, and the camera-to-body mount.
 
-Files: ROS ``camera_info`` YAML (as ``camera_calibration`` writes it) and OpenCV
-FileStorage YAML (``camera_matrix``/``distortion_coefficients`` as ``!!opencv-matrix``)
-are read; ROS ``camera_info`` is written.
+Files: ROS ``camera_info`` YAML, OpenCV FileStorage YAML/XML and Kalibr camchains are read
+(:mod:`.camera_files`); ROS ``camera_info`` is written.
 
 Frames: camera C is OpenCV's (x right, y down, z along the optical axis). Body
 B is FRD. The default mount looks straight down with the image top toward the
@@ -14,12 +13,11 @@ from __future__ import annotations
 import os
 import warnings
 from dataclasses import dataclass, field, replace
-from pathlib import Path
 
 import numpy as np
 
 from nestedtag.errors import ConfigError
-from nestedtag.io import DATA_DIR, atomic_write_text, load_yaml, read_text
+from nestedtag.io import DATA_DIR, atomic_write_text
 
 __all__ = ["Camera", "CameraError", "Mount", "R_BC_DOWNWARD"]
 
@@ -78,8 +76,10 @@ class Camera:
                 f"camera_matrix must be [[fx, s, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, "
                 f"got {K.tolist()}"
             )
-        if int(self.width) <= 0 or int(self.height) <= 0:
-            raise CameraError(f"image size must be positive, got {self.width}x{self.height}")
+        for name, v in (("width", self.width), ("height", self.height)):
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not np.isfinite(v) \
+                    or v < 1 or v != int(v):
+                raise CameraError(f"image {name} must be a positive whole number of pixels, got {v!r}")
         models = ("plumb_bob", "rational_polynomial", "equidistant")
         if self.distortion_model not in models:
             raise CameraError(
@@ -171,56 +171,12 @@ class Camera:
     # -- files
 
     @classmethod
-    def load(cls, path: str | os.PathLike) -> Camera:
-        """Read a ROS ``camera_info`` YAML or an OpenCV FileStorage YAML."""
-        path = Path(path)
-        hint = "calibrate one with `nestedtag calibrate` or omit --camera for the built-in Zenmuse Z3"
-        text = read_text(path, CameraError, "camera file", hint)
-        if text.lstrip().startswith("%YAML") or "!!opencv-matrix" in text:
-            return cls._load_opencv(path)
-        d = load_yaml(path, CameraError, "camera file", hint, text=text)
-        if not isinstance(d, dict):
-            raise CameraError(f"{path}: expected a camera_info mapping, got {type(d).__name__}")
-        missing = [k for k in ("image_width", "image_height", "camera_matrix") if k not in d]
-        if missing:
-            raise CameraError(f"{path} is missing {', '.join(missing)} (ROS camera_info format expected)")
-        try:
-            K = _matrix(d["camera_matrix"], 3, 3)
-            dist = (np.asarray(d["distortion_coefficients"]["data"], float)
-                    if "distortion_coefficients" in d else np.zeros(5))
-            cam = cls(K, int(d["image_width"]), int(d["image_height"]), dist,
-                      d.get("distortion_model", "plumb_bob"), str(d.get("camera_name", path.stem)))
-        except CameraError as exc:
-            raise CameraError(f"{path}: {exc}") from None
-        except (KeyError, TypeError, ValueError) as exc:
-            raise CameraError(f"{path}: malformed camera_info field ({exc})") from None
-        if "mount" in d:
-            try:
-                m = d["mount"]
-                cam = replace(cam, mount=Mount(_matrix(m["R_bc"], 3, 3), np.asarray(m["t_bc_m"], float)))
-            except (KeyError, TypeError, ValueError) as exc:
-                raise CameraError(f"{path}: malformed mount ({exc}); need R_bc and t_bc_m") from None
-        return cam
+    def load(cls, path: str | os.PathLike, camera_name: str | None = None) -> Camera:
+        """Read a ROS ``camera_info`` YAML, an OpenCV FileStorage YAML or XML (either naming), or a
+        Kalibr camchain (its first camera, or ``camera_name``): see :mod:`.camera_files`."""
+        from .camera_files import load_camera_file
 
-    @classmethod
-    def _load_opencv(cls, path: Path) -> Camera:
-        import cv2
-
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        try:
-            if not fs.isOpened():
-                raise CameraError(f"{path}: OpenCV can't parse this FileStorage YAML")
-            K = fs.getNode("camera_matrix").mat()
-            if K is None:
-                raise CameraError(f"{path}: no camera_matrix node")
-            D = fs.getNode("distortion_coefficients").mat()
-            w = fs.getNode("image_width").real()
-            h = fs.getNode("image_height").real()
-            if not w or not h:
-                raise CameraError(f"{path}: image_width and image_height are required")
-            return cls(K, int(w), int(h), np.zeros(5) if D is None else D.reshape(-1), name=path.stem)
-        finally:
-            fs.release()
+        return load_camera_file(path, camera_name)
 
     def to_camera_info(self) -> dict:
         P = np.hstack([self.K, np.zeros((3, 1))])
@@ -240,11 +196,3 @@ class Camera:
         import yaml
 
         atomic_write_text(path, yaml.safe_dump(self.to_camera_info(), sort_keys=False))
-
-
-def _matrix(node, rows: int, cols: int) -> np.ndarray:
-    data = node["data"] if isinstance(node, dict) else node
-    a = np.asarray(data, float)
-    if a.size != rows * cols:
-        raise CameraError(f"expected a {rows}x{cols} matrix, got {a.size} values")
-    return a.reshape(rows, cols)

@@ -115,13 +115,27 @@ def write_vector(spec: PadSpec, svg_path: Path, pdf_path: Path) -> None:
         plt.close(fig)
 
 
+MAX_PNG_BYTES = 2 * 1024**3  # the PNG is built whole in memory (one byte a pixel): at most 2 GiB
+
+
+def check_png_size(spec: PadSpec, dpi: int) -> int:
+    """The PNG's pixels across, after checking dpi and that the image fits in memory."""
+    if not 10 <= dpi <= 2400:
+        raise PadSpecError(f"--dpi must be between 10 and 2400, got {dpi}")
+    npix = png_size_px(spec.size_m, dpi)
+    if npix * npix > MAX_PNG_BYTES:
+        side = int(MAX_PNG_BYTES ** 0.5)
+        raise PadSpecError(f"a {spec.size_m:g} m pad at {dpi} dpi is {npix} px square ({npix * npix / 1024**3:.0f} GiB "
+                           f"in memory); at most {side} px: use --dpi {max(10, int(side * 0.0254 / spec.size_m))} or "
+                           "less (the SVG and PDF are vector, exact at any size)")
+    return npix
+
+
 def write_png(spec: PadSpec, path: Path, dpi: int) -> int:
     """The pad alone at ``dpi``, exactly :func:`png_size_px` pixels square; returns that size."""
     import cv2
 
-    if dpi < 10 or dpi > 2400:
-        raise PadSpecError(f"--dpi must be between 10 and 2400, got {dpi}")
-    npix = png_size_px(spec.size_m, dpi)
+    npix = check_png_size(spec, dpi)
     band = max(1, 4_000_000 // npix)  # rows per band: bounded memory for large prints
     img = np.empty((npix, npix), np.uint8)
     for r0 in range(0, npix, band):
@@ -247,17 +261,19 @@ def write_pad(spec: PadSpec, out_dir: str | os.PathLike, dpi: int = 300,
               paper: str | None = None) -> PadOutputs:
     """Write pad.svg, pad.pdf, pad.png, pad.yaml (and pad_tiles.pdf with ``paper``) into out_dir."""
     out = Path(out_dir)
+    # everything that can be refused is checked before the first file is written
+    if paper not in (None, "none") and paper not in PAPER_MM:
+        raise PadSpecError(f"--paper must be one of {', '.join(PAPER_MM)} or none, got {paper!r}")
+    check_png_size(spec, dpi)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise PadSpecError(f"can't create output folder {out}: {exc.strerror}") from None
-    if paper not in (None, "none") and paper not in PAPER_MM:
-        raise PadSpecError(f"--paper must be one of {', '.join(PAPER_MM)} or none, got {paper!r}")
-    spec.save(out / "pad.yaml")
     write_png(spec, out / "pad.png", dpi)
     write_vector(spec, out / "pad.svg", out / "pad.pdf")
     tiles = None
     if paper not in (None, "none"):
         tiles = out / "pad_tiles.pdf"
         write_tiles(spec, tiles, paper)
+    spec.save(out / "pad.yaml")  # last: the spec the detector loads describes files that exist
     return PadOutputs(out / "pad.svg", out / "pad.pdf", out / "pad.png", out / "pad.yaml", tiles)

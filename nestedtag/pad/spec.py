@@ -38,6 +38,18 @@ class PadSpecError(NestedtagError, ValueError):
     """A pad spec that can't be printed or detected; the message says how to fix it."""
 
 
+MAX_LAYERS = 5  # the raster grid of 10 * 5**(L-1) cells: 6250 across for 5 layers, 31250 for 6
+
+
+def _tag_id(value, what: str) -> int:
+    """An integer tag id; 1.7 or "3" are refused, not rounded."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if isinstance(value, float) and value.is_integer():
+            return int(value)
+        raise PadSpecError(f"{what} must be a whole number (a tagCustom48h12 id), got {value!r}")
+    return int(value)
+
+
 def tag_cells(tag_id: int) -> np.ndarray:
     """Cells of one tagCustom48h12 tag as printed, row 0 at the top.
 
@@ -140,7 +152,7 @@ class PadSpec:
     @classmethod
     def nested(cls, size_m: float = 0.8, ids=(0, 1, 2)) -> PadSpec:
         """The paper's pad: layers of 80, 16, 3.2 cm for the defaults."""
-        ids = tuple(int(i) for i in ids)
+        ids = tuple(_tag_id(i, "--ids") for i in ids)
         if not ids:
             raise PadSpecError("a pad needs at least one layer id, got none; e.g. --ids 0 1 2")
         if not np.isfinite(size_m) or size_m <= 0:
@@ -168,6 +180,11 @@ class PadSpec:
             )
         if not self.layers:
             raise PadSpecError("a pad needs at least one layer, got none")
+        if len(self.layers) > MAX_LAYERS:
+            raise PadSpecError(f"a pad has at most {MAX_LAYERS} layers, got {len(self.layers)}: layer {MAX_LAYERS + 1} "
+                               f"would be 1/{5 ** MAX_LAYERS} of the outer width (its cells "
+                               f"{self.layers[0].total_width_m / 10 / 5 ** MAX_LAYERS * 1000:.2g} mm), beyond any "
+                               "printer and camera")
         fam = load_family()
         seen: set[int] = set()
         for layer in self.layers:
@@ -232,7 +249,7 @@ class PadSpec:
             if not isinstance(item, dict) or "id" not in item or "total_width_m" not in item:
                 raise PadSpecError(f"{source}: layer {k} needs 'id' and 'total_width_m'")
             try:
-                layer = Layer(int(item["id"]), float(item["total_width_m"]),
+                layer = Layer(_tag_id(item["id"], f"{source}: layer {k} id"), float(item["total_width_m"]),
                               tuple(item.get("center_m", (0.0, 0.0))))
             except (TypeError, ValueError) as exc:
                 if isinstance(exc, PadSpecError):
