@@ -58,7 +58,8 @@ def command(name: str, help: str, example: str, add_args: Callable[[argparse.Arg
 
 def _pad_args(p):
     p.add_argument("--out", required=True, help="output folder (created)")
-    p.add_argument("--size", type=_number(float, 0, 100, open_low=True), default=0.8, help="printed width of the outer tag, m (default 0.8)")
+    p.add_argument("--size", type=_number(float, 0, 100, open_low=True), default=0.8,
+                   help="printed width of the outer tag, m (default 0.8)")
     p.add_argument("--ids", type=_number(int, 0), nargs="+", default=[0, 1, 2],
                    help="tag ids, outermost first (default 0 1 2); one per layer")
     p.add_argument("--dpi", type=_number(int, 10, 2400), default=300, help="resolution of pad.png (default 300)")
@@ -415,7 +416,8 @@ def _calib_args(p):
     p.add_argument("--type", choices=["charuco", "chessboard"], default="charuco")
     p.add_argument("--squares", default="9x6",
                    help="SQUARES across x down (squares, not inner corners: 9x6 has 8x5 inner corners)")
-    p.add_argument("--square-mm", type=_number(float, 0, 1000, open_low=True), default=25.0, help="side of one square, mm (default 25)")
+    p.add_argument("--square-mm", type=_number(float, 0, 1000, open_low=True), default=25.0,
+                   help="side of one square, mm (default 25)")
     p.add_argument("--paper", default="a4", help="a4 (default), a3, letter, or none (page = board + margin)")
 
 
