@@ -20,7 +20,8 @@ from nestedtag.errors import ConfigError
 from nestedtag.io import atomic_write_text
 from nestedtag.pad import PadSpec
 
-__all__ = ["DatasetError", "Frame", "write_coco", "load_frames"]
+__all__ = ["DatasetError", "Frame", "write_coco", "load_frames", "label_paths", "read_label", "image_path",
+           "clean_temp_files"]
 
 KEYPOINTS = ["bottom_left", "bottom_right", "top_right", "top_left"]
 
@@ -39,11 +40,48 @@ class Frame:
         return self.label["layers"]
 
 
+def label_paths(data_dir: str | Path) -> list[Path]:
+    """The labels of a dataset, NNNNNN.json in frame order (never the hidden temporaries of an
+    interrupted write, which end in .json too)."""
+    return sorted(p for p in (Path(data_dir) / "labels").glob("[0-9]*.json") if p.stem.isdigit())
+
+
+def read_label(p: Path) -> dict | None:
+    """A label, or None when it is truncated or not JSON (a resume redraws that frame)."""
+    try:
+        lab = json.loads(p.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        return None
+    return lab if isinstance(lab, dict) else None
+
+
+def image_path(data_dir: str | Path, lab: dict, label_file: Path) -> Path:
+    """The label's image, which must lie inside the dataset folder: a ``file_name`` such as
+    ``../../../../etc/passwd`` is refused."""
+    root = Path(data_dir).resolve()
+    name = lab.get("file_name", "")
+    p = (root / name).resolve()
+    if not isinstance(name, str) or not name or root not in p.parents:
+        raise DatasetError(f"{label_file}: file_name {name!r} points outside the dataset folder {root}; "
+                           "labels may only name images inside it")
+    return p
+
+
+def clean_temp_files(data_dir: str | Path) -> int:
+    """Remove the temporaries a killed build left in images/ and labels/ (resume calls it)."""
+    from nestedtag.io import remove_temp_files
+
+    d = Path(data_dir)
+    return sum(remove_temp_files(d / sub) for sub in ("images", "labels")) + remove_temp_files(d)
+
+
 def write_coco(out_dir: str | Path, spec: PadSpec) -> Path:
     out = Path(out_dir)
     images, anns = [], []
-    for p in sorted((out / "labels").glob("*.json")):
-        lab = json.loads(p.read_text())
+    for p in label_paths(out):
+        lab = read_label(p)
+        if lab is None:
+            continue
         images.append({"id": lab["index"], "file_name": lab["file_name"], "width": lab["width"],
                        "height": lab["height"], "pose": lab.get("pose"), "camera": lab.get("camera"),
                        "source": lab.get("source", "synthetic")})
@@ -72,13 +110,12 @@ def load_frames(data_dir: str | Path) -> list[Frame]:
         raise DatasetError(f"{d} is not a nestedtag dataset (no labels/ folder); build one with "
                            "`nestedtag dataset synth --out DIR` or `nestedtag dataset import VIDEO`")
     frames = []
-    for p in sorted((d / "labels").glob("*.json")):
-        try:
-            lab = json.loads(p.read_text())
-        except json.JSONDecodeError as exc:
-            raise DatasetError(f"{p} is corrupt JSON ({exc.msg} at line {exc.lineno}); delete it and rebuild: "
-                               "the build resumes and redraws just that frame") from None
-        img = d / lab.get("file_name", "")
+    for p in label_paths(d):
+        lab = read_label(p)
+        if lab is None:
+            raise DatasetError(f"{p} is corrupt JSON; delete it and rebuild: the build resumes and redraws just "
+                               "that frame")
+        img = image_path(d, lab, p)
         if not img.is_file():
             raise DatasetError(f"{p} names {img}, which is missing; delete the label and rebuild to redraw it")
         w, h = lab["width"], lab["height"]

@@ -6,8 +6,13 @@
    pyramidal Lucas-Kanade optical flow, frame by frame. Those tracked labels are
    the hard cases the CNN is for (blur, glare, spray), so each is shown on a
    contact sheet (``contact_sheet.png``) for a person to review; delete
-   ``labels/NNNNNN.json`` to reject a frame, then run the import again to
-   rebuild annotations.json (frames already written are kept).
+   ``labels/NNNNNN.json`` to reject a frame: the next import records it in
+   ``rejected.json`` and never labels it again.
+
+Memory is bounded whatever the length of the flight: the first pass keeps only the decoded
+corners of each frame, the second reads the recording again with a window of
+``2 * max_gap + 1`` frames. ``import.json`` records the source and settings (a re-import with
+other ones is refused) and which frames were labelled; an interrupted import resumes.
 """
 
 from __future__ import annotations
@@ -41,74 +46,157 @@ def _track(prev_gray, gray, pts):
 
 def import_footage(source: str, pad: PadSpec, camera: Camera, out_dir: str | Path, max_gap: int = 8,
                    max_frames: int | None = None, progress: bool = True) -> dict:
-    import cv2
+    from collections import deque
 
     from nestedtag.apriltag import as_gray_u8
     from nestedtag.detect import Detector, DetectorConfig
     from nestedtag.detect.candidates import CandidateConfig
     from nestedtag.sources import open_source
 
-    from .format import write_coco
+    from .format import clean_temp_files, label_paths, write_coco
 
     out = Path(out_dir)
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "labels").mkdir(parents=True, exist_ok=True)
-    det = Detector(pad, camera, DetectorConfig(candidates=CandidateConfig(enabled=False)))
-    grays, decoded = [], []
-    with open_source(source) as src:
-        it = src
-        if progress:
-            from tqdm import tqdm
+    clean_temp_files(out)
+    settings = {"source": str(source), "pad": pad.to_dict(), "max_gap": max_gap, "max_frames": max_frames}
+    state = _state(out, settings)
+    present = {int(p.stem) for p in label_paths(out)}
+    rejected = set(_read_json(out / "rejected.json", []))
+    rejected |= {i for i in state.get("labelled", []) if i not in present}  # labels the user deleted in review
+    atomic_write_text(out / "rejected.json", json.dumps(sorted(rejected)))
 
-            it = tqdm(src, total=len(src) or None, desc="decode", unit="frame")
-        for i, _, frame in it:
-            if max_frames is not None and i >= max_frames:
-                break
-            g = as_gray_u8(frame)
-            grays.append(g)
-            res = det.detect(g)
-            decoded.append({d.layer: d.corners for d in res.layers if d.decoded})
+    def frames(desc):
+        with open_source(source) as src:
+            if src.live:
+                from nestedtag.errors import ConfigError
+
+                raise ConfigError(f"dataset import reads a recording twice; {source} is a live camera: record it first")
+            it = src
+            if progress:
+                from tqdm import tqdm
+
+                it = tqdm(src, total=len(src) or None, desc=desc, unit="frame")
+            for i, _, frame in it:
+                if max_frames is not None and i >= max_frames:
+                    break
+                yield i, as_gray_u8(frame)
+
+    # pass 1: decode; only the corners are kept
+    det = Detector(pad, camera, DetectorConfig(candidates=CandidateConfig(enabled=False)))
+    decoded: dict[int, dict[int, np.ndarray]] = {}
+    n = 0
+    for i, g in frames("decode"):
+        n += 1
+        res = det.detect(g)
+        found = {d.layer: d.corners for d in res.layers if d.decoded}
+        if found:
+            decoded[i] = found
     det.close()
-    n = len(grays)
-    # per frame and layer: (corners, tracked, frames from the decoded source)
-    labels: list[dict[int, tuple]] = [{k: (c, False, 0) for k, c in d.items()} for d in decoded]
-    for k in range(len(pad.layers)):
-        have = [i for i in range(n) if k in decoded[i]]
-        for src_i in have:  # track forward and backward into undecoded gaps
-            for step in (1, -1):
-                pts, j = decoded[src_i][k], src_i + step
-                while 0 <= j < n and abs(j - src_i) <= max_gap and k not in decoded[j]:
-                    pts = _track(grays[j - step], grays[j], pts)
-                    if pts is None:
-                        break
-                    prev = labels[j].get(k)
-                    if prev is None or abs(j - src_i) < prev[2]:  # keep the track from the nearer source
-                        labels[j][k] = (pts, True, abs(j - src_i))
-                    j += step
-    tracked_frames = []
-    for i in range(n):
-        if not labels[i]:
-            continue
-        name = f"images/{i:06d}.png"
-        h, w = grays[i].shape
-        ok, buf = cv2.imencode(".png", grays[i])
-        atomic_write_bytes(out / name, buf.tobytes())
-        layers = []
-        for k, v in sorted(labels[i].items()):
-            c = v[0]
-            inside = bool(np.all(c >= 0) and np.all(c[:, 0] <= w - 1) and np.all(c[:, 1] <= h - 1))
-            width = mean_side(c)
-            layers.append({"layer": k, "id": pad.layers[k].tag_id, "corners": np.round(c, 3).tolist(),
-                           "in_view": inside, "width_px": round(width, 2), "tracked": bool(v[1])})
-        if any(L["tracked"] for L in layers):
-            tracked_frames.append(i)
-        atomic_write_text(out / "labels" / f"{i:06d}.json", json.dumps(
-            {"index": i, "file_name": name, "width": w, "height": h, "layers": layers, "source": str(source),
-             "camera": {"K": camera.K.tolist(), "dist": camera.dist.tolist()}}))
+
+    # pass 2: a window of 2 * max_gap + 1 frames; a frame's labels are final once max_gap newer ones came
+    window: deque = deque()  # (index, gray)
+    labels: dict[int, dict[int, tuple]] = {}  # frame -> layer -> (corners, tracked, distance to its source)
+    forward: dict[int, tuple] = {}  # layer -> (source index, corners in the newest frame)
+    written, tracked_frames, labelled = 0, [], set(state.get("labelled", [])) - rejected
+
+    def offer(j, k, pts, tracked, dist):
+        prev = labels.setdefault(j, {}).get(k)
+        if prev is None or dist < prev[2]:  # the nearer source's track wins; ties keep the earlier
+            labels[j][k] = (pts, tracked, dist)
+
+    def emit(j, gray):
+        nonlocal written
+        lab = labels.pop(j, None)
+        if not lab or j in rejected:
+            return
+        labelled.add(j)
+        if any(v[1] for v in lab.values()):
+            tracked_frames.append(j)
+        if j in present:
+            return  # written by an earlier run (resume), maybe reviewed since: left alone
+        _write_frame(out, j, gray, lab, pad, camera, source)
+        written += 1
+
+    for m, gray in frames("label"):
+        window.append((m, gray))
+        here = decoded.get(m, {})
+        for k, c in here.items():
+            offer(m, k, c, False, 0)
+        for k in range(len(pad.layers)):  # forward tracks, one step
+            if k in here:
+                forward[k] = (m, here[k])
+            elif k in forward:
+                s, pts = forward[k]
+                pts = _track(window[-2][1], gray, pts) if len(window) > 1 and window[-2][0] == m - 1 else None
+                if pts is None or m - s > max_gap:
+                    del forward[k]
+                else:
+                    forward[k] = (s, pts)
+                    offer(m, k, pts, True, m - s)
+        for k, c in here.items():  # backward tracks from a new source into the frames behind it
+            pts = c
+            for idx in range(len(window) - 2, -1, -1):
+                j, g = window[idx]
+                if m - j > max_gap or k in decoded.get(j, {}) or window[idx + 1][0] != j + 1:
+                    break
+                pts = _track(window[idx + 1][1], g, pts)
+                if pts is None:
+                    break
+                offer(j, k, pts, True, m - j)
+        while window and window[0][0] <= m - max_gap:
+            j, g = window.popleft()
+            emit(j, g)
+    while window:
+        j, g = window.popleft()
+        emit(j, g)
+    atomic_write_text(out / "import.json", json.dumps({**settings, "frames": n, "labelled": sorted(labelled)}))
     write_coco(out, pad)
-    sheet = contact_sheet(out, tracked_frames) if tracked_frames else None
-    return {"frames": n, "labelled": sum(1 for x in labels if x), "decoded": sum(1 for d in decoded if d),
-            "tracked_frames": len(tracked_frames), "contact_sheet": str(sheet) if sheet else None}
+    sheet = contact_sheet(out, [j for j in tracked_frames if (out / "labels" / f"{j:06d}.json").exists()]) \
+        if tracked_frames else None
+    return {"frames": n, "labelled": len(labelled), "decoded": len(decoded), "written": written,
+            "tracked_frames": len(tracked_frames), "rejected": len(rejected),
+            "contact_sheet": str(sheet) if sheet else None}
+
+
+def _read_json(path: Path, default):
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError, UnicodeDecodeError):
+        return default
+
+
+def _state(out: Path, settings: dict) -> dict:
+    """The last import's record; refused when it was made from another source or with other settings."""
+    from nestedtag.errors import ConfigError
+
+    old = _read_json(out / "import.json", None)
+    if old is None:
+        return {}
+    norm = json.loads(json.dumps(settings))
+    diff = [k for k in norm if old.get(k) != norm[k]]
+    if diff:
+        raise ConfigError(f"{out} holds an import with other settings ({', '.join(diff)} differ: "
+                          f"{'; '.join(f'{k} {old.get(k)!r} -> {norm[k]!r}' for k in diff if k != 'pad')}): "
+                          "import into another --out, or use the same source and settings")
+    return old
+
+
+def _write_frame(out: Path, j: int, gray: np.ndarray, lab: dict, pad: PadSpec, camera: Camera, source) -> None:
+    import cv2
+
+    name = f"images/{j:06d}.png"
+    h, w = gray.shape
+    ok, buf = cv2.imencode(".png", gray)
+    atomic_write_bytes(out / name, buf.tobytes())
+    layers = []
+    for k, (c, tracked, _) in sorted(lab.items()):
+        inside = bool(np.all(c >= 0) and np.all(c[:, 0] <= w - 1) and np.all(c[:, 1] <= h - 1))
+        layers.append({"layer": k, "id": pad.layers[k].tag_id, "corners": np.round(c, 3).tolist(),
+                       "in_view": inside, "width_px": round(mean_side(c), 2), "tracked": bool(tracked)})
+    atomic_write_text(out / "labels" / f"{j:06d}.json", json.dumps(
+        {"index": j, "file_name": name, "width": w, "height": h, "layers": layers, "source": str(source),
+         "camera": {"K": camera.K.tolist(), "dist": camera.dist.tolist()}}))
 
 
 def contact_sheet(data_dir: str | Path, indices: list[int], cols: int = 6, cell: int = 200) -> Path:

@@ -25,6 +25,8 @@ from nestedtag.geometry.camera import Camera
 from nestedtag.io import atomic_write_bytes, atomic_write_text
 from nestedtag.pad import PadSpec
 
+from .format import clean_temp_files, read_label, write_coco
+
 __all__ = ["SynthConfig", "frame_params", "render_frame", "build_synthetic", "backgrounds"]
 
 BANDS_M = ((5.0, 15.0), (1.2, 5.0), (0.25, 1.2), (15.0, 40.0))  # the paper's three, and beyond
@@ -162,12 +164,40 @@ def render_frame(params: dict, spec: PadSpec, camera: Camera, photos: list[np.nd
     return bgr, label
 
 
+def _done(out: Path, i: int) -> bool:
+    """Frame i is done when its label parses and its image exists (a truncated label is redrawn)."""
+    p = out / "labels" / f"{i:06d}.json"
+    if not p.exists():
+        return False
+    lab = read_label(p)
+    return lab is not None and (out / lab.get("file_name", "")).is_file()
+
+
+def _same_settings(out: Path, cfg: SynthConfig, spec: PadSpec) -> None:
+    """A resume with other settings would mix two datasets in one folder: refuse it, naming the
+    difference. ``count`` may change (frame i depends only on the seed and i)."""
+    meta = out / "dataset.json"
+    if not meta.exists():
+        return
+    try:
+        old = json.loads(meta.read_text())
+    except (json.JSONDecodeError, UnicodeDecodeError):
+        raise ConfigError(f"{meta} is damaged; use another --out, or delete the folder to start again") from None
+    now = {"config": asdict(cfg), "pad": spec.to_dict()}
+    diff = [f"{k} {old.get('config', {}).get(k)!r} -> {v!r}" for k, v in now["config"].items()
+            if k != "count" and old.get("config", {}).get(k) != v]
+    if old.get("pad") != json.loads(json.dumps(now["pad"])):
+        diff.append("the pad")
+    if diff:
+        raise ConfigError(f"{out} was built with other settings ({'; '.join(diff)}): resume with the same ones "
+                          "(only --count may change) or use another --out")
+
+
 def build_synthetic(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), shard: tuple[int, int] = (0, 1),
                     spec: PadSpec | None = None, progress: bool = True) -> int:
     """Write the frames of this shard that are missing; returns how many were written."""
     import cv2
 
-    from .format import write_coco
 
     k, n = shard
     if not (n >= 1 and 0 <= k < n):
@@ -178,9 +208,11 @@ def build_synthetic(out_dir: str | Path, cfg: SynthConfig = SynthConfig(), shard
     spec = spec or PadSpec.nested()
     camera = Camera.default().scaled_to(cfg.width, cfg.height) if (cfg.width, cfg.height) != (1280, 720) \
         else Camera.default()
+    _same_settings(out, cfg, spec)
+    clean_temp_files(out)
     atomic_write_text(out / "dataset.json", json.dumps({"kind": "nestedtag-synthetic", "config": asdict(cfg),
                                                         "pad": spec.to_dict()}, indent=1))
-    todo = [i for i in range(k, cfg.count, n) if not (out / "labels" / f"{i:06d}.json").exists()]
+    todo = [i for i in range(k, cfg.count, n) if not _done(out, i)]
     photos = backgrounds(cfg.width, cfg.height)
     it = todo
     if progress:

@@ -14,6 +14,7 @@ on it (FFmpeg aborts the process when it is).
 from __future__ import annotations
 
 import glob
+import logging
 import os
 import threading
 import time
@@ -24,16 +25,40 @@ import numpy as np
 
 from .errors import SourceError
 
-__all__ = ["FrameSource", "Realtime", "open_source", "IMAGE_SUFFIXES"]
+__all__ = ["FrameSource", "Realtime", "open_source", "IMAGE_SUFFIXES", "to_uint8"]
+
+log = logging.getLogger("nestedtag.sources")
+
+
+def to_uint8(img: np.ndarray) -> np.ndarray:
+    """A frame of any depth as 8-bit: 16-bit by its used bit depth (a 12-bit sensor in a 16-bit file
+    is 0..4095: keeping the top 8 bits of 16 would leave it black), signed by its non-negative
+    range, float [0, 1] scaled (other floats by their maximum)."""
+    if img.dtype == np.uint8:
+        return img
+    if img.dtype in (np.uint16, np.int16, np.int32, np.uint32):
+        a = np.clip(img.astype(np.int64), 0, None)
+        top = int(a.max()) if a.size else 0
+        bits = max(8, top.bit_length())
+        return (a >> (bits - 8)).astype(np.uint8)
+    if np.issubdtype(img.dtype, np.floating):
+        a = np.nan_to_num(img.astype(np.float64), nan=0.0, posinf=0.0, neginf=0.0)
+        scale = 255.0 if a.max(initial=0) <= 1.0 else 255.0 / a.max()
+        return np.clip(np.round(a * scale), 0, 255).astype(np.uint8)
+    raise SourceError(f"frames of type {img.dtype} are not supported; give 8- or 16-bit images")
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
 
 
 class FrameSource:
-    """Base: iterate for frames; ``len()`` is the frame count where known (else 0)."""
+    """Base: iterate for frames; ``len()`` is the frame count where known (else 0).
+
+    ``bad_frames`` counts frames that could not be decoded and were skipped (a run goes on).
+    """
 
     live = False
     dropped = 0
+    bad_frames = 0
 
     def __iter__(self) -> Iterator[tuple[int, float, np.ndarray]]:  # pragma: no cover - interface
         raise NotImplementedError
@@ -64,10 +89,11 @@ class ImageFiles(FrameSource):
         for i, p in enumerate(self.paths):
             img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
             if img is None:
-                raise SourceError(f"can't read image {p}: not an image OpenCV can decode")
-            if img.dtype != np.uint8:  # 16-bit PNGs: keep the top 8 bits
-                img = (img >> 8).astype(np.uint8) if img.dtype == np.uint16 else img.astype(np.uint8)
-            yield i, i / self.fps, img
+                self.bad_frames += 1
+                if self.bad_frames == 1:
+                    log.warning("can't decode image %s: skipped (bad frames are counted in the summary)", p)
+                continue
+            yield i, i / self.fps, to_uint8(img)
 
 
 class VideoFile(FrameSource):
@@ -88,7 +114,7 @@ class VideoFile(FrameSource):
     def __iter__(self):
         import cv2
 
-        i = 0
+        i, failed = 0, 0
         while True:
             with self._lock:
                 if self.cap is None:
@@ -96,7 +122,16 @@ class VideoFile(FrameSource):
                 ok, frame = self.cap.read()
                 ms = self.cap.get(cv2.CAP_PROP_POS_MSEC) if ok else 0.0
             if not ok:
+                # a corrupt frame inside the file: skip it; the end (or 25 failures in a row) stops
+                if self.count and i < self.count and failed < 25:
+                    failed += 1
+                    self.bad_frames += 1
+                    if self.bad_frames == 1:
+                        log.warning("%s: frame %d can't be decoded: skipped (counted in the summary)", self.path, i)
+                    i += 1
+                    continue
                 break
+            failed = 0
             yield i, (ms / 1000.0 if ms and ms > 0 else i / self.fps), frame
             i += 1
 

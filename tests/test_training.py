@@ -265,6 +265,44 @@ def test_import_footage_tracks_through_glare(tmp_path):
         L1 = [L for L in lab["layers"] if L["layer"] == 1][0]
         assert L1["tracked"] and np.abs(np.asarray(L1["corners"]) - truth[i]).max() < 1.0
     load_frames(tmp_path / "ds")  # the format loader accepts it
+    # a reviewer rejects frame 7: the next import records it and never labels it again
+    (tmp_path / "ds/labels/000007.json").unlink()
+    res2 = import_footage(str(folder), spec, cam, tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds/labels/000007.json").exists() and res2["rejected"] == 1 and res2["written"] == 0
+    assert json.loads((tmp_path / "ds/rejected.json").read_text()) == [7]
+    import_footage(str(folder), spec, cam, tmp_path / "ds", progress=False)
+    assert not (tmp_path / "ds/labels/000007.json").exists()
+    from nestedtag.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="holds an import with other settings"):
+        import_footage(str(folder), spec, cam, tmp_path / "ds", max_gap=3, progress=False)
+
+
+def test_import_memory_is_bounded_by_the_window(tmp_path):
+    """A 10-minute 720p flight held whole would be ~21 GB; the import keeps a window of frames."""
+    import tracemalloc
+
+    import cv2
+
+    from nestedtag import Camera, PadSpec
+    from nestedtag.datasets.real import import_footage
+    from nestedtag.scene.render import render_pad
+    from nestedtag.scene.views import look_at
+
+    spec, cam = PadSpec.nested(), Camera.default()
+    video = tmp_path / "v.mp4"
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (1280, 720))
+    R, t = look_at((0.3, 0.2, 3.0), (0, 0, 0))
+    img = cv2.cvtColor(render_pad(spec, cam, R, t, 0.4).image, cv2.COLOR_GRAY2BGR)
+    for _ in range(120):  # 120 frames x 0.9 MB (gray) = 110 MB if all were kept
+        w.write(img)
+    w.release()
+    tracemalloc.start()
+    res = import_footage(str(video), spec, cam, tmp_path / "ds", max_gap=4, progress=False)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert res["frames"] == 120 and res["labelled"] == 120
+    assert peak < 40e6, peak  # measured 11.5 MB: the window (9 frames) and one frame's work
 
 
 class _Payload:

@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from nestedtag.errors import SourceError
+from nestedtag.errors import ImageError, SourceError
 from nestedtag.geometry.camera import Camera
 from nestedtag.io import atomic_open, atomic_path
 from nestedtag.pad import PadSpec
@@ -25,6 +26,8 @@ from .pipeline import Detector, DetectorConfig
 
 __all__ = ["DetectRun", "run_detection", "format_summary"]
 
+log = logging.getLogger("nestedtag.detect")
+
 
 @dataclass
 class DetectRun:
@@ -33,6 +36,8 @@ class DetectRun:
     layer_frames: dict = field(default_factory=dict)  # layer index -> frames with it
     stage_ms: dict = field(default_factory=dict)  # stage -> list of ms
     dropped: int = 0
+    bad_frames: int = 0  # could not be decoded: skipped
+    resized_frames: int = 0  # of another size than the first: resized into the annotated video
     interrupted: bool = False
     wall_s: float = 0.0
 
@@ -44,6 +49,8 @@ class DetectRun:
             "layer_rate": {str(k): v / n for k, v in sorted(self.layer_frames.items())},
             "median_ms": {k: float(np.median(v)) for k, v in self.stage_ms.items()},
             "dropped_frames": self.dropped,
+            "bad_frames": self.bad_frames,
+            "resized_frames": self.resized_frames,
             "interrupted": self.interrupted,
             "fps": self.frames / self.wall_s if self.wall_s > 0 else None,
         }
@@ -60,6 +67,7 @@ def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | No
     vpath = Path(out_video) if out_video else None
     writer = None
     bar = None
+    unusable = 0
     t_start = time.perf_counter()
     with contextlib.ExitStack() as stack:
         stack.enter_context(src)
@@ -77,7 +85,13 @@ def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | No
             for i, t, frame in src:
                 if max_frames is not None and i >= max_frames:
                     break
-                res = det.detect(frame, t)
+                try:
+                    res = det.detect(frame, t)
+                except ImageError as exc:  # a frame the detector can't take (too small, odd channels)
+                    unusable += 1
+                    if unusable == 1:
+                        log.warning("frame %d skipped: %s (counted in the summary)", i, exc)
+                    continue
                 run.frames += 1
                 run.pose_frames += res.pose is not None
                 for d in res.layers:
@@ -94,10 +108,13 @@ def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | No
                         vtmp = stack.enter_context(atomic_path(vpath, suffix=vpath.suffix or ".mp4",
                                                                keep_partial=True))
                         fps = getattr(src, "fps", 30.0) or 30.0
-                        writer = cv2.VideoWriter(str(vtmp), cv2.VideoWriter_fourcc(*"mp4v"), fps,
-                                                 (img.shape[1], img.shape[0]))
+                        video_size = (img.shape[1], img.shape[0])
+                        writer = cv2.VideoWriter(str(vtmp), cv2.VideoWriter_fourcc(*"mp4v"), fps, video_size)
                         if not writer.isOpened():
                             raise SourceError(f"can't write video {vpath}: no mp4v encoder in this OpenCV")
+                    if (img.shape[1], img.shape[0]) != video_size:
+                        run.resized_frames += 1  # VideoWriter would drop it silently
+                        img = cv2.resize(img, video_size, interpolation=cv2.INTER_AREA)
                     writer.write(img)
                 if bar is not None:
                     bar.update(1)
@@ -109,6 +126,7 @@ def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | No
             if writer is not None:
                 writer.release()
             run.dropped = src.dropped
+            run.bad_frames = src.bad_frames + unusable
     run.wall_s = time.perf_counter() - t_start
     return run
 
@@ -117,7 +135,9 @@ def format_summary(run: DetectRun, pad: PadSpec) -> str:
     s = run.summary()
     lines = [f"{s['frames']} frames" + (" (interrupted)" if s["interrupted"] else "")
              + (f", {s['fps']:.1f} frames/s" if s["fps"] else "")
-             + (f", {s['dropped_frames']} dropped by the live camera" if s["dropped_frames"] else ""),
+             + (f", {s['dropped_frames']} dropped by the live camera" if s["dropped_frames"] else "")
+             + (f", {s['bad_frames']} could not be decoded (skipped)" if s["bad_frames"] else "")
+             + (f", {s['resized_frames']} of another size (resized in the video)" if s["resized_frames"] else ""),
              f"pose on {100 * s['pose_rate']:.1f} % of frames"]
     for k, layer in enumerate(pad.layers):
         rate = s["layer_rate"].get(str(k), 0.0)
