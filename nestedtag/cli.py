@@ -239,7 +239,9 @@ def _fly_args(p):
     p.add_argument("--camera", required=True, help="camera device (0, /dev/video0); sim: render the --boat sim pad "
                    "from the pose the autopilot reports (SITL); a video file or image folder: a dry run")
     p.add_argument("--pad", required=True, help="pad spec YAML")
-    p.add_argument("--camera-info", help="camera_info YAML with the mount (default: the bundled Zenmuse Z3)")
+    p.add_argument("--camera-info", help="camera file with the mount (ROS camera_info, OpenCV FileStorage, Kalibr "
+                   "camchain; default: the bundled Zenmuse Z3)")
+    p.add_argument("--camera-name", help="which camera of a Kalibr camchain (default: the first)")
     p.add_argument("--boat", help="boat GPS: udp:HOST:PORT (JSON lat/lon or x/y), mavlink:CONNECT[@SYSID], or "
                    "sim[:SCENARIO] (the simulator's boat, for SITL)")
     p.add_argument("--controller", default="autopilot",
@@ -282,7 +284,7 @@ def _fly(a) -> int:
     opts = FlightOptions(connect=a.connect, autopilot=a.autopilot, camera=a.camera, boat=a.boat,
                          dry_run=a.dry_run, wait_s=a.wait, max_time_s=a.max_time, log=a.log, seed=a.seed,
                          rate_hz=a.rate, setpoint=a.setpoint, deck_alt_m=a.deck_alt)
-    s = fly(opts, PadSpec.load(a.pad), load_camera(a.camera_info), get_controller(a.controller),
+    s = fly(opts, PadSpec.load(a.pad), load_camera(a.camera_info, a.camera_name), get_controller(a.controller),
             load_verifier(a.no_verifier))
     if a.json:
         print(json.dumps(s))
@@ -307,7 +309,8 @@ def _dataset_args(p):
                    help="synth: share of frames without the pad (default 0.15; 1 = a false-positive test set "
                    "for `nestedtag eval --all`)")
     p.add_argument("--pad", help="pad spec YAML (default: the 80/16/3.2 cm pad, ids 0 1 2)")
-    p.add_argument("--camera", help="import: camera_info YAML")
+    p.add_argument("--camera", help="import: camera file (ROS camera_info, OpenCV FileStorage, Kalibr camchain)")
+    p.add_argument("--camera-name", help="import: which camera of a Kalibr camchain (default: the first)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -337,8 +340,9 @@ def _dataset(a) -> int:
         raise ConfigError("dataset import needs SOURCE: a video or image folder of your flights")
     from nestedtag.datasets.real import import_footage
 
-    r = import_footage(a.source, pad, load_camera(a.camera), a.out, progress=not a.quiet)
-    print(f"{r['frames']} frames, {r['labelled']} labelled ({r['tracked_frames']} with tracked layers)")
+    r = import_footage(a.source, pad, load_camera(a.camera, a.camera_name), a.out, progress=not a.quiet)
+    print(f"{r['frames']} frames, {r['labelled']} labelled ({r['tracked_frames']} with tracked layers, "
+          f"{r['written']} written now, {r['rejected']} rejected in review)")
     if r["contact_sheet"]:
         print(f"review the tracked labels in {r['contact_sheet']}; delete labels/NNNNNN.json to reject one")
     return 0

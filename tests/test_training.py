@@ -337,3 +337,32 @@ def test_resume_with_other_settings_is_refused(tmp_path, tiny):
     with pytest.raises(ConfigError, match=r"other settings \(lr 0.002 -> 0.001\)"):
         main(TrainConfig(str(tiny), str(tmp_path / "r"), epochs=2, batch_size=32, lr=1e-3), progress=False)
     main(TrainConfig(str(tiny), str(tmp_path / "r"), epochs=3, batch_size=32), progress=False)  # more epochs: fine
+
+
+def test_dataset_paths_stay_inside_the_folder(tmp_path, tiny):
+    import shutil
+
+    d = tmp_path / "ds"
+    shutil.copytree(tiny, d)
+    lab_path = sorted((d / "labels").glob("0*.json"))[0]
+    lab = json.loads(lab_path.read_text())
+    lab["file_name"] = "../../../../etc/passwd"
+    lab_path.write_text(json.dumps(lab))
+    with pytest.raises(DatasetError, match="points outside the dataset folder"):
+        load_frames(d)
+
+
+def test_synth_resume_cleans_temporaries_redraws_truncated_labels_and_refuses_other_settings(tmp_path):
+    from nestedtag.errors import ConfigError
+
+    d = tmp_path / "ds"
+    cfg = SynthConfig(count=4, seed=3, effects=False)
+    build_synthetic(d, cfg, progress=False)
+    (d / "labels" / ".000002.json.k3j2h1.json").write_text("{")  # what kill -9 leaves mid-write
+    (d / "labels" / "000001.json").write_text('{"index": 1, "file_na')  # a truncated label
+    assert build_synthetic(d, cfg, progress=False) == 1  # frame 1 redrawn, nothing else
+    assert not list((d / "labels").glob(".*"))
+    assert len(load_frames(d)) == 4  # counted once each
+    assert build_synthetic(d, SynthConfig(count=6, seed=3, effects=False), progress=False) == 2  # more frames: fine
+    with pytest.raises(ConfigError, match=r"built with other settings \(seed 3 -> 4\)"):
+        build_synthetic(d, SynthConfig(count=6, seed=4, effects=False), progress=False)
