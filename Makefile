@@ -1,5 +1,6 @@
 # `make demo` and `make test` do all set-up themselves on a fresh Debian machine:
-# apt packages (libapriltag3 and its headers, poppler for the PDF round trip),
+# apt packages (libapriltag3 and its headers, poppler for the PDF round trip, ffmpeg to serve
+# test streams),
 # a .venv, and an editable install with every extra.
 
 SHELL := /bin/bash
@@ -7,7 +8,7 @@ VENV ?= .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-APT_PACKAGES := libapriltag3 libapriltag-dev poppler-utils gcc
+APT_PACKAGES := libapriltag3 libapriltag-dev poppler-utils gcc ffmpeg
 PYTHON ?= python3
 
 .PHONY: install demo test test-fast lint bench clean

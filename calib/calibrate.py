@@ -185,12 +185,13 @@ def calibrate_views(views, image_size, cfg: CalibrationConfig = CalibrationConfi
 
 
 def calibrate_source(source: str, board: BoardSpec, cfg: CalibrationConfig = CalibrationConfig(),
-                     max_frames: int | None = None, stride: int | None = None, progress: bool = True):
+                     max_frames: int | None = None, stride: int | None = None, progress: bool = True,
+                     topic: str | None = None):
     """Calibrate from an image folder, a video or a live camera (SOURCE as for `nestedtag detect`)."""
     from nestedtag.apriltag import as_gray_u8
     from nestedtag.sources import open_source
 
-    src = open_source(source)
+    src = open_source(source, topic=topic)
     views, size, seen, blurred, frames, missed = [], None, 0, 0, 0, []
     step = stride or (1 if not len(src) else max(1, len(src) // 200))
     bar = None

@@ -44,8 +44,10 @@ def _track(prev_gray, gray, pts):
     return nxt.reshape(-1, 2).astype(np.float64)
 
 
-def import_footage(source: str, pad: PadSpec, camera: Camera, out_dir: str | Path, max_gap: int = 8,
-                   max_frames: int | None = None, progress: bool = True) -> dict:
+def import_footage(source: str, pad: PadSpec, camera: Camera | None, out_dir: str | Path, max_gap: int = 8,
+                   max_frames: int | None = None, progress: bool = True, topic: str | None = None,
+                   camera_info_topic: str | None = None) -> dict:
+    """camera None: a bag's own camera_info, else the bundled default camera."""
     from collections import deque
 
     from nestedtag.apriltag import as_gray_u8
@@ -59,7 +61,8 @@ def import_footage(source: str, pad: PadSpec, camera: Camera, out_dir: str | Pat
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "labels").mkdir(parents=True, exist_ok=True)
     clean_temp_files(out)
-    settings = {"source": str(source), "pad": pad.to_dict(), "max_gap": max_gap, "max_frames": max_frames}
+    settings = {"source": str(source), "topic": topic, "pad": pad.to_dict(), "max_gap": max_gap,
+                "max_frames": max_frames}
     state = _state(out, settings)
     present = {int(p.stem) for p in label_paths(out)}
     rejected = set(_read_json(out / "rejected.json", []))
@@ -67,7 +70,7 @@ def import_footage(source: str, pad: PadSpec, camera: Camera, out_dir: str | Pat
     atomic_write_text(out / "rejected.json", json.dumps(sorted(rejected)))
 
     def frames(desc):
-        with open_source(source) as src:
+        with open_source(source, topic=topic, camera_info_topic=camera_info_topic) as src:
             if src.live:
                 from nestedtag.errors import ConfigError
 
@@ -82,6 +85,9 @@ def import_footage(source: str, pad: PadSpec, camera: Camera, out_dir: str | Pat
                     break
                 yield i, as_gray_u8(frame)
 
+    if camera is None:
+        with open_source(source, topic=topic, camera_info_topic=camera_info_topic) as src:
+            camera = (src.camera() if hasattr(src, "camera") else None) or Camera.default()
     # pass 1: decode; only the corners are kept
     det = Detector(pad, camera, DetectorConfig(candidates=CandidateConfig(enabled=False)))
     decoded: dict[int, dict[int, np.ndarray]] = {}

@@ -88,17 +88,41 @@ def _pad(a) -> int:
 # --- detect
 
 
+def _source_args(p, live: bool = True):
+    """The flags every command that reads frames takes: bags and MCAP files, streams."""
+    p.add_argument("--topic", help="bags / MCAP: the image topic (sensor_msgs/Image or CompressedImage)")
+    p.add_argument("--camera-info-topic", help="bags / MCAP: the camera_info topic (default: the one beside "
+                   "--topic); used when no camera file is given")
+    p.add_argument("--list-topics", action="store_true", help="bags / MCAP: print the topics and exit")
+    if live:
+        p.add_argument("--listen", action="store_true", help="streams: wait for a sender to push the stream "
+                       "to this address (RTSP listen mode)")
+
+
+def _list_topics(source: str | None) -> int:
+    from .bags import format_topics, is_bag
+    from .errors import SourceError
+
+    if not source or not is_bag(source):
+        raise SourceError(f"--list-topics needs a ROS bag or an MCAP file, got {source!r}")
+    print(format_topics(source))
+    return 0
+
+
 def _detect_args(p):
-    p.add_argument("source", help="video file, image folder or glob, or a camera (0, /dev/video0)")
+    p.add_argument("source", help="video file, image folder or glob, camera (0, /dev/video0), network stream "
+                   "(rtsp://..., udp://...), or a ROS 1 / ROS 2 bag or MCAP file (--topic)")
     p.add_argument("--pad", required=True, help="pad spec YAML (from `nestedtag pad`)")
     p.add_argument("--camera", help="camera file: ROS camera_info, OpenCV FileStorage YAML/XML or a Kalibr camchain "
                    "(default: the bundled Zenmuse Z3 1280x720)")
     p.add_argument("--camera-name", help="which camera of a Kalibr camchain (default: the first)")
     p.add_argument("--out", help="write one JSON line per frame here")
     p.add_argument("--video", help="write an annotated video here (.mp4)")
+    p.add_argument("--mcap", help="write a Foxglove-ready MCAP here: image, calibration, annotations, pose")
     p.add_argument("--max-frames", type=_number(int, 1), help="stop after N frames")
     p.add_argument("--no-verifier", action="store_true", help="decoder only: candidates never reach the pose")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    _source_args(p)
 
 
 def load_camera(path: str | None, name: str | None = None):
@@ -119,12 +143,15 @@ def _detect(a) -> int:
 
     from .pad import PadSpec
 
-    check_output_file(a.out, "--out")
-    check_output_file(a.video, "--video")
+    if a.list_topics:
+        return _list_topics(a.source)
+    for path, flag in ((a.out, "--out"), (a.video, "--video"), (a.mcap, "--mcap")):
+        check_output_file(path, flag)
     pad = PadSpec.load(a.pad)
-    cam = load_camera(a.camera, a.camera_name)
+    cam = load_camera(a.camera, a.camera_name) if a.camera else None  # None: a bag's own camera_info, or the default
     run = run_detection(a.source, pad, cam, a.out, a.video, a.max_frames,
-                        verifier=load_verifier(a.no_verifier), progress=not a.quiet)
+                        verifier=load_verifier(a.no_verifier), progress=not a.quiet, out_mcap=a.mcap,
+                        topic=a.topic, camera_info_topic=a.camera_info_topic, listen=a.listen)
     print(format_summary(run, pad))
     return 130 if run.interrupted else 0
 
@@ -177,6 +204,7 @@ def _land_args(p):
     p.add_argument("--jobs", type=_number(int, 1, 256), default=1, help="parallel processes for --runs")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     p.add_argument("--plot", help="write the figures (Fig. 5, Fig. 7, or the campaign's) into this folder")
+    p.add_argument("--mcap", help="write the simulated flight as a Foxglove-ready MCAP here (one landing)")
 
 
 @command("land", "fly a simulated landing on the moving boat, camera in the loop",
@@ -193,6 +221,9 @@ def _land(a) -> int:
     if not a.sim:
         raise ConfigError("`nestedtag land` needs --sim; to fly a real drone use `nestedtag fly --connect ...`")
     check_output_dir(a.plot, "--plot")
+    check_output_file(a.mcap, "--mcap")
+    if a.mcap and a.runs > 1:
+        raise ConfigError("--mcap writes one landing; drop --runs (or write each seed with --seed S --mcap F)")
     scenario, controller = get_scenario(a.scenario), get_controller(a.controller)
     if a.runs > 1:
         from nestedtag.sim.campaign import campaign_summary, run_campaign
@@ -213,6 +244,10 @@ def _land(a) -> int:
 
     res = simulate(scenario, controller, a.seed)
     s = res.summary
+    if a.mcap:
+        from .sim.report import write_flight_mcap
+
+        write_flight_mcap(res, a.mcap)
     if a.plot:
         from nestedtag.sim.plots import plot_errors, plot_trajectories
 
@@ -265,6 +300,8 @@ def _fly_args(p):
     p.add_argument("--json", action="store_true", help="end with one JSON summary line on standard output")
     p.add_argument("--seed", type=_number(int, 0, None), default=0, help="seed of --camera sim / --boat sim")
     p.add_argument("--no-verifier", action="store_true")
+    p.add_argument("--topic", help="a bag / MCAP as the camera (a dry run): its image topic")
+    p.add_argument("--listen", action="store_true", help="a network stream camera pushed to this address")
 
 
 @command("fly", "land a real drone: the guidance loop against an autopilot over MAVLink",
@@ -283,7 +320,7 @@ def _fly(a) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(name)s: %(message)s", stream=sys.stderr)
     opts = FlightOptions(connect=a.connect, autopilot=a.autopilot, camera=a.camera, boat=a.boat,
                          dry_run=a.dry_run, wait_s=a.wait, max_time_s=a.max_time, log=a.log, seed=a.seed,
-                         rate_hz=a.rate, setpoint=a.setpoint, deck_alt_m=a.deck_alt)
+                         rate_hz=a.rate, setpoint=a.setpoint, deck_alt_m=a.deck_alt, topic=a.topic, listen=a.listen)
     s = fly(opts, PadSpec.load(a.pad), load_camera(a.camera_info, a.camera_name), get_controller(a.controller),
             load_verifier(a.no_verifier))
     if a.json:
@@ -311,6 +348,7 @@ def _dataset_args(p):
     p.add_argument("--pad", help="pad spec YAML (default: the 80/16/3.2 cm pad, ids 0 1 2)")
     p.add_argument("--camera", help="import: camera file (ROS camera_info, OpenCV FileStorage, Kalibr camchain)")
     p.add_argument("--camera-name", help="import: which camera of a Kalibr camchain (default: the first)")
+    _source_args(p, live=False)
     p.add_argument("--quiet", action="store_true")
 
 
@@ -336,11 +374,15 @@ def _dataset(a) -> int:
         wrote = build_synthetic(a.out, cfg, (k, n), pad, progress=not a.quiet)
         print(f"wrote {wrote} frames into {a.out} (shard {k}/{n}); annotations: {a.out}/annotations.json")
         return 0
+    if a.list_topics:
+        return _list_topics(a.source)
     if not a.source:
-        raise ConfigError("dataset import needs SOURCE: a video or image folder of your flights")
+        raise ConfigError("dataset import needs SOURCE: a video, image folder, ROS bag or MCAP file of your flights")
     from nestedtag.datasets.real import import_footage
 
-    r = import_footage(a.source, pad, load_camera(a.camera, a.camera_name), a.out, progress=not a.quiet)
+    cam = load_camera(a.camera, a.camera_name) if a.camera else None  # None: a bag's own, or the default
+    r = import_footage(a.source, pad, cam, a.out, progress=not a.quiet, topic=a.topic,
+                       camera_info_topic=a.camera_info_topic)
     print(f"{r['frames']} frames, {r['labelled']} labelled ({r['tracked_frames']} with tracked layers, "
           f"{r['written']} written now, {r['rejected']} rejected in review)")
     if r["contact_sheet"]:
@@ -452,6 +494,7 @@ def _calibrate_args(p):
     p.add_argument("--out", required=True, help="camera_info YAML to write")
     p.add_argument("--fisheye", action="store_true", help="equidistant (fisheye) model instead of pinhole")
     p.add_argument("--max-frames", type=_number(int, 1), help="stop reading after N frames (live cameras)")
+    p.add_argument("--topic", help="bags / MCAP: the image topic")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -464,7 +507,7 @@ def _calibrate(a) -> int:
     check_output_file(a.out, "--out")
     board = BoardSpec.load(a.board)
     res = calibrate_source(a.source, board, CalibrationConfig(fisheye=a.fisheye), a.max_frames,
-                           progress=not a.quiet)
+                           progress=not a.quiet, topic=a.topic)
     res.camera.save(a.out)
     print(format_result(res))
     print(f"wrote {a.out}")

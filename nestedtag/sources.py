@@ -241,8 +241,122 @@ class Realtime(FrameSource):
         self.source.close()
 
 
-def open_source(spec: str, fps: float = 30.0) -> FrameSource:
-    """``0`` or ``/dev/video0``: live camera; a folder or glob: images (sorted); else a video file."""
+class NetworkStream(LiveCamera):
+    """A network stream (``rtsp://``, ``udp://``, ``rtp://``, ``http(s)://``, ``tcp://``, ``srt://``)
+    through OpenCV's FFmpeg, with a live camera's newest-frame semantics (a slow consumer drops
+    frames, ``dropped`` counts them). When the stream breaks it reconnects with back-off (0.5 s
+    doubling to 8 s); after ``give_up_s`` without a frame the source ends. Capture times come from
+    the stream's own time stamps (rebased onto the monotonic clock at each connection), or the
+    arrival time where it has none. ``listen``: wait for a sender to push the stream to us
+    (FFmpeg's RTSP ``rtsp_flags listen``)."""
+
+    def __init__(self, url: str, listen: bool = False, give_up_s: float = 30.0, read_timeout_s: float = 5.0) -> None:
+        self.url, self.listen, self.give_up_s, self.read_timeout_s = url, listen, give_up_s, read_timeout_s
+        self.reconnects = 0
+        FrameSource.__init__(self)
+        self._latest = None
+        self._read_lock = threading.Lock()
+        self._cond = threading.Condition()
+        self._stop = False
+        self._grabbed = 0
+        self.cap = self._connect(first=True)
+        self._thread = threading.Thread(target=self._run, name="nestedtag-stream", daemon=True)
+        self._thread.start()
+
+    def _open(self):
+        import cv2
+
+        key = "OPENCV_FFMPEG_CAPTURE_OPTIONS"
+        old = os.environ.get(key)
+        open_s = self.read_timeout_s
+        if self.listen:  # FFmpeg's own listen timeout (seconds); its generic "timeout" would end the wait at once
+            os.environ[key] = f"rtsp_flags;listen|listen_timeout;{int(self.give_up_s)}"
+            open_s = self.give_up_s
+        try:
+            params = [cv2.CAP_PROP_OPEN_TIMEOUT_MSEC, int(open_s * 1000),
+                      cv2.CAP_PROP_READ_TIMEOUT_MSEC, int(self.read_timeout_s * 1000)]
+            cap = cv2.VideoCapture(self.url, cv2.CAP_FFMPEG, params)
+        finally:
+            if self.listen:
+                os.environ.pop(key) if old is None else os.environ.__setitem__(key, old)
+        if not cap.isOpened():
+            cap.release()
+            return None
+        return cap
+
+    def _connect(self, first: bool = False):
+        delay, t0 = 0.5, time.monotonic()
+        while not self._stop:
+            cap = self._open()
+            if cap is not None:
+                return cap
+            if time.monotonic() - t0 > self.give_up_s:
+                if first:
+                    raise SourceError(f"can't open stream {self.url} within {self.give_up_s:g} s: check the address, "
+                                      "that the sender runs, and the firewall (UDP and RTSP ports)")
+                return None
+            time.sleep(delay)
+            delay = min(2 * delay, 8.0)
+        return None
+
+    def _run(self) -> None:
+        import cv2
+
+        offset = None
+        while not self._stop:
+            with self._read_lock:
+                ok, frame = (False, None) if self.cap is None else self.cap.read()
+                ms = self.cap.get(cv2.CAP_PROP_POS_MSEC) if ok else 0.0
+            now = time.monotonic()
+            if not ok:
+                with self._read_lock:
+                    if self.cap is not None:
+                        self.cap.release()
+                        self.cap = None
+                if self._stop:
+                    break
+                log.warning("stream %s broke: reconnecting", self.url)
+                cap = self._connect()
+                if cap is None:
+                    break
+                with self._read_lock:
+                    self.cap = cap
+                self.reconnects += 1
+                offset = None
+                continue
+            if ms and ms > 0:
+                if offset is None or abs(ms / 1000.0 + offset - now) > 0.5:
+                    offset = now - ms / 1000.0  # first frame, or the stream's clock jumped (a new sender)
+                t = min(ms / 1000.0 + offset, now)  # the stream's spacing, never ahead of arrival
+            else:
+                t = now
+            with self._cond:
+                if self._latest is not None:
+                    self.dropped += 1
+                self._latest = (t, frame)
+                self._grabbed += 1
+                self._cond.notify_all()
+        with self._cond:
+            self._stop = True
+            self._cond.notify_all()
+
+
+STREAM_SCHEMES = ("rtsp://", "rtsps://", "udp://", "rtp://", "http://", "https://", "tcp://", "srt://", "rtmp://")
+
+
+def open_source(spec: str, fps: float = 30.0, topic: str | None = None, camera_info_topic: str | None = None,
+                listen: bool = False) -> FrameSource:
+    """``0`` or ``/dev/video0``: live camera; ``rtsp://``, ``udp://`` ...: a network stream; a ROS 1
+    or ROS 2 bag or an MCAP file (``topic``: which image topic); a folder or glob: images (sorted);
+    else a video file."""
+    if spec.startswith(STREAM_SCHEMES):
+        return NetworkStream(spec, listen=listen)
+    from .bags import BagSource, is_bag
+
+    if is_bag(spec):
+        return BagSource(spec, topic, camera_info_topic)
+    if topic or camera_info_topic:
+        raise SourceError(f"--topic and --camera-info-topic are for bags and MCAP files; {spec} is neither")
     if spec.isdigit():
         return LiveCamera(int(spec))
     if spec.startswith("/dev/video"):

@@ -1,7 +1,7 @@
 """The import contract: every part of nestedtag imports only from the parts below it.
 
-    base (errors, io, apriltag, sources) <- geometry <- pad <- scene <- detect <- guidance
-        <- sim <- flight <- datasets, calib <- training <- bench <- demo <- cli
+    base (errors, io, apriltag) <- geometry <- bags, foxglove <- sources <- pad <- scene <- detect
+        <- guidance <- sim <- flight <- datasets, calib <- training <- bench <- demo <- cli
 
 The flight side (everything up to flight) never imports datasets/training/calib. Read
 statically from the source (function-local imports count too), so a lazy import
@@ -15,8 +15,9 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 RANK = {
-    "errors": 0, "io": 1, "apriltag": 1, "sources": 1,
-    "geometry": 2, "pad": 3, "scene": 4, "detect": 5, "guidance": 6, "sim": 7, "flight": 8,
+    "errors": 0, "io": 1, "apriltag": 1,
+    "geometry": 2, "bags": 2.3, "foxglove": 2.3, "sources": 2.5,
+    "pad": 3, "scene": 4, "detect": 5, "guidance": 6, "sim": 7, "flight": 8,
     "datasets": 9, "calib": 9, "training": 10, "bench": 11, "demo": 12, "cli": 13, "__main__": 14,
     "nestedtag": 5.5,  # the package's __init__, the public façade: re-exports up to detect
 }

@@ -152,7 +152,8 @@ class Detector:
         self._prior: tuple[float | None, np.ndarray] | None = None
         self._decoded: tuple[float | None, bool] | None = None  # when a decoded layer last made a pose
 
-    def _camera_for(self, w: int, h: int) -> Camera:
+    def camera_for(self, w: int, h: int) -> Camera:
+        """The camera for frames of this size (K rescaled once per size, with a warning)."""
         cam = self._cams.get((w, h))
         if cam is None:
             if (w, h) != (self.camera.width, self.camera.height):
@@ -167,7 +168,7 @@ class Detector:
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         gray = as_gray_u8(image)
-        cam = self._camera_for(gray.shape[1], gray.shape[0])
+        cam = self.camera_for(gray.shape[1], gray.shape[0])
         dets = self._decoder(gray)
         t1 = time.perf_counter()
         timings["decode"] = (t1 - t0) * 1e3

@@ -37,6 +37,7 @@ class DetectRun:
     stage_ms: dict = field(default_factory=dict)  # stage -> list of ms
     dropped: int = 0
     bad_frames: int = 0  # could not be decoded: skipped
+    mcap_counts: dict = field(default_factory=dict)  # messages per MCAP topic
     resized_frames: int = 0  # of another size than the first: resized into the annotated video
     interrupted: bool = False
     wall_s: float = 0.0
@@ -56,24 +57,38 @@ class DetectRun:
         }
 
 
-def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | None = None,
+_COLOURS_RGB = [(1.0, 0.8, 0.0), (0.0, 1.0, 0.0), (1.0, 0.3, 1.0), (0.0, 1.0, 1.0)]
+
+
+def run_detection(source: str, pad: PadSpec, camera: Camera | None, out_jsonl: str | None = None,
                   out_video: str | None = None, max_frames: int | None = None,
-                  config: DetectorConfig = DetectorConfig(), verifier="default", progress: bool = True) -> DetectRun:
+                  config: DetectorConfig = DetectorConfig(), verifier="default", progress: bool = True,
+                  out_mcap: str | None = None, topic: str | None = None, camera_info_topic: str | None = None,
+                  listen: bool = False) -> DetectRun:
+    """camera None: a bag's own camera_info for its topic, else the bundled default camera."""
     import cv2
 
     run = DetectRun()
-    src = open_source(source)
+    src = open_source(source, topic=topic, camera_info_topic=camera_info_topic, listen=listen)
+    if camera is None:
+        camera = (src.camera() if hasattr(src, "camera") else None) or Camera.default()
     jpath = Path(out_jsonl) if out_jsonl else None
     vpath = Path(out_video) if out_video else None
     writer = None
     bar = None
     unusable = 0
+    last_t = 0.0
     t_start = time.perf_counter()
     with contextlib.ExitStack() as stack:
         stack.enter_context(src)
         det = stack.enter_context(Detector(pad, camera, config, verifier))
         # outputs appear whole when the run ends, also on Ctrl-C (every finished frame kept)
         jf = stack.enter_context(atomic_open(jpath, keep_partial=True)) if jpath else None
+        fw = None
+        if out_mcap:
+            from nestedtag.foxglove import FoxgloveWriter
+
+            fw = stack.enter_context(FoxgloveWriter(out_mcap))
         total = len(src)
         if max_frames:
             total = min(total, max_frames) if total else max_frames
@@ -98,8 +113,12 @@ def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | No
                     run.layer_frames[d.layer] = run.layer_frames.get(d.layer, 0) + 1
                 for k, v in res.timings_ms.items():
                     run.stage_ms.setdefault(k, []).append(v)
+                record = res.to_json(frame=i)
+                last_t = float(t) if t is not None else 0.0
                 if jf is not None:
-                    jf.write(json.dumps(res.to_json(frame=i)) + "\n")
+                    jf.write(json.dumps(record) + "\n")
+                if fw is not None:
+                    _mcap_frame(fw, frame, res, record, pad, det.camera_for(frame.shape[1], frame.shape[0]), t, i)
                 if vpath is not None:
                     from .annotate import annotate
 
@@ -127,8 +146,30 @@ def run_detection(source: str, pad: PadSpec, camera: Camera, out_jsonl: str | No
                 writer.release()
             run.dropped = src.dropped
             run.bad_frames = src.bad_frames + unusable
+        if fw is not None:  # the summary closes the MCAP (written also after Ctrl-C)
+            fw.json("/summary", last_t, run.summary(), "nestedtag.DetectSummary")
+            fw.metadata("nestedtag.summary", run.summary())
+            run.mcap_counts = dict(fw.counts)
     run.wall_s = time.perf_counter() - t_start
     return run
+
+
+def _mcap_frame(fw, frame, res, record, pad: PadSpec, cam: Camera, t: float, i: int) -> None:
+    """One frame into the MCAP: image, calibration, annotations, the pose (transform, pose, covariance)."""
+    t = float(t if t is not None else i / 30.0)
+    fw.image("/camera/image", t, frame)
+    fw.camera("/camera/calibration", t, cam)
+    fw.annotations("/pad/annotations", t, [
+        (d.corners, _COLOURS_RGB[d.layer % len(_COLOURS_RGB)],
+         f"L{d.layer} id{d.tag_id}" + ("" if d.decoded else f" cnn {d.score:.2f}")) for d in res.layers])
+    fw.json("/detections", t, record, "nestedtag.FrameResult")
+    p = res.pose
+    if p is not None:
+        fw.frame_transform("/tf", t, "camera", "pad", p.t_cp, p.R_cp)
+        cov = np.zeros((6, 6))  # ours: (rotation d, t); Foxglove's: (x, y, z, rx, ry, rz)
+        cov[:3, :3], cov[3:, 3:] = p.cov[3:, 3:], p.cov[:3, :3]
+        cov[:3, 3:], cov[3:, :3] = p.cov[3:, :3], p.cov[:3, 3:]
+        fw.pose("/pad/pose", t, "camera", p.t_cp, p.R_cp, cov)
 
 
 def format_summary(run: DetectRun, pad: PadSpec) -> str:

@@ -426,6 +426,8 @@ class FlightOptions:
     rate_hz: float = 20.0
     setpoint: str = "velaccel"
     deck_alt_m: float = 0.0
+    topic: str | None = None  # a bag / MCAP as the camera (a dry run): its image topic
+    listen: bool = False  # a network stream pushed to us (RTSP listen)
 
 
 def fly(opts: FlightOptions, pad: PadSpec, camera: Camera, controller, verifier="default") -> dict:
@@ -454,7 +456,8 @@ def fly(opts: FlightOptions, pad: PadSpec, camera: Camera, controller, verifier=
                                   "sim:SCENARIO)")
             sim_camera = SimCamera(pad, camera, boat, opts.seed)
         else:
-            src = stack.enter_context(open_source(opts.camera))  # closed after the reader thread stopped
+            # closed after the reader thread stopped
+            src = stack.enter_context(open_source(opts.camera, topic=opts.topic, listen=opts.listen))
             if not src.live:
                 if not dry:
                     log.warning("%s is a recording, not a live camera: a dry run (nothing that moves the vehicle is "

@@ -73,7 +73,7 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
     nav_bias = np.zeros(3)
     pending: list[tuple[float, tuple]] = []  # (arrival time, (kind, args)) delivered to the loop
     next_gps = 0.0
-    log = {k: [] for k in ("t", "q", "p", "qd", "qd_est", "mode", "vision", "layers", "u")}
+    log = {k: [] for k in ("t", "q", "p", "qd", "qd_est", "mode", "vision", "layers", "u", "R_wb", "R_wp")}
     t_sigma = None
     touchdown = None
     max_descent = 0.0
@@ -137,6 +137,8 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
         log["vision"].append(fix)
         log["layers"].append(layers)
         log["u"].append(u.copy())
+        log["R_wb"].append(R_wb)
+        log["R_wp"].append(R_wp)
         if touchdown is not None:
             break
         # -- dynamics
