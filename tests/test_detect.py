@@ -30,7 +30,8 @@ def test_round_trip_random_poses(spec, cam, rng):
             res = det.detect(r.image)
             assert res.pose is not None, h
             assert np.linalg.norm(res.pose.t_cp - t) / np.linalg.norm(t) < 0.01
-            for d in res.layers:  # every detected layer lands on its true corners; measured over seeds
+            for d in (d for d in res.layers if d.layer in res.pose.layers):  # every layer the pose
+                # uses lands on its true corners (a CNN layer cut by the frame is reported, not used); seeds
                 # 0-39: at most 0.12 px from 20 px wide up, 0.93 px below (libapriltag's own, unrefined)
                 tol = 0.25 if r.layers[d.layer].width_px >= 20 else 1.5
                 assert np.abs(d.corners - r.layers[d.layer].corners).max() < tol, (h, d.layer, d.decoded)
@@ -202,3 +203,49 @@ def test_bundled_verifier_only_for_its_pad(cam):
     assert Detector(PadSpec.nested(), cam).verifier is not None  # the model ships in the package
     with pytest.warns(UserWarning, match=r"knows the pad with ids \(0, 1, 2\)"):
         assert Detector(PadSpec.nested(ids=(5, 6, 7)), cam).verifier is None
+
+
+def test_video_roi_decoding_matches_the_whole_frame(spec, cam):
+    """With capture times the decoder reads only around the last sighting (and the whole frame
+    every 10th frame or on a miss): the same poses, found again after a jump."""
+    from dataclasses import replace
+
+    roi_det = Detector(spec, cam, verifier=None)
+    full_det = Detector(spec, cam, replace(DetectorConfig(), roi=False), verifier=None)
+    rois = 0
+    for k in range(24):
+        x = 0.03 * k if k != 15 else -0.9  # frame 15: the pad jumps to the other side of the image
+        R, t = look_at((x, 0.1, 3.0 - 0.05 * k), (0.4 * x, 0.0, 0.0))
+        img = render_pad(spec, cam, R, t, 0.4).image
+        a, b = roi_det.detect(img, t=0.05 * k), full_det.detect(img, t=0.05 * k)
+        rois += roi_det._frames_since_full > 0
+        assert a.pose is not None and b.pose is not None, k
+        np.testing.assert_allclose(a.pose.t_cp, b.pose.t_cp, atol=2e-3 * np.linalg.norm(t))
+    assert rois >= 15  # most frames were read in the region only
+    # without capture times frames are independent: no region
+    roi_det.detect(img)
+    assert roi_det._frames_since_full == 0
+
+
+def test_without_times_the_rotation_prior_is_never_used(spec, cam):
+    """A stale rotation prior made results depend on frame order; without times, none is used."""
+    det = Detector(spec, cam, verifier=None)
+    R, t = look_at((0.5, 0.2, 2.0), (0, 0, 0))
+    det.detect(render_pad(spec, cam, R, t, 0.4).image)
+    assert det._prior_R(None) is None and not det._recently_decoded(None)
+    det.detect(render_pad(spec, cam, R, t, 0.4).image, t=1.0)
+    assert det._prior_R(1.2) is not None and det._prior_R(2.0) is None  # within / past prior_timeout_s
+
+
+def test_bench_reports_every_figure_it_promises():
+    """A small bench run: the report has the peers, the bands, wrong poses, worse frames, sizes
+    (no timing threshold here: timings are only printed, against peers in the same run)."""
+    from nestedtag.bench.detector import BenchConfig, format_report, run_bench
+
+    r = run_bench(BenchConfig(frames=12, pnp_trials=20), progress=False, sizes=((640, 360),), size_frames=4,
+                  pyapriltags=False)
+    assert set(r["accuracy"]) == {"ours", "libapriltag+IPPE"} and "5-15" in r["accuracy"]["ours"]
+    assert r["accuracy"]["ours"]["all"]["frames"] == 12 and set(r["wrong_poses"]) == set(r["accuracy"])
+    assert "640x360" in r["timing"] and r["ratio_tuned"] > 0
+    text = format_report(r)
+    assert "ratio" in text and "wrong poses" in text and "worse than libapriltag+IPPE" in text

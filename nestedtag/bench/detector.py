@@ -10,7 +10,7 @@ ratios are what the targets in the docs are about.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -83,17 +83,62 @@ def _median_ms(ts):
     return float(np.median(ts) * 1e3)
 
 
-def _peer_pose(spec, camera, dets):
-    """Raw libapriltag + cv2.solvePnP IPPE_SQUARE on the largest decoded layer."""
-    import cv2
+BANDS_M = ((0.0, 0.5), (0.5, 1.5), (1.5, 5.0), (5.0, 15.0), (15.0, float("inf")))
+WRONG_RANGE_PCT, WRONG_ROT_DEG = 5.0, 5.0  # a wrong pose: more than 5 % of range or 5 deg off
+WORSE_RANGE_PP, WORSE_ROT_DEG = 0.5, 2.0  # a frame where ours is worse than a peer on the same frame
 
-    by_layer = {spec.layer_index(d.id): d for d in dets if spec.layer_index(d.id) is not None}
-    if not by_layer:
-        return None
-    k = min(by_layer)
-    obj, img = ippe_square_inputs(by_layer[k].corners, spec.layers[k].tag_size_m)
-    ok, rv, tv = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE_SQUARE)
-    return tv.reshape(3) if ok else None
+
+def _errors(R, t, f) -> tuple[float, float]:
+    """(range error in % of the true range, rotation error in deg) of a pose against the frame's truth."""
+    from nestedtag.geometry.so3 import angle_between
+
+    true = float(np.linalg.norm(f.t_cp))
+    return abs(float(np.linalg.norm(t)) - true) / true * 100, float(np.degrees(angle_between(R, f.R_cp)))
+
+
+def _band_stats(rows, key):
+    """Per range band and overall: frames with a pose, median / p95 of range and rotation error."""
+    out = {}
+    for lo, hi in BANDS_M + ((0.0, float("inf")),):
+        sel = [r[key] for r in rows if r[key] is not None and lo <= r["range"] < hi]
+        name = "all" if (lo, hi) == (0.0, float("inf")) else (f"<{hi:g}" if lo == 0 else
+                                                               f">{lo:g}" if hi == float("inf") else f"{lo:g}-{hi:g}")
+        e = np.array(sel).reshape(-1, 2)
+        out[name] = {"poses": len(sel), "frames": sum(lo <= r["range"] < hi for r in rows),
+                     "range_median_pct": float(np.median(e[:, 0])) if len(e) else None,
+                     "range_p95_pct": float(np.percentile(e[:, 0], 95)) if len(e) else None,
+                     "rot_median_deg": float(np.median(e[:, 1])) if len(e) else None,
+                     "rot_p95_deg": float(np.percentile(e[:, 1], 95)) if len(e) else None}
+    return out
+
+
+def _timing(spec, camera, cfg, size, n, pyapriltags=None) -> dict:
+    """Median ms per frame at one frame size: ours, libapriltag with the detector's settings and
+    with its defaults, pyapriltags; on all and on the noisy frames."""
+    from nestedtag.detect import Detector, DetectorConfig
+
+    cam = camera if (camera.width, camera.height) == size else camera.scaled_to(*size)
+    frames = bench_frames(spec, cam, replace(cfg, frames=n))
+    tools = {"detect": Detector(spec, cam).detect, "apriltag_tuned": AprilTagDetector(DetectorConfig().apriltag).detect,
+             "apriltag": AprilTagDetector().detect}
+    if pyapriltags is not None:
+        tools["pyapriltags"] = lambda img: pyapriltags.det.detect(img)
+    times = {k: [] for k in tools}
+    for f in frames[:2]:
+        for fn in tools.values():
+            fn(f.image)
+    for f in frames:  # interleaved: a busy machine slows all alike
+        for k, fn in tools.items():
+            t0 = time.perf_counter()
+            fn(f.image)
+            times[k].append((time.perf_counter() - t0, f.degraded))
+    out = {"frames": n}
+    for k, v in times.items():
+        out[f"{k}_ms"] = _median_ms([x for x, _ in v])
+        out[f"{k}_ms_noisy"] = _median_ms([x for x, d in v if d])
+    out["ratio_tuned"] = out["detect_ms"] / out["apriltag_tuned_ms"]
+    out["fps_noisy"] = 1e3 / out["detect_ms_noisy"]
+    return out
 
 
 def _time_pnp(spec, camera, frames, trials):
@@ -148,18 +193,32 @@ def _time_pnp(spec, camera, frames, trials):
 
 
 def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, camera: Camera | None = None,
-              progress: bool = True) -> dict:
-    from nestedtag.detect import Detector
+              progress: bool = True, sizes: tuple = ((1920, 1080), (3840, 2160)), size_frames: int = 40,
+              pyapriltags: bool | None = None) -> dict:
+    """pyapriltags: None runs it when installed (the [bench] extra), False never."""
+    from nestedtag.detect import Detector, DetectorConfig
+
+    from .peers import LibapriltagPeer, PyapriltagsPeer
 
     spec = spec or PadSpec.nested()
     camera = camera or Camera.default()
     frames = bench_frames(spec, camera, cfg)
-    raw = AprilTagDetector()
+    peers = [LibapriltagPeer(spec)]
+    notes = []
+    if pyapriltags is None:
+        pyapriltags = PyapriltagsPeer.available()
+        if not pyapriltags:
+            notes.append("pyapriltags not installed (pip install 'nestedtag[bench]'): its columns are skipped")
+    py = PyapriltagsPeer(spec) if pyapriltags else None
+    if py is not None:
+        peers.append(py)
     det = Detector(spec, camera)
-    # warm both (texture caches, allocator pools)
-    for f in frames[:4]:
-        raw.detect(f.image)
+    tuned = AprilTagDetector(DetectorConfig().apriltag)
+    for f in frames[:4]:  # warm everything (texture caches, allocator pools)
         det.detect(f.image)
+        tuned.detect(f.image)
+        for p in peers:
+            p(f.image, camera)
     it = frames
     if progress:
         from tqdm import tqdm
@@ -168,62 +227,44 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
     n_layers = len(spec.layers)
     rows = []
     for f in it:
-        t0 = time.perf_counter()
-        raw_dets = raw.detect(f.image)
-        t_raw = time.perf_counter() - t0
         det.reset()  # frames are independent views: no prior pose
         t0 = time.perf_counter()
         res = det.detect(f.image)
         t_det = time.perf_counter() - t0
-        raw_ids = {d.id for d in raw_dets}
-        rows.append({
-            "f": f, "t_raw": t_raw, "t_det": t_det, "stages": res.timings_ms,
-            "raw_layers": [spec.layers[k].tag_id in raw_ids for k in range(n_layers)],
-            "our_layers": [res.layer(k) is not None for k in range(n_layers)],
-            "pose_t": None if res.pose is None else res.pose.t_cp,
-            "pose_layers": () if res.pose is None else res.pose.layers,
-            "peer_t": _peer_pose(spec, camera, raw_dets),
-        })
-    raw.close()
-    det.close()
-    # libapriltag alone with the detector's settings, on the same frames: how much of the
-    # difference to the raw peer is the decoder's contrast floor and how much the rest
-    from nestedtag.detect import DetectorConfig
-
-    tuned = AprilTagDetector(DetectorConfig().apriltag)
-    for r in rows:
         t0 = time.perf_counter()
-        tuned.detect(r["f"].image)
-        r["t_tuned"] = time.perf_counter() - t0
+        tuned.detect(f.image)
+        t_tuned = time.perf_counter() - t0
+        peer_out = [p(f.image, camera) for p in peers]
+        row = {"f": f, "range": float(np.linalg.norm(f.t_cp)), "t_det": t_det, "t_tuned": t_tuned,
+               "t_raw": peer_out[0].seconds, "stages": res.timings_ms,
+               "raw_layers": [spec.layers[k].tag_id in peer_out[0].ids for k in range(n_layers)],
+               "our_layers": [res.layer(k) is not None for k in range(n_layers)],
+               "pose_layers": () if res.pose is None else res.pose.layers,
+               "ours": None if res.pose is None or not res.pose.good else _errors(res.pose.R_cp, res.pose.t_cp, f)}
+        for p, o in zip(peers, peer_out):
+            row[p.name] = None if o.t_cp is None else _errors(o.R_cp, o.t_cp, f)
+            row[f"t_{p.name}"] = o.seconds
+        rows.append(row)
+    det.close()
     tuned.close()
-
-    def range_err(t_est, f):
-        return float(np.linalg.norm(t_est) - np.linalg.norm(f.t_cp)) / float(np.linalg.norm(f.t_cp)) * 100
-
-    def pos_err(t_est, f):
-        return float(np.linalg.norm(t_est - f.t_cp)) / float(np.linalg.norm(f.t_cp)) * 100
-
-    both = [r for r in rows if r["pose_t"] is not None and r["peer_t"] is not None]
-    multi = [r for r in both if len(r["pose_layers"]) >= 2]
-
-    def stats(sel, key, fn):
-        v = np.abs([fn(r[key], r["f"]) for r in sel])
-        return (float(np.median(v)), float(np.percentile(v, 95))) if len(v) else (float("nan"),) * 2
-
     out = {
-        "frames": len(rows), "seed": cfg.seed, "image": f"{camera.width}x{camera.height}",
+        "frames": len(rows), "seed": cfg.seed, "image": f"{camera.width}x{camera.height}", "notes": notes,
         "detect_ms": _median_ms([r["t_det"] for r in rows]),
         "apriltag_ms": _median_ms([r["t_raw"] for r in rows]),
+        "apriltag_tuned_ms": _median_ms([r["t_tuned"] for r in rows]),
         "detect_ms_noisy": _median_ms([r["t_det"] for r in rows if r["f"].degraded]),
         "apriltag_ms_noisy": _median_ms([r["t_raw"] for r in rows if r["f"].degraded]),
+        "apriltag_tuned_ms_noisy": _median_ms([r["t_tuned"] for r in rows if r["f"].degraded]),
+        "apriltag_tuned_min_white_black_diff": DetectorConfig().apriltag.min_white_black_diff,
         "stage_ms": {k: float(np.median([r["stages"][k] for r in rows])) for k in rows[0]["stages"]},
     }
     out["ratio"] = out["detect_ms"] / out["apriltag_ms"]
+    out["ratio_tuned"] = out["detect_ms"] / out["apriltag_tuned_ms"]
     out["fps_noisy"] = 1e3 / out["detect_ms_noisy"]
-    out["apriltag_tuned_min_white_black_diff"] = DetectorConfig().apriltag.min_white_black_diff
-    out["apriltag_tuned_ms"] = _median_ms([r["t_tuned"] for r in rows])
-    out["apriltag_tuned_ms_noisy"] = _median_ms([r["t_tuned"] for r in rows if r["f"].degraded])
-    # detection per layer: rate and range, ours and raw; a regression is raw seeing what we miss
+    if py is not None:
+        out["pyapriltags_setup_s"] = py.setup_s
+        out["pyapriltags_ms"] = _median_ms([r["t_pyapriltags+IPPE"] for r in rows])
+    # detection per layer: rate and reach, ours and raw; a regression is raw seeing what we miss
     per_layer = []
     for k in range(n_layers):
         hs_raw = [r["f"].height_m for r in rows if r["raw_layers"][k]]
@@ -236,51 +277,61 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
             "regressions": sum(1 for r in rows if r["raw_layers"][k] and not r["our_layers"][k]),
         })
     out["layers"] = per_layer
-    out["pose_frames"] = sum(r["pose_t"] is not None for r in rows)
-    out["peer_pose_frames"] = sum(r["peer_t"] is not None for r in rows)
-    for name, sel in (("", both), ("_multi", multi)):
-        m, p = stats(sel, "pose_t", range_err)
-        pm, pp = stats(sel, "peer_t", range_err)
-        out[f"range_err_median_pct{name}"], out[f"range_err_p95_pct{name}"] = m, p
-        out[f"peer_range_err_median_pct{name}"], out[f"peer_range_err_p95_pct{name}"] = pm, pp
-        m, p = stats(sel, "pose_t", pos_err)
-        pm, pp = stats(sel, "peer_t", pos_err)
-        out[f"pos_err_median_pct{name}"], out[f"pos_err_p95_pct{name}"] = m, p
-        out[f"peer_pos_err_median_pct{name}"], out[f"peer_pos_err_p95_pct{name}"] = pm, pp
-    out["compared_frames"], out["compared_frames_multi"] = len(both), len(multi)
+    methods = ["ours"] + [p.name for p in peers]
+    out["accuracy"] = {m: _band_stats(rows, m) for m in methods}
+    out["wrong_poses"] = {m: sum(1 for r in rows if r[m] is not None and (r[m][0] > WRONG_RANGE_PCT
+                                                                           or r[m][1] > WRONG_ROT_DEG)) for m in methods}
+    out["pose_frames"] = {m: sum(r[m] is not None for r in rows) for m in methods}
+    peer = peers[0].name
+    worse = [i for i, r in enumerate(rows) if r["ours"] is not None and r[peer] is not None
+             and (r["ours"][0] > r[peer][0] + WORSE_RANGE_PP or r["ours"][1] > r[peer][1] + WORSE_ROT_DEG)]
+    out["worse_than_peer"] = {"peer": peer, "frames": len(worse), "which": worse[:20]}
+    out["timing"] = {f"{w}x{h}": _timing(spec, camera, cfg, (w, h), size_frames, py) for w, h in sizes}
     out.update(_time_pnp(spec, camera, frames, cfg.pnp_trials))
     return out
 
 
 def format_report(r: dict) -> str:
-    L = []
-    L.append(f"nestedtag bench: {r['frames']} frames {r['image']}, heights 0.3-30 m, tilts to 30 deg, "
-             f"half blurred + noisy (seed {r['seed']})")
-    L.append(f"  detect        {r['detect_ms']:7.2f} ms/frame   raw libapriltag {r['apriltag_ms']:7.2f} ms   "
-             f"ratio {r['ratio']:.2f}x (target <= 1.5x)")
+    L = [f"nestedtag bench: {r['frames']} frames {r['image']}, heights 0.3-30 m, tilts to 30 deg, half blurred + "
+         f"noisy (seed {r['seed']})"]
+    L += [f"  note: {n}" for n in r.get("notes", [])]
+    L.append(f"  detect        {r['detect_ms']:7.2f} ms/frame   libapriltag with the detector's settings "
+             f"(min_white_black_diff {r['apriltag_tuned_min_white_black_diff']}) {r['apriltag_tuned_ms']:.2f} ms   "
+             f"ratio {r['ratio_tuned']:.2f}x (target <= 1.5x)")
+    L.append(f"                libapriltag's defaults {r['apriltag_ms']:.2f} ms (ratio {r['ratio']:.2f}x)"
+             + (f"; pyapriltags {r['pyapriltags_ms']:.2f} ms after {r['pyapriltags_setup_s']:.1f} s of set-up"
+                if "pyapriltags_ms" in r else ""))
     L.append(f"  noisy frames  {r['detect_ms_noisy']:7.2f} ms/frame = {r['fps_noisy']:.0f} frames/s (target >= 60)   "
-             f"raw {r['apriltag_ms_noisy']:.2f} ms")
-    L.append(f"  libapriltag with the detector's settings (min_white_black_diff "
-             f"{r['apriltag_tuned_min_white_black_diff']}): "
-             f"{r['apriltag_tuned_ms']:.2f} ms all, {r['apriltag_tuned_ms_noisy']:.2f} ms noisy")
+             f"tuned libapriltag {r['apriltag_tuned_ms_noisy']:.2f} ms, defaults {r['apriltag_ms_noisy']:.2f} ms")
+    for size, t in r.get("timing", {}).items():
+        extra = f", pyapriltags {t['pyapriltags_ms_noisy']:.1f}" if "pyapriltags_ms_noisy" in t else ""
+        L.append(f"  {size:>9}     noisy: detect {t['detect_ms_noisy']:.1f} ms = {t['fps_noisy']:.0f} frames/s, tuned "
+                 f"libapriltag {t['apriltag_tuned_ms_noisy']:.1f}, defaults {t['apriltag_ms_noisy']:.1f}{extra}; "
+                 f"ratio (all) {t['ratio_tuned']:.2f}x ({t['frames']} frames)")
     L.append("  stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms"].items()))
-    L.append("  layer  id   frames ours/raw   range ours (m)     range raw (m)    regressions")
+    L.append("  layer  id   frames ours/raw   reach ours (m)     reach raw (m)    regressions")
     for x in r["layers"]:
         fr = lambda v: "-" if v is None else f"{v[0]:5.2f}-{v[1]:5.2f}"
         L.append(f"  {x['layer']:5d} {x['id']:3d}   {x['our_frames']:4d}/{x['raw_frames']:<4d}     "
                  f"{fr(x['our_range_m']):>14}   {fr(x['raw_range_m']):>14}   {x['regressions']:5d}")
-    L.append(f"  pose on {r['pose_frames']} frames (peer {r['peer_pose_frames']}); compared on "
-             f"{r['compared_frames']} ({r['compared_frames_multi']} with >= 2 layers)")
-    L.append("                         ours median / p95      peer median / p95   (% of range)")
-    for name, label in (("", "all"), ("_multi", ">=2 layers")):
-        L.append(f"  range error {label:>10}  {r['range_err_median_pct' + name]:7.3f} / {r['range_err_p95_pct' + name]:7.3f}"
-                 f"      {r['peer_range_err_median_pct' + name]:7.3f} / {r['peer_range_err_p95_pct' + name]:7.3f}")
-        L.append(f"  position err {label:>9}  {r['pos_err_median_pct' + name]:7.3f} / {r['pos_err_p95_pct' + name]:7.3f}"
-                 f"      {r['peer_pos_err_median_pct' + name]:7.3f} / {r['peer_pos_err_p95_pct' + name]:7.3f}")
+    methods = list(r["accuracy"])
+    L.append("  range error % of range (median / p95) and rotation error deg (median / p95), by true range:")
+    L.append("    band (m)    " + "".join(f"{m:>34}" for m in methods))
+    for band in r["accuracy"]["ours"]:
+        cells = []
+        for m in methods:
+            b = r["accuracy"][m][band]
+            cells.append(f"{b['poses']:>4}/{b['frames']:<4}" + (
+                f"{b['range_median_pct']:6.3f}/{b['range_p95_pct']:6.3f} {b['rot_median_deg']:5.2f}/{b['rot_p95_deg']:5.1f}"
+                if b["poses"] else " " * 25))
+        L.append(f"    {band:>10}  " + "".join(f"{c:>34}" for c in cells))
+    L.append("  wrong poses (> 5 % or > 5 deg): " + ", ".join(f"{m} {v}" for m, v in r["wrong_poses"].items()))
+    w = r["worse_than_peer"]
+    L.append(f"  frames where ours is worse than {w['peer']} (> 0.5 pp of range or > 2 deg): {w['frames']}"
+             + (f" {w['which']}" if w["frames"] else ""))
     if "pnp_us" in r:
         L.append(f"  PnP (4 corners, {r['pnp_sets']} sets): neurodynamic {r['pnp_us']:.1f} us, "
                  f"cv2 ITERATIVE {r['cv2_iterative_us']:.1f} us "
                  f"(ratio {r['pnp_us'] / r['cv2_iterative_us']:.2f}), IPPE_SQUARE {r['cv2_ippe_square_us']:.1f} us; "
                  f"RMS above ITERATIVE's at most {r['pnp_rms_minus_iterative_px_max']:.1e} px")
     return "\n".join(L)
-

@@ -43,12 +43,19 @@ class Decoder:
         self._det = AprilTagDetector(params)
         self._layer_of = {layer.tag_id: k for k, layer in enumerate(pad.layers)}
 
-    def __call__(self, gray: np.ndarray) -> list[LayerDetection]:
+    def __call__(self, gray: np.ndarray, roi: tuple[int, int, int, int] | None = None) -> list[LayerDetection]:
+        """Decode the frame, or only the region ``roi`` = (x0, y0, x1, y1) of it (corners are
+        returned in the whole frame's pixels either way)."""
+        if roi is None:
+            img, off = gray, np.zeros(2)
+        else:
+            x0, y0, x1, y1 = roi
+            img, off = gray[y0:y1, x0:x1], np.array([x0, y0], float)
         out = []
-        for d in self._det.detect(gray):
+        for d in self._det.detect(img):
             k = self._layer_of.get(d.id)
             if k is not None:
-                out.append(LayerDetection(d.id, k, d.corners, True, d.decision_margin, d.hamming))
+                out.append(LayerDetection(d.id, k, d.corners + off, True, d.decision_margin, d.hamming))
         return out
 
     def close(self) -> None:

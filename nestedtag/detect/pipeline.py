@@ -17,7 +17,7 @@ import numpy as np
 from nestedtag.apriltag import DetectorParams, as_gray_u8
 from nestedtag.errors import ConfigError
 from nestedtag.geometry.camera import Camera
-from nestedtag.geometry.pnp import PnPConfig, PnPResult, solve_pnp
+from nestedtag.geometry.pnp import PnPConfig, PnPResult, reprojection_rms, solve_pnp
 from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
 from nestedtag.pad import PadSpec
 
@@ -60,6 +60,14 @@ class DetectorConfig:
     verifier_threshold: float = 0.97  # the CNN alone: false-positive rate 6.9e-5 on 102k held-out not-a-pad
     # patches with the bundled model, validation accuracy 99.59 % (MODEL_CARD.md; at 0.9: 1.1e-4, 99.70 %)
     max_verify: int = 16  # candidates per frame the CNN sees (nested predictions first, then the largest)
+    edge_candidates_when_decoded: bool = False  # True: also search edges when a layer decoded (slower)
+    roi: bool = True  # video: decode only around where the pad was (capture times within prior_timeout_s)
+    roi_margin: float = 1.0  # ... grown by this share of its size on every side (and 48 px)
+    roi_full_every: int = 10  # ... and the whole frame every this many frames (a second pad, a jump)
+    outlier_px: float = 1.5  # an undecoded layer missed by more than this (px RMS) after the joint solve ...
+    outlier_ratio: float = 4.0  # ... and by this many times the decoded layers' residual is dropped
+    max_reproj_px: float = 1.5  # a pose is flagged (not good) beyond this RMS ...
+    max_reproj_frac: float = 0.02  # ... plus this share of its smallest layer's side (blur grows with size)
 
     def __post_init__(self) -> None:
         if not 0 < self.layer_tol < 1:
@@ -77,7 +85,8 @@ class Pose:
 
     cov: (6, 6) over (d [rad], t_cp [m]), d the rotation error in the camera frame
     (R_cp = exp(psi(d)) R_cp_hat), as :class:`~nestedtag.geometry.pnp.PnPResult`.
-    layers: indices of the layers used.
+    layers: indices of the layers used. good: False when ``flags`` says why the pose is
+    implausible (guidance refuses it; it is reported all the same).
     """
 
     R_cp: np.ndarray
@@ -86,6 +95,8 @@ class Pose:
     cov: np.ndarray
     ambiguity: float
     layers: tuple[int, ...]
+    good: bool = True
+    flags: tuple[str, ...] = ()
 
     @property
     def range_m(self) -> float:
@@ -95,7 +106,7 @@ class Pose:
         return {"R_cp": np.round(self.R_cp, 6).tolist(), "t_cp": np.round(self.t_cp, 5).tolist(),
                 "reproj_px": round(self.reproj_px, 4), "cov": self.cov.tolist(),
                 "ambiguity": None if not np.isfinite(self.ambiguity) else round(self.ambiguity, 3),
-                "layers": list(self.layers)}
+                "layers": list(self.layers), "good": self.good, "flags": list(self.flags)}
 
 
 @dataclass(frozen=True, eq=False)
@@ -151,6 +162,8 @@ class Detector:
         self._cams: dict[tuple[int, int], Camera] = {}
         self._prior: tuple[float | None, np.ndarray] | None = None
         self._decoded: tuple[float | None, bool] | None = None  # when a decoded layer last made a pose
+        self._last_seen: tuple[float | None, np.ndarray] | None = None  # (t, corners) of the last pose
+        self._frames_since_full = 0
 
     def camera_for(self, w: int, h: int) -> Camera:
         """The camera for frames of this size (K rescaled once per size, with a warning)."""
@@ -169,14 +182,22 @@ class Detector:
         t0 = time.perf_counter()
         gray = as_gray_u8(image)
         cam = self.camera_for(gray.shape[1], gray.shape[0])
-        dets = self._decoder(gray)
+        roi = self._roi(t, gray.shape)
+        dets = self._decoder(gray, roi)
+        if roi is not None and not dets:  # the pad left the region: the whole frame
+            roi = None
+            dets = self._decoder(gray)
+        self._frames_since_full = 0 if roi is None else self._frames_since_full + 1
         t1 = time.perf_counter()
         timings["decode"] = (t1 - t0) * 1e3
 
         quads: list[np.ndarray] = []
         if cfg.candidates.enabled and len(dets) < len(self.pad.layers):
             quads = self._predicted_quads(gray, dets, cam)
-            quads += find_candidates(gray, cfg.candidates, exclude=[d.corners for d in dets] + quads)
+            # with a decoded layer the nesting says where every other layer is: the edge stage (the
+            # detector's costliest, 2-3 ms) only runs when nothing decoded
+            if not dets or cfg.edge_candidates_when_decoded:
+                quads += find_candidates(gray, cfg.candidates, exclude=[d.corners for d in dets] + quads)
         t2 = time.perf_counter()
         timings["candidates"] = (t2 - t1) * 1e3
 
@@ -206,17 +227,14 @@ class Detector:
         und = [cam.undistort_pixels(d.corners) for d in dets]
         kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol)
         # integrity: a layer the CNN accepted whose printed tag is cut by the frame edge has corners
-        # the CNN had to guess (2-26 px off, measured): it never enters the pose
-        partial = [i for i in kept if not dets[i].decoded
-                   and not self._whole_tag_in_view(und[i], dets[i].layer, cam, gray.shape)]
-        if partial:
-            kept = [i for i in kept if i not in partial]
-            rejected += partial
+        # the CNN had to guess (2-26 px off, measured): it is reported, but never enters the pose
+        partial = {i for i in kept if not dets[i].decoded
+                   and not self._whole_tag_in_view(und[i], dets[i].layer, cam, gray.shape)}
         t4 = time.perf_counter()
         timings["layers"] = (t4 - t3) * 1e3
 
         pose = None
-        use = [i for i in kept if mean_side(und[i]) >= cfg.min_layer_px]
+        use = [i for i in kept if mean_side(und[i]) >= cfg.min_layer_px and i not in partial]
         # CNN-verified layers alone make a pose only with corroboration (see verified_alone_layers)
         if use and not any(dets[i].decoded for i in use) and len(use) < cfg.verified_alone_layers \
                 and not self._recently_decoded(t) \
@@ -225,19 +243,25 @@ class Detector:
             kept = [i for i in kept if i not in use]
             use = []
         if use:
-            obj = np.concatenate([self.pad.layers[dets[i].layer].corners_m for i in use])
-            img = np.concatenate([und[i] for i in use])
             prior_R = self._prior_R(t)
-            try:
-                res: PnPResult = solve_pnp(obj, img, cam.K, cfg.pnp, prior_R)
-            except ValueError:
-                res = None
+            res = self._solve(dets, und, use, cam, prior_R)
+            # integrity: an undecoded layer whose residual is out of line with the decoded ones is
+            # dropped and the pose solved again without it
+            outlier = self._residual_outlier(dets, und, use, cam, res) if res is not None else None
+            if outlier is not None:
+                use = [i for i in use if i != outlier]
+                kept = [i for i in kept if i != outlier]
+                rejected.append(outlier)
+                res = self._solve(dets, und, use, cam, prior_R)
             if res is not None and res.t_cp[2] > 0:
-                pose = Pose(res.R_cp, res.t_cp, res.reproj_px, res.cov, res.ambiguity,
-                            tuple(sorted(dets[i].layer for i in use)))
-                self._prior = (t, res.R_cp)
-                if any(dets[i].decoded for i in use):
-                    self._decoded = (t, True)
+                self._last_seen = (t, np.concatenate([dets[i].corners for i in kept]))
+                layers_used = tuple(sorted(dets[i].layer for i in use))
+                flags = self._implausible(res, [und[i] for i in use])
+                pose = Pose(res.R_cp, res.t_cp, res.reproj_px, res.cov, res.ambiguity, layers_used, not flags, flags)
+                if pose.good:  # a flagged pose never becomes the next frame's prior
+                    self._prior = (t, res.R_cp)
+                    if any(dets[i].decoded for i in use):
+                        self._decoded = (t, True)
         timings["pnp"] = (time.perf_counter() - t4) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
         kept_sorted = sorted(kept, key=lambda i: dets[i].layer)
@@ -260,10 +284,9 @@ class Detector:
         for k, layer in enumerate(self.pad.layers):
             if k in have:
                 continue
-            px = _distorted(cam, apply_homography(H, np.vstack([layer.corners_m, layer.outline_m])[:, :2]))
-            corners, outline = px[:4], px[4:]
-            if not _inside(outline, gray.shape) or mean_side(corners) < self.config.candidates.min_side_px:
-                continue  # the whole tag must be in view
+            corners = _distorted(cam, apply_homography(H, layer.corners_m[:, :2]))
+            if not _inside(corners, gray.shape) or mean_side(corners) < self.config.candidates.min_side_px:
+                continue  # the border square must be in view (a layer cut by the frame is reported, not used)
             out.append(refine_corners(gray, corners))
         return out
 
@@ -281,24 +304,75 @@ class Detector:
         known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True)
         return known >= self.config.code_min_known and mism <= self.config.code_max_mismatch
 
+    def _roi(self, t: float | None, shape) -> tuple[int, int, int, int] | None:
+        """Video (capture times given): the region around where the pad was a moment ago, grown
+        by ``roi_margin`` of its size; None (the whole frame) without a recent sighting, every
+        ``roi_full_every`` frames, or when the region would be most of the frame anyway."""
+        cfg = self.config
+        if not cfg.roi or t is None or self._last_seen is None or self._last_seen[0] is None:
+            return None
+        t_seen, pts = self._last_seen
+        if not 0 <= t - t_seen <= cfg.prior_timeout_s or self._frames_since_full + 1 >= cfg.roi_full_every:
+            return None
+        h, w = shape[:2]
+        lo, hi = pts.min(axis=0), pts.max(axis=0)
+        grow = cfg.roi_margin * float((hi - lo).max()) + 48
+        x0, y0 = (int(np.floor(v - grow)) // 2 * 2 for v in lo)  # even: libapriltag decimates by 2
+        x1, y1 = (int(np.ceil(v + grow)) for v in hi)
+        x0, y0, x1, y1 = max(0, x0), max(0, y0), min(w, x1), min(h, y1)
+        if (x1 - x0) * (y1 - y0) > 0.6 * w * h:
+            return None
+        return x0, y0, x1, y1
+
+    def _solve(self, dets, und, use, cam: Camera, prior_R) -> PnPResult | None:
+        obj = np.concatenate([self.pad.layers[dets[i].layer].corners_m for i in use])
+        img = np.concatenate([und[i] for i in use])
+        try:
+            return solve_pnp(obj, img, cam.K, self.config.pnp, prior_R)
+        except ValueError:
+            return None
+
+    def _residual_outlier(self, dets, und, use, cam: Camera, res: PnPResult) -> int | None:
+        """The undecoded layer whose corners the joint pose misses by far more than the decoded
+        layers' (and by more than outlier_px): a CNN verdict with corners the pad cannot have."""
+        if len(use) < 2 or all(dets[i].decoded for i in use) or not any(dets[i].decoded for i in use):
+            return None
+        rms = {i: reprojection_rms(self.pad.layers[dets[i].layer].corners_m, und[i], cam.K, res.R_cp, res.t_cp)
+               for i in use}
+        ref = max(rms[i] for i in use if dets[i].decoded)
+        worst = max((i for i in use if not dets[i].decoded), key=lambda i: rms[i])
+        limit = max(self.config.outlier_px, self.config.outlier_ratio * ref)
+        return worst if rms[worst] > limit else None
+
+    def _implausible(self, res: PnPResult, layers_px: list[np.ndarray]) -> tuple[str, ...]:
+        """Why a pose can't be trusted, or () for a good one: a reprojection error beyond what
+        corner noise gives for layers of this size (a wrong corner, a wrong layer)."""
+        smallest = min(mean_side(q) for q in layers_px)
+        limit = self.config.max_reproj_px + self.config.max_reproj_frac * smallest
+        return (f"reprojection {res.reproj_px:.2f} px > {limit:.2f} px",) if res.reproj_px > limit else ()
+
     def _recently_decoded(self, t: float | None) -> bool:
-        if self._decoded is None:
+        """A decoded pose within prior_timeout_s of capture time t; never without times (frames
+        without times are independent)."""
+        if self._decoded is None or t is None or self._decoded[0] is None:
             return False
-        t_dec = self._decoded[0]
-        return t is None or t_dec is None or 0 <= t - t_dec <= self.config.prior_timeout_s
+        return 0 <= t - self._decoded[0] <= self.config.prior_timeout_s
 
     def _prior_R(self, t: float | None) -> np.ndarray | None:
-        if self._prior is None:
+        """The previous rotation, to break a planar ambiguity, only when both frames have capture
+        times within prior_timeout_s: without times, frames are independent (their order must not
+        change a result)."""
+        if self._prior is None or t is None or self._prior[0] is None:
             return None
         t_prev, R = self._prior
-        if t is None or t_prev is None or 0 <= t - t_prev <= self.config.prior_timeout_s:
-            return R
-        return None
+        return R if 0 <= t - t_prev <= self.config.prior_timeout_s else None
 
     def reset(self) -> None:
         """Forget the previous pose (a new video, a cut)."""
         self._prior = None
         self._decoded = None
+        self._last_seen = None
+        self._frames_since_full = 0
 
     def close(self) -> None:
         self._decoder.close()

@@ -17,6 +17,7 @@ import numpy as np
 __all__ = ["refine_corners"]
 
 _SAMPLES_PER_SIDE = 24
+_TS = np.linspace(0.12, 0.88, _SAMPLES_PER_SIDE)  # where along each side the profiles are taken
 _MAX_REACH_PX = 6.0  # wider windows only add noise
 
 
@@ -28,58 +29,63 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3
     import cv2
 
     c = np.asarray(corners, float)
-    sides = np.linalg.norm(np.roll(c, -1, axis=0) - c, axis=1)
+    b = c[[1, 2, 3, 0]]
+    sides = np.sqrt(((b - c) ** 2).sum(axis=1))
     cell = sides.min() / 6.0  # 6 cells across the border square
     if cell < min_cell_px:
         return c.copy()
     reach = min(0.45 * cell, _MAX_REACH_PX)
-    offsets = np.linspace(-reach, reach, max(7, int(2 * reach) * 2 + 1))
-    ts = np.linspace(0.12, 0.88, _SAMPLES_PER_SIDE)
+    n_off = max(7, int(2 * reach) * 2 + 1)
+    step = 2 * reach / (n_off - 1)
+    offsets = np.arange(n_off) * step - reach
     a = c
-    b = np.roll(c, -1, axis=0)
     d = (b - a) / sides[:, None]
     # inward normal: corners are counter-clockwise in the image (y down), so inside is to the right
     nrm = np.stack([-d[:, 1], d[:, 0]], axis=1)
-    centre = c.mean(axis=0)
-    flip = np.sign(np.einsum("ij,ij->i", centre - a, nrm))
+    flip = np.sign(((c.mean(axis=0) - a) * nrm).sum(axis=1))
     nrm *= flip[:, None]
-    base = a[:, None, :] + ts[None, :, None] * (b - a)[:, None, :]  # (4, S, 2)
-    pts = base[:, :, None, :] + offsets[None, None, :, None] * nrm[:, None, None, :]  # (4, S, O, 2)
-    mx = pts[..., 0].astype(np.float32).reshape(-1, offsets.size)
-    my = pts[..., 1].astype(np.float32).reshape(-1, offsets.size)
+    base = a[:, None, :] + _TS[None, :, None] * (b - a)[:, None, :]  # (4, S, 2)
+    pts = (base[:, :, None, :] + offsets[None, None, :, None] * nrm[:, None, None, :]).astype(np.float32)
+    mx = pts[..., 0].reshape(-1, n_off)
+    my = pts[..., 1].reshape(-1, n_off)
     prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    prof = prof.reshape(4, ts.size, offsets.size)
+    prof = prof.reshape(4, _TS.size, n_off)
     # Edge position from the area under the profile: for a step edge blurred by any symmetric
     # kernel and area-sampled, x* = x_end - integral(p - lo) / (hi - lo) is exact, and noise
     # enters it with zero mean (a gradient peak or a clipped-gradient centroid is biased by
     # blur or by noise). lo and hi: mean levels over the outer quarter of each side.
-    q = max(2, offsets.size // 4)
-    lo = prof[..., :q].mean(axis=2)
-    hi = prof[..., -q:].mean(axis=2)
+    q = max(2, n_off // 4)
+    lo = prof[..., :q].sum(axis=2) / q
+    hi = prof[..., -q:].sum(axis=2) / q
     contrast = hi - lo
-    step = offsets[1] - offsets[0]
-    area = ((prof[..., 1:] + prof[..., :-1]) * 0.5 - lo[..., None]).sum(axis=2) * step  # trapezoid
-    pos = offsets[-1] - area / np.where(contrast > 1e-3, contrast, 1.0)
+    # the trapezoid rule, summed in closed form: sum((p[k] + p[k+1]) / 2 - lo) * step
+    area = (prof.sum(axis=2) - 0.5 * (prof[..., 0] + prof[..., -1]) - (n_off - 1) * lo) * step
+    pos = reach - area / np.where(contrast > 1e-3, contrast, 1.0)
     weight = np.where((contrast > 8.0) & (np.abs(pos) < reach), contrast, 0.0)
     edge_pts = base + pos[..., None] * nrm[:, None, :]
-    lines = []
-    for s in range(4):
-        w = weight[s]
-        if w.sum() <= 0 or np.count_nonzero(w > 0.25 * w.max()) < 6:
-            return c.copy()
-        keep = w > 0.25 * w.max()
-        p, ww = edge_pts[s][keep], w[keep]
-        m = (p * ww[:, None]).sum(0) / ww.sum()
-        q = (p - m) * np.sqrt(ww)[:, None]
-        _, _, vt = np.linalg.svd(q, full_matrices=False)
-        n = vt[1]  # line normal
-        lines.append(np.array([n[0], n[1], -n @ m]))
-    out = np.empty((4, 2))
-    for i in range(4):  # corner i is where side i-1 meets side i
-        p = np.cross(lines[i - 1], lines[i])
-        if abs(p[2]) < 1e-12:
-            return c.copy()
-        out[i] = p[:2] / p[2]
+    # one weighted total-least-squares line per side, all four at once: the normal is the
+    # eigenvector of the smaller eigenvalue of the weighted 2x2 scatter (closed form)
+    wmax = weight.max(axis=1, keepdims=True)
+    w = np.where(weight > 0.25 * wmax, weight, 0.0)
+    if np.any(wmax[:, 0] <= 0) or np.any(np.count_nonzero(w, axis=1) < 6):
+        return c.copy()
+    wsum = w.sum(axis=1)
+    m = np.einsum("ij,ijk->ik", w, edge_pts) / wsum[:, None]  # (4, 2) weighted means
+    dev = edge_pts - m[:, None, :]
+    sxx = np.einsum("ij,ij->i", w, dev[..., 0] ** 2)
+    syy = np.einsum("ij,ij->i", w, dev[..., 1] ** 2)
+    sxy = np.einsum("ij,ij->i", w, dev[..., 0] * dev[..., 1])
+    theta = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # direction of the line
+    nx, ny = -np.sin(theta), np.cos(theta)  # its normal
+    cl = -(nx * m[:, 0] + ny * m[:, 1])
+    # corner i is where side i-1 meets side i: the cross product of the two lines
+    j = [3, 0, 1, 2]
+    px = ny[j] * cl - cl[j] * ny
+    py = cl[j] * nx - nx[j] * cl
+    pz = nx[j] * ny - ny[j] * nx
+    if np.any(np.abs(pz) < 1e-12):
+        return c.copy()
+    out = np.stack([px / pz, py / pz], axis=1)
     if np.abs(out - c).max() > 0.5 * cell:  # the fit wandered off: keep the input
         return c.copy()
     return out

@@ -37,7 +37,7 @@ import numpy as np
 
 from nestedtag.errors import ConfigError
 
-from .so3 import angle_between, left_jacobian
+from .so3 import angle_between, left_jacobian, rotvec_from_rotation
 
 __all__ = ["PnPConfig", "PnPResult", "solve_pnp", "refine_pose", "camera_position_in_pad",
            "reprojection_rms", "ippe_square_inputs"]
@@ -311,6 +311,10 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
                 ratio = 1.0 / ratio
     x, V, H, steps, conv = sols[0]
     R = cv2.Rodrigues(x[:3])[0]
+    twin = None  # the other planar solution when the choice between the two is close
+    if len(seeds) > 1 and ratio < cfg.ambiguity_ratio:
+        other = sols[1][0] if len(sols) > 1 else np.concatenate([np.ravel(rv2), np.ravel(tv2)])
+        twin = (cv2.Rodrigues(other[:3])[0], other[3:], V_other)
     npts = obj.shape[0]
     dof = 2 * npts - 6
     # noise variance: residuals blended with the prior, which dominates with few corners
@@ -325,6 +329,13 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
     H_inv[:3, :] = Jl @ H_inv[:3, :]
     H_inv[:, :3] = H_inv[:, :3] @ Jl.T
     cov = s2 * H_inv
+    if twin is not None:
+        # an ambiguous planar pose: the covariance of the two-solution mixture, weighted by their
+        # likelihoods exp(-V / s2), so that it covers the error when the other twin is the truth
+        R_o, t_o, V_o = twin
+        w = 1.0 / (1.0 + np.exp(np.clip((min(abs(V_o), 1e300) - V) / max(s2, 1e-12), -50, 50)))
+        delta = np.concatenate([rotvec_from_rotation(R_o @ R.T), t_o - x[3:]])
+        cov = cov + w * (1.0 - w) * np.outer(delta, delta)
     return PnPResult(R_cp=R, t_cp=x[3:].copy(), rotvec=x[:3].copy(),
                      reproj_px=float(np.sqrt(2 * V / npts)), cov=cov, ambiguity=float(ratio),
                      steps=steps, converged=conv, n_points=npts)

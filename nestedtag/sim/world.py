@@ -110,7 +110,7 @@ def simulate(scenario: Scenario, controller: ControllerPreset, seed: int = 0, pa
                 if rng.random() < scenario.blur_prob:
                     img = degrade(img, rng)
                 res = detector.detect(img, t)
-                if res.pose is not None:
+                if res.pose is not None and res.pose.good:
                     att_noise = cv2.Rodrigues(0.005 * rng.normal(size=3))[0]  # IMU attitude error
                     pending.append((t + scenario.detect_latency_s,
                                     ("vision", (t, res.pose.t_cp, res.pose.cov[3:, 3:], q_nav, att_noise @ R_wb,
