@@ -72,13 +72,28 @@ def test_other_frame_size_rescales_and_warns_once(spec, cam):
 
 
 class _ForgedVerifier:
-    """Says every candidate is layer 2 at a fixed wrong place, or at its true place."""
+    """Says every candidate is layer 2 (or ``layer``) at a fixed wrong place, or at its true place."""
 
-    def __init__(self, corners):
-        self.corners = corners
+    def __init__(self, corners, layer=2):
+        self.corners, self.layer = corners, layer
 
     def __call__(self, gray, quads):
-        return [Verdict(2, 0.99, self.corners) for _ in quads]
+        return [Verdict(self.layer, 0.99, self.corners) for _ in quads]
+
+
+class _TruthVerifier:
+    """Names each candidate's true layer and gives its true corners, shifted by ``offsets``."""
+
+    def __init__(self, truth, offsets):
+        self.truth, self.offsets = truth, offsets
+
+    def __call__(self, gray, quads):
+        out = []
+        for q in quads:
+            k = next((k for k, L in enumerate(self.truth) if np.linalg.norm(q.mean(0) - L.corners.mean(0)) < 5
+                      and abs(np.ptp(q[:, 0]) - np.ptp(L.corners[:, 0])) < 5), None)
+            out.append(Verdict(k, 0.99, None if k is None else self.truth[k].corners + self.offsets.get(k, 0.0)))
+        return out
 
 
 def _view_with_unreadable_inner(spec, cam):
@@ -112,6 +127,73 @@ def test_verifier_accepted_layer_used_and_outlier_dropped(spec, cam):
     bad = Detector(spec, cam, verifier=_ForgedVerifier(wrong)).detect(img)
     assert bad.layer(2) is None and any(d.layer == 2 for d in bad.rejected)
     assert 2 not in bad.pose.layers
+
+
+def test_cnn_layer_cut_by_the_frame_is_reported_but_not_in_the_pose(spec, cam, rng):
+    """The CNN had to guess the corners of a tag whose cells run out of the frame (2-26 px off,
+    measured): it is reported, but only decoded or whole-in-view layers make the pose."""
+    for _ in range(3):
+        x = rng.uniform(-0.04, 0.04)
+        R, t = look_at((x, 0.02, 1.0), (0.5 * x, 0, 0))
+        r = render_pad(spec, cam, R, t, 0.45)
+        assert not r.layers[0].in_view and r.layers[1].in_view  # the outer tag is cut by the frame
+        res = Detector(spec, cam, verifier=_ForgedVerifier(r.layers[0].corners, layer=0)).detect(r.image)
+        assert res.layer(0) is not None and not res.layer(0).decoded  # found by the CNN, reported
+        assert 0 not in res.pose.layers and res.pose.good
+
+
+def test_undecoded_layer_out_of_line_is_dropped(spec, cam, rng):
+    """A CNN layer 3-4 px off (inside the nesting tolerance of a 22 px layer) but out of line with
+    the decoded layers' residuals is dropped and the pose solved without it."""
+    r, img = _view_with_unreadable_inner(spec, cam)
+    clean = Detector(spec, cam, verifier=None).detect(img).pose
+    for _ in range(3):
+        a = rng.uniform(0, 2 * np.pi)
+        off = rng.uniform(3.0, 4.0) * np.array([np.cos(a), np.sin(a)])
+        res = Detector(spec, cam, verifier=_ForgedVerifier(r.layers[2].corners + off)).detect(img)
+        assert any(d.layer == 2 for d in res.rejected) and res.layer(2) is None, off
+        assert 2 not in res.pose.layers and res.pose.good
+        np.testing.assert_allclose(res.pose.t_cp, clean.t_cp, atol=1e-9)
+
+
+def test_implausible_pose_is_flagged_not_good(spec, cam, rng, tmp_path):
+    """Two CNN-only layers that agree on the nesting but not on the pose: reprojection far beyond
+    corner noise. The pose is reported, flagged, not good, and says why in the JSON."""
+    R, t = look_at((0.05, 0.02, 0.9), (0, 0, 0))
+    r = render_pad(spec, cam, R, t, 0.5)
+    for off in ({}, {2: rng.uniform(3.0, 4.0) * np.array([1.0, 0.0])}, {2: np.array([-2.5, 2.5])}):
+        det = Detector(spec, cam, verifier=_TruthVerifier(r.layers, off))
+        det._decoder = lambda gray, roi=None: []  # nothing decodes: the CNN alone
+        pose = det.detect(r.image).pose
+        assert pose is not None and pose.layers == (1, 2)
+        assert pose.good == (not off), (off, pose.reproj_px)
+        js = pose.to_json()
+        assert js["good"] == pose.good and (js["flags"][0].startswith("reprojection") if off else js["flags"] == [])
+
+
+def test_small_layers_weigh_less_in_the_joint_pose(spec, cam, seed):
+    """At 0.5-1.5 m the pose rests on a 70-170 px layer and a 14-35 px one. With equal weights
+    (the paper's V) the small layer's corner errors pull the range: over three bench seeds (90
+    noisy frames, the same frames for both) the weighted pose's RMS range error was 0.70-0.89 of
+    the equal-weight pose's for suite seeds 0-39 (its p90, a noisier figure, 0.6-1.12)."""
+    from dataclasses import replace
+
+    from nestedtag.bench.detector import BenchConfig, _errors, bench_frames
+
+    frames = [f for k in range(3) for f in bench_frames(spec, cam, BenchConfig(
+        frames=30, seed=(seed + 1000 * k) % 100000, min_height_m=0.5, max_height_m=1.5))]
+    errs = np.full((2, len(frames)), np.nan)
+    for j, power in enumerate((0.0, DetectorConfig().layer_weight_power)):
+        det = Detector(spec, cam, replace(DetectorConfig(), layer_weight_power=power))
+        for i, f in enumerate(frames):
+            det.reset()
+            pose = det.detect(f.image).pose
+            if pose is not None and len(pose.layers) > 1:
+                errs[j, i] = _errors(pose.R_cp, pose.t_cp, f)[0]
+    errs = errs[:, ~np.isnan(errs).any(axis=0)]
+    assert errs.shape[1] >= 80
+    rms = np.sqrt(np.mean(errs**2, axis=1))
+    assert rms[1] < rms[0], rms
 
 
 def test_no_pose_on_empty_water(spec, cam):
@@ -220,8 +302,11 @@ def test_video_roi_decoding_matches_the_whole_frame(spec, cam):
         a, b = roi_det.detect(img, t=0.05 * k), full_det.detect(img, t=0.05 * k)
         rois += roi_det._frames_since_full > 0
         assert a.pose is not None and b.pose is not None, k
-        np.testing.assert_allclose(a.pose.t_cp, b.pose.t_cp, atol=2e-3 * np.linalg.norm(t))
-    assert rois >= 15  # most frames were read in the region only
+        assert a.pose.layers == b.pose.layers, k  # a pad half out of the region: the whole frame
+        np.testing.assert_allclose(a.pose.t_cp, b.pose.t_cp, atol=2e-4 * np.linalg.norm(t))
+    # frames 1-9 and 11-14 in the region only (10: the periodic whole frame; 15-16: the jump;
+    # from 17 the grown region would be most of the frame)
+    assert rois == 13
     # without capture times frames are independent: no region
     roi_det.detect(img)
     assert roi_det._frames_since_full == 0

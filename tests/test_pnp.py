@@ -132,6 +132,73 @@ def test_planar_ambiguity_resolved_by_prior(rng, spec):
     assert np.mean(tracked_err) < 0.85 * np.mean(free_err)
 
 
+def test_far_single_layer_twins_are_reported_and_covered(rng, spec):
+    """One small far layer (18-32 m, ~25 px) is a coin flip between the planar twins: the pose
+    must say so (twin_prob) and its covariance must cover the wrong twin's 20-58 deg error.
+    The error ratio alone said "not ambiguous" (>= 3) for 35 % of the wrong-twin views: at the
+    noise floor the ratio of two tiny errors means nothing."""
+    from nestedtag.geometry.pnp import ippe_square_inputs
+
+    ours, ippe, wrong = [], [], 0
+    for _ in range(100):
+        obj, img, R, t = _view(rng, spec, rng.uniform(18, 32), (0,), noise=0.3, tilt=30)
+        res = solve_pnp(obj, img, K)
+        _, rv, _ = cv2.solvePnP(*ippe_square_inputs(img, spec.layers[0].tag_size_m), K, None,
+                                flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        ours.append(np.degrees(angle_between(res.R_cp, R)))
+        ippe.append(np.degrees(angle_between(cv2.Rodrigues(rv)[0], R)))
+        if ours[-1] > 15:  # the other twin
+            wrong += 1
+            d = rotvec_from_rotation(R @ res.R_cp.T)
+            # seeds 0-29 (100 views each): twin_prob >= 0.30 on every wrong twin, squared
+            # Mahalanobis distance <= 9.2 (the 99 % ellipsoid of 3 dof is 11.34)
+            assert res.twin_prob > 0.1, (res.twin_prob, res.ambiguity)
+            assert d @ np.linalg.solve(res.cov[:3, :3], d) < 11.34
+    assert wrong > 20  # the case is exercised: about half the views take the wrong twin
+    # the same corners through IPPE_SQUARE: p95 rotation error at most 1.17 deg apart (seeds 0-29)
+    assert np.percentile(ours, 95) <= np.percentile(ippe, 95) + 2.0
+
+
+def test_integer_weights_are_repeated_corners(rng, spec):
+    """Weight 3 on a corner is that corner three times: the weighted minimum is cv2 ITERATIVE's on
+    the repeated points (a reference we did not write)."""
+    for _ in range(20):
+        obj, img, _, _ = _view(rng, spec, rng.uniform(0.8, 6), (0, 1), noise=0.7)
+        w = np.repeat(rng.permutation([1, 2, 3, 4])[:2], 4)  # unequal: equal weights are the plain V
+        res = solve_pnp(obj, img, K, weights=w)
+        rep = np.repeat(np.arange(len(w)), w)
+        _, rv, tv = cv2.solvePnP(obj[rep], img[rep], K, None, flags=cv2.SOLVEPNP_ITERATIVE)
+        ref = reprojection_rms(obj[rep], img[rep], K, cv2.Rodrigues(rv)[0], tv)
+        assert reprojection_rms(obj[rep], img[rep], K, res.R_cp, res.t_cp) <= ref + 2e-3
+        np.testing.assert_allclose(res.t_cp, tv.ravel(), atol=2e-4 * np.linalg.norm(tv))
+        # reproj_px is the plain RMS over the corners given, whatever the weights
+        assert abs(res.reproj_px - reprojection_rms(obj, img, K, res.R_cp, res.t_cp)) < 1e-6
+        same = solve_pnp(obj, img, K, weights=np.full(len(w), 2.5))
+        np.testing.assert_allclose(same.t_cp, solve_pnp(obj, img, K).t_cp, atol=1e-12)
+
+
+def test_weighted_covariance_matches_scatter(rng, spec):
+    """Corner noise sigma / sqrt(w / max w), as the weights say: the covariance is that scatter's
+    (seeds 0-9 gave predicted / empirical variance 0.85-1.25)."""
+    obj, img0, R, t = _view(rng, spec, 1.5, (0, 1), noise=0.0)
+    w = np.repeat([1.0, 0.2], 4)
+    sig = 0.4 / np.sqrt(w)
+    x, covs = [], []
+    for _ in range(300):
+        res = solve_pnp(obj, img0 + rng.normal(0, 1, img0.shape) * sig[:, None], K, PnPConfig(pixel_sigma=0.4),
+                        prior_R=R, weights=w)
+        x.append(np.concatenate([rotvec_from_rotation(res.R_cp @ R.T), res.t_cp]))
+        covs.append(res.cov)
+    ratio = np.diag(np.mean(covs, axis=0)) / np.mean((np.array(x) - np.concatenate([np.zeros(3), t])) ** 2, axis=0)
+    assert np.all((ratio > 0.6) & (ratio < 1.6)), ratio
+
+
+@pytest.mark.parametrize("w", [np.ones(3), np.array([1, 1, 0, 1.0]), np.array([1, 1, np.nan, 1])])
+def test_bad_weights(spec, w):
+    with pytest.raises(ValueError, match="weights must be 4 finite values > 0"):
+        solve_pnp(spec.layers[0].corners_m, np.array([[0, 0], [10, 0], [10, 10], [0, 10.0]]), K, weights=w)
+
+
 def test_relative_position_36_37(rng):
     cam_pos = np.array([0.4, -0.3, 5.0])
     R, t = look_at(cam_pos, (0.1, 0, 0))

@@ -23,8 +23,15 @@ The residuals and the Jacobian d(projection)/d(chi, phi) come from
 Planar ambiguity: a planar target has two poses of nearly equal error when
 seen almost head-on. Both IPPE solutions (``cv2.solvePnPGeneric`` with
 SOLVEPNP_IPPE, on all corners) seed the flow; the lower-error result wins,
-unless the two are within ``ambiguity_ratio`` and a previous pose is given, in
-which case the one closer to it wins. The error ratio is reported.
+unless both explain the corners (error ratio below ``ambiguity_ratio``, or a
+difference below ``twin_nll`` noise variances) and a previous pose is given, in
+which case the one closer to it wins. Reported: the error ratio, the probability
+that the other twin is the truth, and a covariance of the two-twin mixture.
+
+Weights (our addition): V may weigh each corner, V = 1/2 sum w_i |r_i|^2. The paper
+weighs all corners alike; the detector weighs each layer by its size (see
+``DetectorConfig.layer_weight_power``), because a small layer's corners carry errors
+(blur, sampling) that equal weights let pull the joint pose (measured in docs/detector.md).
 
 Inputs are undistorted pixels (see :meth:`nestedtag.geometry.camera.Camera.undistort_pixels`).
 """
@@ -64,7 +71,12 @@ class PnPConfig:
         a scale-free form of final_step (a step of 1e-3 m is large at 1 m, nothing at 30 m).
     damping: mu of the Gauss-Newton metric (Levenberg-Marquardt style).
     pixel_sigma: prior corner noise (px) for the covariance when there are few corners.
-    ambiguity_ratio: treat the two planar solutions as ambiguous below this error ratio.
+    ambiguity_ratio: treat the two planar solutions as ambiguous below this error ratio ...
+    twin_nll: ... or while the worse one's error exceeds the better's by less than this many
+        noise variances (likelihood ratio exp(-6.9) = 1/1000). At the noise floor (a small far
+        layer: 8 coordinates, 6 unknowns) the ratio of two tiny errors means nothing: measured
+        on 1000 views at 18-32 m with 0.3 px noise, 35 % of the poses with a ratio >= 3 had
+        taken the wrong twin (20-58 deg off).
     """
 
     flow: str = "gauss-newton"
@@ -79,6 +91,7 @@ class PnPConfig:
     damping: float = 1e-9
     pixel_sigma: float = 0.5
     ambiguity_ratio: float = 3.0
+    twin_nll: float = 6.9
 
     def __post_init__(self) -> None:
         if self.flow not in ("gauss-newton", "gradient"):
@@ -91,6 +104,8 @@ class PnPConfig:
             raise ConfigError(f"dt must be > 0 or None (automatic), got {self.dt}")
         if self.max_steps < 1:
             raise ConfigError(f"max_steps must be >= 1, got {self.max_steps}")
+        if not self.twin_nll >= 0:
+            raise ConfigError(f"twin_nll must be >= 0, got {self.twin_nll}")
         if not self.pixel_sigma > 0:
             raise ConfigError(f"pixel_sigma must be > 0, got {self.pixel_sigma}")
 
@@ -104,6 +119,8 @@ class PnPResult:
     cov : (6, 6) covariance from the Jacobian of (d [rad], t [m]), d the rotation error
         in the camera frame (R = exp(psi(d)) R_hat).
     ambiguity : error of the rejected planar solution / error of the kept one (inf if none).
+    twin_prob : the probability, by the two solutions' likelihoods, that the rejected planar
+        solution is the truth (0 when it can't be); cov covers both (their mixture).
     steps : flow steps taken for the kept solution; converged : a stopping rule fired.
     """
 
@@ -113,6 +130,7 @@ class PnPResult:
     reproj_px: float
     cov: np.ndarray
     ambiguity: float
+    twin_prob: float
     steps: int
     converged: bool
     n_points: int
@@ -135,8 +153,9 @@ def reprojection_rms(obj, img, K, R, t) -> float:
     return float(np.sqrt(np.mean(r.reshape(-1, 2) ** 2) * 2))
 
 
-def _evaluate(obj, img_flat, K, x, cfg: PnPConfig):
-    """At x = (chi, phi): V (31), the flow direction of (34) without 1/eps, and J^T J.
+def _evaluate(obj, img_flat, K, x, cfg: PnPConfig, sw=None):
+    """At x = (chi, phi): V (31), the flow direction of (34) without 1/eps, and J^T J
+    (weighted: sw is sqrt(w) per coordinate, (2N,), or None for equal weights).
 
     One product of [J | r] with itself gives J^T J, J^T r = -grad V and 2V.
     """
@@ -146,6 +165,8 @@ def _evaluate(obj, img_flat, K, x, cfg: PnPConfig):
     A = np.empty((jac.shape[0], 7))
     A[:, :6] = jac[:, :6]
     A[:, 6] = img_flat - proj.reshape(-1)
+    if sw is not None:
+        A *= sw[:, None]
     M = A.T @ A
     H, g, V = M[:6, :6], M[:6, 6], 0.5 * M[6, 6]
     if cfg.flow == "gradient":
@@ -160,8 +181,9 @@ def _evaluate(obj, img_flat, K, x, cfg: PnPConfig):
 
 
 def refine_pose(obj: np.ndarray, img: np.ndarray, K: np.ndarray, rvec0: np.ndarray, tvec0: np.ndarray,
-                cfg: PnPConfig = PnPConfig()):
+                cfg: PnPConfig = PnPConfig(), sw: np.ndarray | None = None):
     """Integrate the flow (34) from (rvec0, tvec0). Returns (x, V, J^T J, steps, converged).
+    sw: sqrt of the weight per coordinate (2N,), None for equal weights.
 
     Stopping rule: the next step is below tol_step, the gradient below tol_grad,
     V no longer decreases (Gauss-Newton: at the floating-point floor), or max_steps.
@@ -169,7 +191,7 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, K: np.ndarray, rvec0: np.ndarr
     img_flat = np.ascontiguousarray(img, dtype=np.float64).reshape(-1)
     x = np.concatenate([np.ravel(rvec0), np.ravel(tvec0)]).astype(float)
     n_pts = img_flat.size // 2
-    V, d, H = _evaluate(obj, img_flat, K, x, cfg)
+    V, d, H = _evaluate(obj, img_flat, K, x, cfg, sw)
     if cfg.dt is not None:
         h = cfg.dt / cfg.eps
     elif cfg.flow == "gauss-newton":
@@ -190,14 +212,14 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, K: np.ndarray, rvec0: np.ndarr
                 return x + d, V - 0.5 * gd, H, steps + 1, True
         steps += 1
         if cfg.integrator == "rk4":
-            k2 = _evaluate(obj, img_flat, K, x + 0.5 * h * d, cfg)[1]
-            k3 = _evaluate(obj, img_flat, K, x + 0.5 * h * k2, cfg)[1]
-            k4 = _evaluate(obj, img_flat, K, x + h * k3, cfg)[1]
+            k2 = _evaluate(obj, img_flat, K, x + 0.5 * h * d, cfg, sw)[1]
+            k3 = _evaluate(obj, img_flat, K, x + 0.5 * h * k2, cfg, sw)[1]
+            k4 = _evaluate(obj, img_flat, K, x + h * k3, cfg, sw)[1]
             step = h / 6 * (d + 2 * k2 + 2 * k3 + k4)
         else:
             step = h * d
         x_new = x + step
-        V_new, d_new, H_new = _evaluate(obj, img_flat, K, x_new, cfg)
+        V_new, d_new, H_new = _evaluate(obj, img_flat, K, x_new, cfg, sw)
         if cfg.flow == "gauss-newton" and V_new >= V:
             if V_new <= V * (1 + 1e-9) + 1e-20:
                 return x, V, H, steps, True  # no further decrease: at the minimum
@@ -250,35 +272,44 @@ def _planar_seeds(obj, img, K):
     return [(rvecs[k], tvecs[k], V[k]) for k in range(n)]
 
 
-def _second_seed(obj, img, K, rvec, tvec, V_seed, V_seed_best, V_best, cfg: PnPConfig):
+def _weighted_V(obj, img, K, rvec, tvec, sw) -> float:
+    r, _ = _residuals_jacobian(obj, img, K, rvec, tvec)
+    return 0.5 * float(np.sum((r * sw) ** 2))
+
+
+def _second_seed(obj, img, K, rvec, tvec, V_seed, V_seed_best, V_best, cfg: PnPConfig, sw=None, s2_floor=0.0):
     """The second planar seed, worked only as far as the choice needs: (its error, its
     integrated solution as refine_pose returns it, or None where it was not integrated).
 
     Its seed error, when that already rules it out (over 4x the ambiguity ratio times
-    the first seed's error: seeds far from any minimum can both be poor); the plain flow
+    the first seed's error, and 4x the likelihood margin above it, s2_floor the noise
+    variance: seeds far from any minimum can both be poor); the plain flow
     integrates it; Gauss-Newton predicts the error from one evaluation (V - g^T d / 2,
     exact to second order) when that step is short (corners move < 0.5 px RMS), and
     integrates it otherwise or when the prediction is within 1.5x of V_best.
     """
-    if V_seed > 4 * cfg.ambiguity_ratio * V_seed_best:
+    if V_seed > 4 * cfg.ambiguity_ratio * V_seed_best and V_seed - V_seed_best > 4 * cfg.twin_nll * s2_floor:
         return float(V_seed), None
     if cfg.flow == "gauss-newton":
         x = np.concatenate([np.ravel(rvec), np.ravel(tvec)]).astype(float)
-        V, d, H = _evaluate(obj, img.reshape(-1), K, x, cfg)
+        V, d, H = _evaluate(obj, img.reshape(-1), K, x, cfg, sw)
         gd = float(H @ d @ d)
         V_pred = V - 0.5 * gd
         if gd <= 0.25 * (img.size // 2) and V_pred >= 1.5 * V_best:
             return max(V_pred, 0.0), None
-    sol = refine_pose(obj, img, K, rvec, tvec, cfg)
+    sol = refine_pose(obj, img, K, rvec, tvec, cfg, sw)
     return sol[1], sol
 
 
 def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = PnPConfig(),
-              prior_R: np.ndarray | None = None) -> PnPResult:
+              prior_R: np.ndarray | None = None, weights: np.ndarray | None = None) -> PnPResult:
     """Pose of a planar target (z = 0 in its frame) from N >= 4 corners.
 
     obj : (N, 3) pad-frame points with z = 0; img : (N, 2) undistorted pixels;
     K : (3, 3). prior_R breaks planar ambiguity (the previous frame's R).
+    weights : (N,) > 0 per corner, or None (all alike, the paper's V). The covariance
+        then takes corner i's noise as sigma^2 / (w_i / max w); reproj_px stays the
+        plain RMS over all corners.
     """
     import cv2
 
@@ -288,37 +319,55 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
         raise ValueError(f"need N >= 4 matching points, got {obj.shape[0]} object and {img.shape[0]} image")
     if np.abs(obj[:, 2]).max() > 1e-9:
         raise ValueError("object points must be planar with z = 0 (pad frame)")
+    sw = None
+    if weights is not None:
+        w = np.asarray(weights, dtype=np.float64).reshape(-1)
+        if w.shape[0] != obj.shape[0] or not np.all(np.isfinite(w)) or not np.all(w > 0):
+            raise ValueError(f"weights must be {obj.shape[0]} finite values > 0, got {w.shape[0]}")
+        if not np.all(w == w[0]):
+            sw = np.repeat(np.sqrt(w / w.max()), 2)
     seeds = _planar_seeds(obj, img, K)
     if not seeds:
         raise ValueError("IPPE found no pose: the corners are degenerate (collinear or repeated)")
     # the better seed is integrated to convergence (sols: (x, V, H, steps, converged));
     # the other only as far as the ambiguity decision needs
-    sols = [refine_pose(obj, img, K, seeds[0][0], seeds[0][1], cfg)]
-    ratio = float("inf")
+    sols = [refine_pose(obj, img, K, seeds[0][0], seeds[0][1], cfg, sw)]
+    npts = obj.shape[0]
+    dof = 2 * npts - 6
+
+    def noise_var(V_fit: float) -> float:
+        # noise variance (of a weight-1 corner: weighted residuals all have it when the weights
+        # are right): residuals blended with the prior, which dominates with few corners
+        return (2 * V_fit + 4 * cfg.pixel_sigma**2) / (dof + 4)
+
+    def plausible(V_o: float, V_b: float) -> bool:
+        # both twins explain the corners: by the error ratio, or (at the noise floor, where the
+        # ratio of two tiny errors means nothing) by likelihood, exp(-(V_o - V_b) / s2) > 1e-3
+        return V_o < cfg.ambiguity_ratio * V_b or V_o - V_b < cfg.twin_nll * noise_var(V_b)
+
+    ratio, twin_ok = float("inf"), False
     if len(seeds) > 1:
         rv2, tv2, V0_2 = seeds[1]
         V_best = sols[0][1]
-        V_other, second = _second_seed(obj, img, K, rv2, tv2, V0_2, seeds[0][2], V_best, cfg)
-        if V_other < V_best or (prior_R is not None and V_other < cfg.ambiguity_ratio * V_best):
-            sols.append(second if second is not None else refine_pose(obj, img, K, rv2, tv2, cfg))
+        V_other, second = _second_seed(obj, img, K, rv2, tv2, V0_2, seeds[0][2], V_best, cfg, sw, noise_var(V_best))
+        if V_other < V_best or (prior_R is not None and plausible(V_other, V_best)):
+            sols.append(second if second is not None else refine_pose(obj, img, K, rv2, tv2, cfg, sw))
             sols.sort(key=lambda s: s[1])
             V_other = sols[1][1]
         ratio = V_other / max(sols[0][1], 1e-18)
-        if len(sols) > 1 and ratio < cfg.ambiguity_ratio and prior_R is not None:
+        twin_ok = plausible(V_other, sols[0][1])
+        if len(sols) > 1 and twin_ok and prior_R is not None:
             Ra, Rb = (cv2.Rodrigues(s[0][:3])[0] for s in sols)
             if angle_between(prior_R, Rb) < angle_between(prior_R, Ra):
                 sols.reverse()  # the prior decides; the reported ratio drops below 1
                 ratio = 1.0 / ratio
     x, V, H, steps, conv = sols[0]
     R = cv2.Rodrigues(x[:3])[0]
-    twin = None  # the other planar solution when the choice between the two is close
-    if len(seeds) > 1 and ratio < cfg.ambiguity_ratio:
+    twin = None  # the other planar solution when both explain the corners
+    if twin_ok:
         other = sols[1][0] if len(sols) > 1 else np.concatenate([np.ravel(rv2), np.ravel(tv2)])
-        twin = (cv2.Rodrigues(other[:3])[0], other[3:], V_other)
-    npts = obj.shape[0]
-    dof = 2 * npts - 6
-    # noise variance: residuals blended with the prior, which dominates with few corners
-    s2 = (2 * V + 4 * cfg.pixel_sigma**2) / (dof + 4)
+        twin = (cv2.Rodrigues(other[:3])[0], other[3:], sols[1][1] if len(sols) > 1 else V_other)
+    s2 = noise_var(V)
     ok, H_inv = cv2.invert(H, flags=cv2.DECOMP_CHOLESKY)  # J^T J is symmetric positive definite
     if not ok:
         _, H_inv = cv2.invert(H, flags=cv2.DECOMP_SVD)
@@ -329,15 +378,17 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
     H_inv[:3, :] = Jl @ H_inv[:3, :]
     H_inv[:, :3] = H_inv[:, :3] @ Jl.T
     cov = s2 * H_inv
+    twin_prob = 0.0
     if twin is not None:
         # an ambiguous planar pose: the covariance of the two-solution mixture, weighted by their
         # likelihoods exp(-V / s2), so that it covers the error when the other twin is the truth
         R_o, t_o, V_o = twin
-        w = 1.0 / (1.0 + np.exp(np.clip((min(abs(V_o), 1e300) - V) / max(s2, 1e-12), -50, 50)))
+        twin_prob = float(1.0 / (1.0 + np.exp(np.clip((min(abs(V_o), 1e300) - V) / max(s2, 1e-12), -50, 50))))
         delta = np.concatenate([rotvec_from_rotation(R_o @ R.T), t_o - x[3:]])
-        cov = cov + w * (1.0 - w) * np.outer(delta, delta)
+        cov = cov + twin_prob * (1.0 - twin_prob) * np.outer(delta, delta)
+    rms = float(np.sqrt(2 * V / npts)) if sw is None else reprojection_rms(obj, img, K, R, x[3:])
     return PnPResult(R_cp=R, t_cp=x[3:].copy(), rotvec=x[:3].copy(),
-                     reproj_px=float(np.sqrt(2 * V / npts)), cov=cov, ambiguity=float(ratio),
+                     reproj_px=rms, cov=cov, ambiguity=float(ratio), twin_prob=twin_prob,
                      steps=steps, converged=conv, n_points=npts)
 
 
