@@ -196,6 +196,27 @@ def test_small_layers_weigh_less_in_the_joint_pose(spec, cam, seed):
     assert rms[1] < rms[0], rms
 
 
+def test_large_frames_use_the_large_frame_settings(spec, cam):
+    """4K frames: quads at decimate 3 on two threads (docs/detector.md, Large frames); the pose is
+    as good, and the 720p detector never builds the second libapriltag instance."""
+    from nestedtag.apriltag import DetectorParams
+
+    cam4k = cam.scaled_to(3840, 2160)
+    R, t = look_at((0.3, 0.2, 6.0), (0, 0, 0))
+    det = Detector(spec, cam4k, verifier=None)
+    res = det.detect(render_pad(spec, cam4k, R, t, 0.4).image)
+    assert det._decoder._large_det is not None and res.pose is not None
+    assert np.linalg.norm(res.pose.t_cp - t) < 1e-3 * np.linalg.norm(t)
+    small = Detector(spec, cam, verifier=None)
+    small.detect(render_pad(spec, cam, R, t, 0.4).image)
+    assert small._decoder._large_det is None
+    cfg = DetectorConfig()
+    assert cfg.apriltag_for(3840) == DetectorParams(quad_decimate=3.0, nthreads=2, min_white_black_diff=30)
+    assert cfg.apriltag_for(1920) == cfg.apriltag and DetectorConfig(large_frame_px=0).apriltag_for(3840) == cfg.apriltag
+    with pytest.raises(ValueError, match="large_frame_decimate / large_frame_threads: quad_decimate must be >= 1"):
+        DetectorConfig(large_frame_decimate=0.5)
+
+
 def test_no_pose_on_empty_water(spec, cam):
     rng = np.random.default_rng(5)
     bg = (water_background(720, 1280, rng) * 255).astype(np.uint8)

@@ -119,7 +119,8 @@ def _timing(spec, camera, cfg, size, n, pyapriltags=None) -> dict:
 
     cam = camera if (camera.width, camera.height) == size else camera.scaled_to(*size)
     frames = bench_frames(spec, cam, replace(cfg, frames=n))
-    tools = {"detect": Detector(spec, cam).detect, "apriltag_tuned": AprilTagDetector(DetectorConfig().apriltag).detect,
+    tools = {"detect": Detector(spec, cam).detect,
+             "apriltag_tuned": AprilTagDetector(DetectorConfig().apriltag_for(size[0])).detect,
              "apriltag": AprilTagDetector().detect}
     if pyapriltags is not None:
         tools["pyapriltags"] = lambda img: pyapriltags.det.detect(img)
@@ -127,10 +128,12 @@ def _timing(spec, camera, cfg, size, n, pyapriltags=None) -> dict:
     for f in frames[:2]:
         for fn in tools.values():
             fn(f.image)
-    for f in frames:  # interleaved: a busy machine slows all alike
-        for k, fn in tools.items():
+    names = list(tools)
+    for i, f in enumerate(frames):  # interleaved, each first in turn: a busy machine (or a warm
+        # cache) favours none
+        for k in names[i % len(names):] + names[:i % len(names)]:
             t0 = time.perf_counter()
-            fn(f.image)
+            tools[k](f.image)
             times[k].append((time.perf_counter() - t0, f.degraded))
     out = {"frames": n}
     for k, v in times.items():
@@ -138,6 +141,8 @@ def _timing(spec, camera, cfg, size, n, pyapriltags=None) -> dict:
         out[f"{k}_ms_noisy"] = _median_ms([x for x, d in v if d])
     out["ratio_tuned"] = out["detect_ms"] / out["apriltag_tuned_ms"]
     out["fps_noisy"] = 1e3 / out["detect_ms_noisy"]
+    p = DetectorConfig().apriltag_for(size[0])
+    out["settings"] = f"decimate {p.quad_decimate:g}, {p.nthreads} thread" + ("s" if p.nthreads > 1 else "")
     return out
 
 
@@ -226,14 +231,19 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
         it = tqdm(frames, desc="bench", unit="frame", leave=False)
     n_layers = len(spec.layers)
     rows = []
-    for f in it:
+    for i, f in enumerate(it):
         det.reset()  # frames are independent views: no prior pose
+        if i % 2:  # which of the two runs first alternates: neither gets the warmer cache
+            t0 = time.perf_counter()
+            tuned.detect(f.image)
+            t_tuned = time.perf_counter() - t0
         t0 = time.perf_counter()
         res = det.detect(f.image)
         t_det = time.perf_counter() - t0
-        t0 = time.perf_counter()
-        tuned.detect(f.image)
-        t_tuned = time.perf_counter() - t0
+        if not i % 2:
+            t0 = time.perf_counter()
+            tuned.detect(f.image)
+            t_tuned = time.perf_counter() - t0
         peer_out = [p(f.image, camera) for p in peers]
         row = {"f": f, "range": float(np.linalg.norm(f.t_cp)), "t_det": t_det, "t_tuned": t_tuned,
                "t_raw": peer_out[0].seconds, "stages": res.timings_ms,
@@ -282,6 +292,11 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
     out["wrong_poses"] = {m: sum(1 for r in rows if r[m] is not None and (r[m][0] > WRONG_RANGE_PCT
                                                                            or r[m][1] > WRONG_ROT_DEG)) for m in methods}
     out["pose_frames"] = {m: sum(r[m] is not None for r in rows) for m in methods}
+    # per band, on the frames where both have a pose (a pose only we find is not held against us)
+    out["same_frames"] = {}
+    for p in peers:
+        both = [r for r in rows if r["ours"] is not None and r[p.name] is not None]
+        out["same_frames"][p.name] = {"ours": _band_stats(both, "ours"), "peer": _band_stats(both, p.name)}
     peer = peers[0].name
     worse = [i for i, r in enumerate(rows) if r["ours"] is not None and r[peer] is not None
              and (r["ours"][0] > r[peer][0] + WORSE_RANGE_PP or r["ours"][1] > r[peer][1] + WORSE_ROT_DEG)]
@@ -307,7 +322,7 @@ def format_report(r: dict) -> str:
         extra = f", pyapriltags {t['pyapriltags_ms_noisy']:.1f}" if "pyapriltags_ms_noisy" in t else ""
         L.append(f"  {size:>9}     noisy: detect {t['detect_ms_noisy']:.1f} ms = {t['fps_noisy']:.0f} frames/s, tuned "
                  f"libapriltag {t['apriltag_tuned_ms_noisy']:.1f}, defaults {t['apriltag_ms_noisy']:.1f}{extra}; "
-                 f"ratio (all) {t['ratio_tuned']:.2f}x ({t['frames']} frames)")
+                 f"ratio (all) {t['ratio_tuned']:.2f}x ({t['frames']} frames; {t['settings']})")
     L.append("  stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms"].items()))
     L.append("  layer  id   frames ours/raw   reach ours (m)     reach raw (m)    regressions")
     for x in r["layers"]:
@@ -325,6 +340,12 @@ def format_report(r: dict) -> str:
                 f"{b['range_median_pct']:6.3f}/{b['range_p95_pct']:6.3f} {b['rot_median_deg']:5.2f}/{b['rot_p95_deg']:5.1f}"
                 if b["poses"] else " " * 25))
         L.append(f"    {band:>10}  " + "".join(f"{c:>34}" for c in cells))
+    for peer, sf in r.get("same_frames", {}).items():
+        cells = []
+        for band, b in sf["ours"].items():
+            a, p = b["range_p95_pct"], sf["peer"][band]["range_p95_pct"]
+            cells.append(f"{band} " + ("-" if a is None else f"{a:.3f}/{p:.3f}{'' if a <= p else ' (worse)'}"))
+        L.append(f"  p95 range error %, ours/{peer} on the frames both solve: " + ", ".join(cells))
     L.append("  wrong poses (> 5 % or > 5 deg): " + ", ".join(f"{m} {v}" for m, v in r["wrong_poses"].items()))
     w = r["worse_than_peer"]
     L.append(f"  frames where ours is worse than {w['peer']} (> 0.5 pp of range or > 2 deg): {w['frames']}"

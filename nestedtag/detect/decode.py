@@ -38,10 +38,20 @@ class LayerDetection:
 class Decoder:
     """libapriltag on a frame; detections of ids not on the pad are dropped."""
 
-    def __init__(self, pad: PadSpec, params: DetectorParams) -> None:
+    def __init__(self, pad: PadSpec, params: DetectorParams, large: tuple[int, DetectorParams] | None = None) -> None:
+        """large: (width_px, params) for frames at least that wide (4K: coarser quads, more threads)."""
         self.pad = pad
         self._det = AprilTagDetector(params)
+        self._large = large
+        self._large_det: AprilTagDetector | None = None
         self._layer_of = {layer.tag_id: k for k, layer in enumerate(pad.layers)}
+
+    def _detector_for(self, width: int) -> AprilTagDetector:
+        if self._large is None or width < self._large[0]:
+            return self._det
+        if self._large_det is None:
+            self._large_det = AprilTagDetector(self._large[1])
+        return self._large_det
 
     def __call__(self, gray: np.ndarray, roi: tuple[int, int, int, int] | None = None) -> list[LayerDetection]:
         """Decode the frame, or only the region ``roi`` = (x0, y0, x1, y1) of it (corners are
@@ -52,7 +62,7 @@ class Decoder:
             x0, y0, x1, y1 = roi
             img, off = gray[y0:y1, x0:x1], np.array([x0, y0], float)
         out = []
-        for d in self._det.detect(img):
+        for d in self._detector_for(gray.shape[1]).detect(img):
             k = self._layer_of.get(d.id)
             if k is not None:
                 out.append(LayerDetection(d.id, k, d.corners + off, True, d.decision_margin, d.hamming))
@@ -60,3 +70,5 @@ class Decoder:
 
     def close(self) -> None:
         self._det.close()
+        if self._large_det is not None:
+            self._large_det.close()

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -44,6 +44,12 @@ class DetectorConfig:
     # water and sensor noise stop reaching segmentation and quad fitting (3x faster on the
     # benchmark, no decode lost there or on the hard set; docs/detector.md)
     apriltag: DetectorParams = field(default_factory=lambda: DetectorParams(min_white_black_diff=30))
+    # 4K and up: libapriltag alone takes 38 ms on a noisy 3840x2160 frame at decimate 2 (one thread);
+    # quads are found at decimate 3 on two threads there (corners still come from the full frame);
+    # layer 2 is then decoded to 2.1 m instead of 4.1 m at 4K (720p: 1.3 m). 0 turns it off.
+    large_frame_px: int = 2560
+    large_frame_decimate: float = 3.0
+    large_frame_threads: int = 2
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     pnp: PnPConfig = field(default_factory=PnPConfig)
     refine_corners: bool = True
@@ -72,11 +78,24 @@ class DetectorConfig:
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
     # pull the range: p95 range error at 0.5-1.5 m 0.037-0.074 % -> 0.020-0.050 % (6 bench seeds)
 
+    def apriltag_for(self, width_px: int) -> DetectorParams:
+        """libapriltag's settings for frames this wide."""
+        if self.large_frame_px and width_px >= self.large_frame_px:
+            return replace(self.apriltag, quad_decimate=self.large_frame_decimate, nthreads=self.large_frame_threads)
+        return self.apriltag
+
     def __post_init__(self) -> None:
         if not 0 < self.layer_tol < 1:
             raise ConfigError(f"layer_tol must be in (0, 1), got {self.layer_tol}")
         if not 0 <= self.verifier_threshold <= 1:
             raise ConfigError(f"verifier_threshold must be in [0, 1], got {self.verifier_threshold}")
+        if not (isinstance(self.large_frame_px, int) and self.large_frame_px >= 0):
+            raise ConfigError(f"large_frame_px must be a whole number >= 0 (0: off), got {self.large_frame_px!r}")
+        if self.large_frame_px:
+            try:
+                self.apriltag_for(self.large_frame_px)
+            except ConfigError as e:
+                raise ConfigError(f"large_frame_decimate / large_frame_threads: {e}") from None
         if not 0 <= self.layer_weight_power <= 8:
             raise ConfigError(f"layer_weight_power must be in [0, 8], got {self.layer_weight_power}")
         if not 0 <= self.verifier_confirm_threshold <= self.verifier_threshold:
@@ -168,7 +187,8 @@ class Detector:
                 warnings.warn(f"the bundled verifier CNN knows the pad with ids {BUNDLED_IDS}; this pad has ids "
                               f"{ids}: decoding only (train a model for it with `nestedtag train`)", stacklevel=2)
         self.verifier = verifier
-        self._decoder = Decoder(pad, config.apriltag)
+        self._decoder = Decoder(pad, config.apriltag, (config.large_frame_px, config.apriltag_for(config.large_frame_px))
+                                if config.large_frame_px else None)
         self._cams: dict[tuple[int, int], Camera] = {}
         self._prior: tuple[float | None, np.ndarray] | None = None
         self._decoded: tuple[float | None, bool] | None = None  # when a decoded layer last made a pose
