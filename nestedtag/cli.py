@@ -167,24 +167,38 @@ def _bench_args(p):
     p.add_argument("--hard", action="store_true", help="the verifier's benchmark: hard frames and 1000 clutter frames")
     p.add_argument("--clutter", type=_number(int, 0), default=1000, help="--hard: background-only frames (default 1000)")
     p.add_argument("--model", help="--hard: an ONNX verifier to measure instead of the bundled one")
+    p.add_argument("--severe", action="store_true",
+                   help="with --hard: adverse classes at a tester's severities and their pairs (--frames per class, "
+                        "default 20), 95 %% intervals")
 
 
 @command("bench", "measure the detector against raw libapriltag and cv2.solvePnP on the same frames",
          "nestedtag bench --json > bench.json", _bench_args)
 def _bench(a) -> int:
-    import json
+    from nestedtag.io import json_text
 
+    from .errors import ConfigError
+
+    if a.severe and not a.hard:
+        raise ConfigError("--severe is a set of --hard frames: run `nestedtag bench --hard --severe`")
+    if a.severe:
+        from nestedtag.bench.severe import format_severe, run_severe_bench
+
+        r = run_severe_bench(20 if a.frames == 160 else a.frames, min(a.clutter, 500) if a.clutter == 1000 else a.clutter,
+                             progress=not a.json, seed=21 if a.seed is None else a.seed, model=a.model)
+        print(json_text(r) if a.json else format_severe(r))
+        return 0
     if a.hard:
         from nestedtag.bench.hard import format_hard, run_hard_bench
 
         r = run_hard_bench(a.frames, a.clutter, progress=not a.json, seed=11 if a.seed is None else a.seed,
                            model=a.model)
-        print(json.dumps(r) if a.json else format_hard(r))
+        print(json_text(r) if a.json else format_hard(r))
         return 0
     from nestedtag.bench.detector import BenchConfig, format_report, run_bench
 
     r = run_bench(BenchConfig(frames=a.frames, seed=7 if a.seed is None else a.seed), progress=not a.json)
-    print(json.dumps(r) if a.json else format_report(r))
+    print(json_text(r) if a.json else format_report(r))
     return 0
 
 

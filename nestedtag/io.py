@@ -13,7 +13,8 @@ import tempfile
 from pathlib import Path
 
 __all__ = ["DATA_DIR", "atomic_path", "atomic_open", "atomic_write_bytes", "atomic_write_text", "read_text",
-           "load_yaml", "pyplot", "save_figure", "check_output_file", "check_output_dir", "remove_temp_files"]
+           "load_yaml", "pyplot", "save_figure", "check_output_file", "check_output_dir", "remove_temp_files",
+           "json_text"]
 
 DATA_DIR = Path(__file__).resolve().parent / "data"
 """What the package ships: the default camera, the bundled verifier and its model card."""
@@ -176,3 +177,26 @@ def save_figure(fig, path: str | os.PathLike, **savefig_kw) -> Path:
     finally:
         plt.close(fig)
     return Path(path)
+
+
+def _plain(x):
+    """numpy scalars and arrays to Python; inf and NaN (a ratio of nothing) to None."""
+    import math
+
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_plain(v) for v in x]
+    if hasattr(x, "tolist"):  # numpy
+        return _plain(x.tolist())
+    if isinstance(x, float) and not math.isfinite(x):
+        return None
+    return x
+
+
+def json_text(obj) -> str:
+    """Strict JSON (RFC 8259: no NaN or Infinity tokens) of results made of dicts, lists, numbers
+    and numpy values: what ``--json`` prints, so ``jq`` and every JSON parser read it."""
+    import json
+
+    return json.dumps(_plain(obj), allow_nan=False)

@@ -3,6 +3,8 @@
 import subprocess
 import sys
 
+import numpy as np
+
 from nestedtag.cli import main
 
 
@@ -52,3 +54,32 @@ def test_missing_training_extra_is_one_line(monkeypatch, capsys, tmp_path):
     monkeypatch.setattr(builtins, "__import__", no_torch)
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "r")]) == 2
     assert "pip install 'nestedtag[train]'" in capsys.readouterr().err
+
+
+def test_bench_json_is_strict_json(capsys):
+    """`--json` output parses with a strict parser (no NaN / Infinity tokens): here the severe
+    hard set, one frame per class; every class and pair is reported with an interval."""
+    import json
+
+    from nestedtag.bench.severe import CLASSES
+    from nestedtag.cli import main
+    from nestedtag.io import json_text
+
+    assert json_text({"a": float("inf"), "b": [float("nan"), 1.5]}) == '{"a": null, "b": [null, 1.5]}'
+    assert main(["bench", "--hard", "--severe", "--frames", "1", "--clutter", "2", "--json"]) == 0
+
+    def refuse(token):
+        raise ValueError(f"not strict JSON: {token}")
+
+    r = json.loads(capsys.readouterr().out, parse_constant=refuse)
+    assert set(r["by_class"]) == {"+".join(c) for c in CLASSES} and r["frames"] == len(CLASSES)
+    assert all(0 <= s["pose_ci"][0] <= s["pose_ci"][1] <= 1 for s in r["by_class"].values())
+
+
+def test_wilson_interval_matches_the_textbook():
+    from nestedtag.bench.severe import wilson
+
+    # Wilson (1927) 95 % intervals worked by hand: 0/n has upper bound z^2 / (n + z^2), n/n lower n / (n + z^2)
+    np.testing.assert_allclose(wilson(10, 20), (0.2993, 0.7007), atol=1e-4)
+    np.testing.assert_allclose(wilson(0, 20), (0.0, 0.1611), atol=1e-4)
+    np.testing.assert_allclose(wilson(20, 20), (0.8389, 1.0), atol=1e-4)

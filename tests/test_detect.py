@@ -156,6 +156,31 @@ def test_undecoded_layer_out_of_line_is_dropped(spec, cam, rng):
         np.testing.assert_allclose(res.pose.t_cp, clean.t_cp, atol=1e-9)
 
 
+def test_large_cnn_layer_out_of_line_is_judged_on_the_decoded_pose(spec, cam, rng):
+    """Layers weigh by size, so a large CNN layer pulls the joint pose onto itself: its residual
+    looks fine and the small decoded layer's does not. The outlier test uses the decoded layers'
+    own pose: an outer layer sheared 8 px (167 px wide) is dropped, the pose is layer 1's."""
+    R, t = look_at((0.2, 0.1, 3.0), (0, 0, 0))
+    r = render_pad(spec, cam, R, t, 0.45)
+    img = r.image.copy()
+    c0 = r.layers[0].corners
+    ctr = c0.mean(0)
+    for (a, b), v in (((0, 1), 0), ((1, 2), 255), ((2, 3), 0)):  # spoil the outer code ring
+        ring = [ctr + (c0[a] - ctr) * 1.08, ctr + (c0[b] - ctr) * 1.08, ctr + (c0[b] - ctr) * 1.6,
+                ctr + (c0[a] - ctr) * 1.6]
+        cv2.fillPoly(img, [np.round(np.array(ring)).astype(np.int32)], v)
+    # corners as the verifier gives them (edge refinement would pull a forged quad back in place)
+    cfg = DetectorConfig(refine_corners=False)
+    alone = Detector(spec, cam, cfg, verifier=None).detect(img)
+    assert [d.layer for d in alone.layers] == [1]  # the outer tag no longer decodes
+    for _ in range(3):
+        k = rng.uniform(8.0, 10.0)
+        shear = k * rng.choice([-1, 1]) * np.array([[1, 0], [1, 0], [-1, 0], [-1, 0.0]])  # bottom vs top
+        res = Detector(spec, cam, cfg, verifier=_ForgedVerifier(c0 + shear, layer=0)).detect(img)
+        assert any(d.layer == 0 for d in res.rejected) and res.pose.layers == (1,), k
+        np.testing.assert_allclose(res.pose.t_cp, alone.pose.t_cp, atol=1e-9)
+
+
 def test_implausible_pose_is_flagged_not_good(spec, cam, rng, tmp_path):
     """Two CNN-only layers that agree on the nesting but not on the pose: reprojection far beyond
     corner noise. The pose is reported, flagged, not good, and says why in the JSON."""
@@ -239,6 +264,28 @@ def test_cnn_layers_never_make_the_pose_worse(spec, cam, seed):
             assert err[0] <= err[1] + 0.1, err
             used += a.layers != b.layers
     assert used >= 5  # the CNN did add layers: the comparison means something
+
+
+def test_low_contrast_pad_in_noise_is_found(spec, cam, rng):
+    """Fog or dusk: the pad's black-white step 3-10 % of full scale in sigma 3-8 noise. libapriltag
+    finds nothing; the retry on a denoised, locally normalised copy does, with the pose in range."""
+    from nestedtag.apriltag import AprilTagDetector
+
+    raw = AprilTagDetector()
+    found = raw_found = 0
+    for _ in range(4):
+        R, t = random_view(rng, rng.uniform(1.5, 8.0), rng.uniform(0, 30), cam)
+        r = render_pad(spec, cam, R, t, water_background(720, 1280, rng))
+        img = (r.image / 255.0 - 0.5) * rng.uniform(0.03, 0.10) * 255 + rng.uniform(60, 190)
+        img = np.clip(np.round(img + rng.normal(0, rng.uniform(3, 8), img.shape)), 0, 255).astype(np.uint8)
+        pose = Detector(spec, cam).detect(img).pose
+        if pose is not None and pose.good:
+            assert abs(np.linalg.norm(pose.t_cp) - np.linalg.norm(t)) < 0.02 * np.linalg.norm(t)
+            found += 1
+        raw_found += any(d.id in (0, 1, 2) for d in raw.detect(img))
+    # seeds 0-19 (4 views each): 80 good poses of 80, within 1.3 % of range; raw libapriltag at
+    # its defaults decoded a layer in 25
+    assert found >= 3 and found > raw_found
 
 
 def test_no_pose_on_empty_water(spec, cam):

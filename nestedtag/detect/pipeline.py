@@ -74,6 +74,11 @@ class DetectorConfig:
     outlier_ratio: float = 4.0  # ... and by this many times the decoded layers' residual is dropped
     max_reproj_px: float = 1.5  # a pose is flagged (not good) beyond this RMS ...
     max_reproj_frac: float = 0.02  # ... plus this share of its smallest layer's side (blur grows with size)
+    # fog, haze, dusk: when nothing decodes in a frame whose grey levels span less than
+    # low_contrast_span (1st-99th percentile), decode again on a denoised, locally normalised
+    # copy (docs/detector.md, Low contrast); the rest of the frame's stages then use that copy
+    low_contrast_retry: bool = True
+    low_contrast_span: float = 80.0
     layer_weight_power: float = 2.0  # a layer's corners weigh (its side / the largest's)^this in the joint
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
     # pull the range: p95 range error at 0.5-1.5 m 0.037-0.074 % -> 0.020-0.050 % (6 bench seeds)
@@ -189,6 +194,7 @@ class Detector:
         self.verifier = verifier
         self._decoder = Decoder(pad, config.apriltag, (config.large_frame_px, config.apriltag_for(config.large_frame_px))
                                 if config.large_frame_px else None)
+        self._retry: Decoder | None = None
         self._cams: dict[tuple[int, int], Camera] = {}
         self._prior: tuple[float | None, np.ndarray] | None = None
         self._decoded: tuple[float | None, bool] | None = None  # when a decoded layer last made a pose
@@ -217,6 +223,12 @@ class Detector:
         if roi is not None and not self._pad_inside(dets, roi, cam, gray.shape):
             roi = None  # the pad left the region (or part of it did): the whole frame
             dets = self._decoder(gray)
+        if not dets and cfg.low_contrast_retry and _span(gray) < cfg.low_contrast_span:
+            enhanced = normalise_contrast(gray)
+            dets = self._retry_decoder(enhanced)
+            if dets:
+                gray = enhanced
+                roi = None
         self._frames_since_full = 0 if roi is None else self._frames_since_full + 1
         t1 = time.perf_counter()
         timings["decode"] = (t1 - t0) * 1e3
@@ -355,6 +367,12 @@ class Detector:
             return None
         return x0, y0, x1, y1
 
+    @property
+    def _retry_decoder(self) -> Decoder:
+        if self._retry is None:  # the normalised copy has full contrast: libapriltag's own floor
+            self._retry = Decoder(self.pad, replace(self.config.apriltag, min_white_black_diff=20))
+        return self._retry
+
     def _pad_inside(self, dets, roi, cam: Camera, shape) -> bool:
         """Whether the whole pad, where the largest decoded layer says it is, lies in the region
         (as far as it lies in the frame): a pad half out of the region hides layers."""
@@ -382,13 +400,17 @@ class Detector:
             return None
 
     def _residual_outlier(self, dets, und, use, cam: Camera, res: PnPResult) -> int | None:
-        """The undecoded layer whose corners the joint pose misses by far more than the decoded
-        layers' (and by more than outlier_px): a CNN verdict with corners the pad cannot have."""
-        if len(use) < 2 or all(dets[i].decoded for i in use) or not any(dets[i].decoded for i in use):
+        """The undecoded layer whose corners the decoded layers' own pose misses by far more than
+        it misses theirs (and by more than outlier_px): a CNN verdict with corners the pad cannot
+        have. Judged on the decoded layers' pose, not the joint one: a large CNN layer would
+        otherwise pull the joint pose onto itself (layers weigh by size) and hide."""
+        decoded = [i for i in use if dets[i].decoded]
+        if len(use) < 2 or len(decoded) == len(use) or not decoded:
             return None
-        rms = {i: reprojection_rms(self.pad.layers[dets[i].layer].corners_m, und[i], cam.K, res.R_cp, res.t_cp)
-               for i in use}
-        ref = max(rms[i] for i in use if dets[i].decoded)
+        ref_pose = self._solve(dets, und, decoded, cam, None) or res
+        rms = {i: reprojection_rms(self.pad.layers[dets[i].layer].corners_m, und[i], cam.K, ref_pose.R_cp,
+                                   ref_pose.t_cp) for i in use}
+        ref = max(rms[i] for i in decoded)
         worst = max((i for i in use if not dets[i].decoded), key=lambda i: rms[i])
         limit = max(self.config.outlier_px, self.config.outlier_ratio * ref)
         return worst if rms[worst] > limit else None
@@ -425,12 +447,34 @@ class Detector:
 
     def close(self) -> None:
         self._decoder.close()
+        if self._retry is not None:
+            self._retry.close()
 
     def __enter__(self) -> Detector:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _span(gray: np.ndarray) -> float:
+    """1st-99th percentile range of the grey levels (on every 4th pixel: cheap)."""
+    lo, hi = np.percentile(gray[::4, ::4], (1, 99))
+    return float(hi - lo)
+
+
+def normalise_contrast(gray: np.ndarray, sigma: float = 1.5) -> np.ndarray:
+    """Denoised (Gaussian, sigma px) and locally normalised (zero mean, unit deviation over a
+    window of 1/20 of the frame width) copy of a frame, as uint8 around 128. A symmetric blur
+    and a smooth normalisation move no step edge; a 3 % contrast pad in sigma-8 noise decodes
+    in it (measured in docs/detector.md)."""
+    import cv2
+
+    f = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sigma)
+    win = max(15, gray.shape[1] // 20) | 1
+    m = cv2.blur(f, (win, win))
+    v = cv2.blur(f * f, (win, win)) - m * m
+    return np.clip(128 + (f - m) * (48 / np.sqrt(np.maximum(v, 1.0))), 0, 255).astype(np.uint8)
 
 
 def _distorted(cam: Camera, und_px: np.ndarray) -> np.ndarray:

@@ -1,0 +1,216 @@
+"""``nestedtag bench --hard --severe``: adverse classes at the severities a tester would use.
+
+Each frame is a seeded 1280x720 view (0.5-12 m, tilts to 30 deg) with one class, or a pair
+of classes, applied:
+
+- ``low_contrast``: the pad's black-white step is 3-10 % of full scale, sensor noise sigma
+  3-8 grey levels (fog, haze, dusk);
+- ``motion_blur``: a 15-45 px line kernel at any angle;
+- ``glare``: a saturating specular blob (clipped at 255) over up to a third of the largest
+  visible tag's area;
+- ``occlusion``: a bar up to a third of the outer tag's width, dark or bright, solid or
+  blurred, across the centre or along the border, at any angle;
+- ``partial``: the outer layer cut by the frame edge (an inner layer whole in view).
+
+Every class and pair is reported separately with a 95 % Wilson interval; a pose counts when
+its range is within 5 % of the truth. Raw libapriltag (its defaults) runs on the same frames.
+These are harder than the classic ``bench --hard`` set; docs/detector.md has the figures.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+
+import numpy as np
+
+from nestedtag.apriltag import AprilTagDetector
+from nestedtag.geometry.camera import Camera
+from nestedtag.pad import PadSpec
+from nestedtag.scene.degrade import motion_blur_kernel
+from nestedtag.scene.views import random_view
+
+__all__ = ["CLASSES", "severe_frames", "run_severe_bench", "format_severe", "wilson"]
+
+SINGLE = ("low_contrast", "motion_blur", "glare", "occlusion", "partial")
+CLASSES = tuple((k,) for k in SINGLE) + tuple(itertools.combinations(SINGLE, 2))
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a rate k / n (as fractions)."""
+    if n == 0:
+        return 0.0, 1.0
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * np.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return float(max(0.0, c - h)), float(min(1.0, c + h))
+
+
+def _view(spec: PadSpec, camera: Camera, rng: np.random.Generator, partial: bool):
+    """(R, t): a random view; for ``partial`` one where the outer layer runs out of the frame
+    while an inner layer is whole in view (rejection sampling on the projected truth)."""
+    from nestedtag.scene.render import layer_truth
+
+    while True:
+        h = float(np.exp(rng.uniform(np.log(0.5), np.log(12))))
+        if not partial:
+            return random_view(rng, h, rng.uniform(0, 30), camera)
+        h = float(rng.uniform(0.8, 6.0))
+        R, t = random_view(rng, h, rng.uniform(0, 30), camera)
+        # push the pad towards an edge: a wider aim offset than random_view's
+        shift = rng.uniform(-0.45, 0.45, 2) * np.array([camera.width, camera.height]) / camera.fx * t[2]
+        t = t + np.array([shift[0], shift[1], 0.0])
+        truth = layer_truth(spec, camera, R, t)
+        corners = truth[0].corners
+        cut = not truth[0].in_view and np.any((corners < 0) | (corners > [camera.width - 1, camera.height - 1]))
+        if cut and any(L.in_view and L.width_px > 15 for L in truth[1:]):
+            return R, t
+
+
+def _target(truth):
+    visible = [L for L in truth if L.in_view and L.width_px > 12]
+    return max(visible, key=lambda L: L.width_px) if visible else max(truth, key=lambda L: L.width_px)
+
+
+def _apply(img: np.ndarray, kind: str, truth, rng: np.random.Generator) -> np.ndarray:
+    """One class on a float32 frame (grey levels), before sensor noise."""
+    import cv2
+
+    h, w = img.shape[:2]
+    if kind == "low_contrast":
+        level = rng.uniform(60, 190)
+        return (img / 255.0 - 0.5) * (rng.uniform(0.03, 0.10) * 255) + level
+    if kind == "motion_blur":
+        return cv2.filter2D(img, -1, motion_blur_kernel(int(rng.integers(15, 46)), rng.uniform(0, 180)))
+    if kind == "glare":
+        tag = _target(truth)
+        area = tag.width_px**2 * (10 / 6) ** 2  # the whole printed tag, not its border square
+        r = np.sqrt(rng.uniform(0.1, 1 / 3) * area / np.pi)
+        c = tag.corners.mean(0) + rng.uniform(-0.35, 0.35, 2) * tag.width_px
+        yy, xx = np.mgrid[0:h, 0:w]
+        d2 = ((xx - c[0]) ** 2 + (yy - c[1]) ** 2) / (r * r)
+        core = np.where(d2 <= 1, 255.0, 255.0 * np.exp(-(d2 - 1) * 3))  # saturated core, bright halo
+        return np.maximum(img, core.astype(np.float32))
+    if kind == "occlusion":
+        outer = truth[0]
+        width = rng.uniform(0.1, 1 / 3) * outer.width_px * 10 / 6
+        c = outer.corners.mean(0)
+        if rng.random() < 0.5:  # along the border instead of across the centre
+            side = int(rng.integers(4))
+            a, b = outer.corners[side], outer.corners[(side + 1) % 4]
+            c = (a + b) / 2
+        ang = rng.uniform(0, np.pi)
+        d = np.array([np.cos(ang), np.sin(ang)]) * 3 * outer.width_px
+        n = np.array([-np.sin(ang), np.cos(ang)]) * width / 2
+        poly = np.array([c - d - n, c + d - n, c + d + n, c - d + n])
+        mask = np.zeros((h, w), np.float32)
+        cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1.0)
+        if rng.random() < 0.5:  # a blurred occluder (out of focus, a leg close to the lens)
+            k = int(max(3, width * 0.3)) | 1
+            mask = cv2.GaussianBlur(mask, (k, k), 0)
+        value = rng.uniform(5, 50) if rng.random() < 0.5 else rng.uniform(200, 250)
+        return img * (1 - mask) + value * mask
+    if kind == "partial":
+        return img  # the view itself is the class
+    raise ValueError(kind)
+
+
+def severe_frames(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21):
+    """[(class, image uint8, Rendered)] with ``per_class`` frames of every class and pair."""
+    from nestedtag.scene.backgrounds import water_background
+    from nestedtag.scene.render import render_pad
+
+    rng = np.random.default_rng(seed)
+    bgs = [water_background(camera.height, camera.width, np.random.default_rng(seed + k)) for k in range(3)]
+    out = []
+    for i in range(per_class):
+        for cls in CLASSES:
+            R, t = _view(spec, camera, rng, "partial" in cls)
+            r = render_pad(spec, camera, R, t, bgs[i % len(bgs)])
+            img = r.image.astype(np.float32)
+            for kind in cls:
+                img = _apply(img, kind, r.layers, rng)
+            sigma = rng.uniform(3, 8) if "low_contrast" in cls else 2.5
+            img = img + rng.normal(0, sigma, img.shape)
+            out.append(("+".join(cls), np.clip(np.round(img), 0, 255).astype(np.uint8), r))
+    return out
+
+
+def run_severe_bench(per_class: int = 20, n_clutter: int = 500, spec: PadSpec | None = None,
+                     camera: Camera | None = None, progress: bool = True, config=None, seed: int = 21,
+                     model: str | None = None) -> dict:
+    """Per class: pose rate of raw libapriltag and of the detector with its CNN, with intervals;
+    false poses on clutter frames drawn with seed + 1; time per frame."""
+    from nestedtag.detect import Detector, DetectorConfig
+
+    from .hard import clutter_frames
+
+    config = config or DetectorConfig()
+    spec = spec or PadSpec.nested()
+    camera = camera or Camera.default()
+    frames = severe_frames(spec, camera, per_class, seed)
+    raw = AprilTagDetector()
+    if model is not None:
+        from nestedtag.detect.onnx_verifier import OnnxVerifier
+
+        det = Detector(spec, camera, config, verifier=OnnxVerifier(model))
+    else:
+        det = Detector(spec, camera, config)
+    stats: dict[str, dict] = {}
+    times = []
+    it = frames
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(frames, desc="severe frames", unit="frame", leave=False)
+    for cls, img, r in it:
+        s = stats.setdefault(cls, {"frames": 0, "raw_pose": 0, "pose": 0, "wrong_pose": 0})
+        s["frames"] += 1
+        ids = {d.id for d in raw.detect(img)}
+        s["raw_pose"] += int(any(L.tag_id in ids for L in spec.layers))
+        det.reset()
+        t0 = time.perf_counter()
+        res = det.detect(img)
+        times.append(time.perf_counter() - t0)
+        if res.pose is not None and res.pose.good:
+            ok = np.linalg.norm(res.pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
+            s["pose"] += int(ok)
+            s["wrong_pose"] += int(not ok)
+    for s in stats.values():
+        s["pose_ci"] = wilson(s["pose"], s["frames"])
+        s["raw_ci"] = wilson(s["raw_pose"], s["frames"])
+    false_poses = 0
+    cl = clutter_frames(camera, n_clutter, seed + 1)
+    if progress:
+        from tqdm import tqdm
+
+        cl = tqdm(cl, total=n_clutter, desc="clutter frames", unit="frame", leave=False)
+    for img in cl:
+        det.reset()
+        res = det.detect(img)
+        false_poses += int(res.pose is not None and res.pose.good)
+    n = len(frames)
+    pose = sum(s["pose"] for s in stats.values())
+    raw_pose = sum(s["raw_pose"] for s in stats.values())
+    return {"frames": n, "per_class": per_class, "seed": seed, "by_class": stats,
+            "pose_rate": pose / n, "pose_ci": wilson(pose, n), "raw_pose_rate": raw_pose / n,
+            "raw_ci": wilson(raw_pose, n), "wrong_poses": sum(s["wrong_pose"] for s in stats.values()),
+            "clutter_frames": n_clutter, "false_poses": false_poses, "ms": float(np.median(times) * 1e3)}
+
+
+def format_severe(r: dict) -> str:
+    pct = lambda ci: f"[{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]"
+    L = [f"severe frames: {r['frames']} ({r['per_class']} per class and pair), 1280x720, seed {r['seed']}",
+         f"  pose rate: ours {100 * r['pose_rate']:.1f} % {pct(r['pose_ci'])}   raw libapriltag "
+         f"{100 * r['raw_pose_rate']:.1f} % {pct(r['raw_ci'])}   (95 % intervals; target >= 85 % overall, "
+         ">= 70 % per class)"]
+    for cls, s in r["by_class"].items():
+        n = s["frames"]
+        L.append(f"    {cls:26s} ours {100 * s['pose'] / n:5.1f} % {pct(s['pose_ci']):>10}   raw "
+                 f"{100 * s['raw_pose'] / n:5.1f} % {pct(s['raw_ci']):>10}" + (
+                     f"   wrong poses {s['wrong_pose']}" if s["wrong_pose"] else ""))
+    L.append(f"  wrong poses (range off by > 5 %): {r['wrong_poses']}; clutter: {r['false_poses']} false poses in "
+             f"{r['clutter_frames']} background-only frames")
+    L.append(f"  median {r['ms']:.1f} ms/frame with the CNN = {1e3 / r['ms']:.0f} frames/s")
+    return "\n".join(L)
