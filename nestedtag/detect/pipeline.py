@@ -407,9 +407,15 @@ class Detector:
         decoded = [i for i in use if dets[i].decoded]
         if len(use) < 2 or len(decoded) == len(use) or not decoded:
             return None
-        ref_pose = self._solve(dets, und, decoded, cam, None) or res
-        rms = {i: reprojection_rms(self.pad.layers[dets[i].layer].corners_m, und[i], cam.K, ref_pose.R_cp,
-                                   ref_pose.t_cp) for i in use}
+        def layer_rms(pose):
+            return {i: reprojection_rms(self.pad.layers[dets[i].layer].corners_m, und[i], cam.K, pose.R_cp, pose.t_cp)
+                    for i in use}
+
+        rms = layer_rms(res)
+        if max(rms[i] for i in decoded) > 0.25 or max(rms.values()) > self.config.outlier_px:
+            # the joint pose misses the decoded layers, or something: ask their own pose (when the
+            # joint pose fits the decoded layers to 0.25 px, their own pose is the same)
+            rms = layer_rms(self._solve(dets, und, decoded, cam, None) or res)
         ref = max(rms[i] for i in decoded)
         worst = max((i for i in use if not dets[i].decoded), key=lambda i: rms[i])
         limit = max(self.config.outlier_px, self.config.outlier_ratio * ref)

@@ -10,6 +10,8 @@ nose: x_c = right = +y_b, y_c = image down = backward = -x_b, z_c = down = +z_b.
 
 from __future__ import annotations
 
+import functools
+
 import os
 import warnings
 from dataclasses import dataclass, field, replace
@@ -116,8 +118,8 @@ class Camera:
     def fy(self) -> float:
         return float(self.K[1, 1])
 
-    @property
-    def has_distortion(self) -> bool:
+    @functools.cached_property
+    def has_distortion(self) -> bool:  # asked for every quad: computed once
         return bool(np.any(self.dist != 0))
 
     def scaled_to(self, width: int, height: int) -> Camera:
