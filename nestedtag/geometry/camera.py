@@ -11,7 +11,6 @@ nose: x_c = right = +y_b, y_c = image down = backward = -x_b, z_c = down = +z_b.
 from __future__ import annotations
 
 import functools
-
 import os
 import warnings
 from dataclasses import dataclass, field, replace
