@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from nestedtag.errors import SourceError
+from nestedtag.framesource import FrameSource
 
 __all__ = ["is_bag", "list_topics", "BagSource", "IMAGE_TYPES", "format_topics"]
 
@@ -115,11 +116,8 @@ def image_from_message(msg, msgtype: str, topic: str) -> np.ndarray:
                       "(mono8, bgr8, rgb8, bayer_*8) or a CompressedImage topic")
 
 
-class BagSource:
+class BagSource(FrameSource):
     """Frames of one image topic; ``camera()`` is the bag's calibration for it (or None)."""
-
-    live = False
-    dropped = 0
 
     def __init__(self, path: str | Path, topic: str | None = None, camera_info_topic: str | None = None) -> None:
         self.path = Path(path)
@@ -186,12 +184,3 @@ class BagSource:
                 except CameraError as exc:
                     raise CameraError(f"{self.path} {self.camera_info_topic}: {exc}") from None
         return None
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()

@@ -18,12 +18,12 @@ import logging
 import os
 import threading
 import time
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
 
 from .errors import SourceError
+from .framesource import FrameSource
 
 __all__ = ["FrameSource", "Realtime", "open_source", "IMAGE_SUFFIXES", "to_uint8"]
 
@@ -48,32 +48,6 @@ def to_uint8(img: np.ndarray) -> np.ndarray:
     raise SourceError(f"frames of type {img.dtype} are not supported; give 8- or 16-bit images")
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".pgm", ".ppm")
-
-
-class FrameSource:
-    """Base: iterate for frames; ``len()`` is the frame count where known (else 0).
-
-    ``bad_frames`` counts frames that could not be decoded and were skipped (a run goes on).
-    """
-
-    live = False
-    dropped = 0
-    bad_frames = 0
-
-    def __iter__(self) -> Iterator[tuple[int, float, np.ndarray]]:  # pragma: no cover - interface
-        raise NotImplementedError
-
-    def __len__(self) -> int:
-        return 0
-
-    def close(self) -> None:
-        pass
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, *exc):
-        self.close()
 
 
 class ImageFiles(FrameSource):

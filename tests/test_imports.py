@@ -16,7 +16,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 RANK = {
     "errors": 0, "io": 1, "apriltag": 1,
-    "geometry": 2, "bags": 2.3, "foxglove": 2.3, "sources": 2.5,
+    "geometry": 2, "framesource": 2.2, "bags": 2.3, "foxglove": 2.3, "sources": 2.5,
     "pad": 3, "scene": 4, "detect": 5, "guidance": 6, "sim": 7, "flight": 8,
     "datasets": 9, "calib": 9, "training": 10, "bench": 11, "demo": 12, "cli": 13, "__main__": 14,
     "nestedtag": 5.5,  # the package's __init__, the public façade: re-exports up to detect
