@@ -19,7 +19,7 @@ from nestedtag.pad import PadSpec
 from nestedtag.scene.degrade import motion_blur_kernel
 from nestedtag.scene.views import random_view
 
-__all__ = ["hard_frames", "clutter_frames", "run_hard_bench", "format_hard"]
+__all__ = ["hard_frames", "clutter_frames", "count_false_poses", "run_hard_bench", "format_hard"]
 
 KINDS = ("motion_blur", "glare", "occlusion", "low_contrast")
 
@@ -81,6 +81,26 @@ def clutter_frames(camera: Camera, n: int, seed: int = 12):
         yield np.clip(img.astype(np.float32) + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
 
 
+def count_false_poses(det, camera: Camera, n: int, seed: int, progress: bool) -> tuple[int, int, list[float]]:
+    """The detector on ``n`` clutter frames: (frames with a pose of any kind, layers reported,
+    seconds per frame)."""
+    poses = layers = 0
+    times = []
+    frames = clutter_frames(camera, n, seed)
+    if progress:
+        from tqdm import tqdm
+
+        frames = tqdm(frames, total=n, desc="clutter frames", unit="frame", leave=False)
+    for img in frames:
+        det.reset()
+        t0 = time.perf_counter()
+        res = det.detect(img)
+        times.append(time.perf_counter() - t0)
+        poses += int(res.pose is not None)
+        layers += len(res.layers)
+    return poses, layers, times
+
+
 def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | None = None,
                    camera: Camera | None = None, progress: bool = True, config=None, seed: int = 11,
                    model: str | None = None) -> dict:
@@ -135,20 +155,7 @@ def run_hard_bench(n_frames: int = 200, n_clutter: int = 1000, spec: PadSpec | N
                 layer["raw"][k] += spec.layers[k].tag_id in ids
                 layer["plain"][k] += a.layer(k) is not None
                 layer["cnn"][k] += b.layer(k) is not None
-    false_poses, false_layers = 0, 0
-    clutter_times = []
-    cl = clutter_frames(camera, n_clutter, seed + 1)
-    if progress:
-        from tqdm import tqdm
-
-        cl = tqdm(cl, total=n_clutter, desc="clutter frames", unit="frame", leave=False)
-    for img in cl:
-        cnn.reset()
-        t0 = time.perf_counter()
-        res = cnn.detect(img)
-        clutter_times.append(time.perf_counter() - t0)
-        false_poses += int(res.pose is not None)
-        false_layers += len(res.layers)
+    false_poses, false_layers, clutter_times = count_false_poses(cnn, camera, n_clutter, seed + 1, progress)
     n = len(frames)
     tot = {k: sum(s[k] for s in stats.values()) for k in ("raw_pose", "plain_pose", "cnn_pose")}
     return {

@@ -13,7 +13,9 @@ of classes, applied:
 - ``partial``: the outer layer cut by the frame edge (an inner layer whole in view).
 
 Every class and pair is reported separately with a 95 % Wilson interval; a pose counts when
-its range is within 5 % of the truth. Raw libapriltag (its defaults) runs on the same frames.
+its range is within 5 % of the truth; a clutter frame with a pose
+of any kind (good or flagged) is a false pose. Raw libapriltag (its defaults) runs on the
+same frames.
 These are harder than the classic ``bench --hard`` set; docs/detector.md has the figures.
 """
 
@@ -52,10 +54,9 @@ def _view(spec: PadSpec, camera: Camera, rng: np.random.Generator, partial: bool
     while an inner layer is whole in view (rejection sampling on the projected truth)."""
     from nestedtag.scene.render import layer_truth
 
+    if not partial:
+        return random_view(rng, float(np.exp(rng.uniform(np.log(0.5), np.log(12)))), rng.uniform(0, 30), camera)
     while True:
-        h = float(np.exp(rng.uniform(np.log(0.5), np.log(12))))
-        if not partial:
-            return random_view(rng, h, rng.uniform(0, 30), camera)
         h = float(rng.uniform(0.8, 6.0))
         R, t = random_view(rng, h, rng.uniform(0, 30), camera)
         # push the pad towards an edge: a wider aim offset than random_view's
@@ -144,7 +145,7 @@ def run_severe_bench(per_class: int = 20, n_clutter: int = 500, spec: PadSpec | 
     false poses on clutter frames drawn with seed + 1; time per frame."""
     from nestedtag.detect import Detector, DetectorConfig
 
-    from .hard import clutter_frames
+    from .hard import count_false_poses
 
     config = config or DetectorConfig()
     spec = spec or PadSpec.nested()
@@ -180,16 +181,7 @@ def run_severe_bench(per_class: int = 20, n_clutter: int = 500, spec: PadSpec | 
     for s in stats.values():
         s["pose_ci"] = wilson(s["pose"], s["frames"])
         s["raw_ci"] = wilson(s["raw_pose"], s["frames"])
-    false_poses = 0
-    cl = clutter_frames(camera, n_clutter, seed + 1)
-    if progress:
-        from tqdm import tqdm
-
-        cl = tqdm(cl, total=n_clutter, desc="clutter frames", unit="frame", leave=False)
-    for img in cl:
-        det.reset()
-        res = det.detect(img)
-        false_poses += int(res.pose is not None and res.pose.good)
+    false_poses = count_false_poses(det, camera, n_clutter, seed + 1, progress)[0]
     n = len(frames)
     pose = sum(s["pose"] for s in stats.values())
     raw_pose = sum(s["raw_pose"] for s in stats.values())

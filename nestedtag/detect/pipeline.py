@@ -81,7 +81,7 @@ class DetectorConfig:
     low_contrast_span: float = 80.0
     layer_weight_power: float = 2.0  # a layer's corners weigh (its side / the largest's)^this in the joint
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
-    # pull the range: p95 range error at 0.5-1.5 m 0.037-0.074 % -> 0.020-0.050 % (6 bench seeds)
+    # pull the range: p95 range error at 0.5-1.5 m 0.037-0.074 % -> 0.020-0.050 % (6 bench seeds, offline)
 
     def apriltag_for(self, width_px: int) -> DetectorParams:
         """libapriltag's settings for frames this wide."""
