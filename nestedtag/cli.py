@@ -161,7 +161,8 @@ def _detect(a) -> int:
 
 def _bench_args(p):
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.add_argument("--frames", type=_number(int, 1), default=160, help="seeded frames to render (default 160)")
+    p.add_argument("--frames", type=_number(int, 1), default=None,
+                   help="seeded frames to render (default 640; --hard 160; --severe 20 per class)")
     p.add_argument("--seed", type=_number(int, 0), default=None,
                    help="frame seed (default 7; --hard: 11 for its frames, seed + 1 for the clutter)")
     p.add_argument("--hard", action="store_true", help="the verifier's benchmark: hard frames and 1000 clutter frames")
@@ -184,20 +185,21 @@ def _bench(a) -> int:
     if a.severe:
         from nestedtag.bench.severe import format_severe, run_severe_bench
 
-        r = run_severe_bench(20 if a.frames == 160 else a.frames, min(a.clutter, 500) if a.clutter == 1000 else a.clutter,
+        r = run_severe_bench(a.frames or 20, min(a.clutter, 500) if a.clutter == 1000 else a.clutter,
                              progress=not a.json, seed=21 if a.seed is None else a.seed, model=a.model)
         print(json_text(r) if a.json else format_severe(r))
         return 0
     if a.hard:
         from nestedtag.bench.hard import format_hard, run_hard_bench
 
-        r = run_hard_bench(a.frames, a.clutter, progress=not a.json, seed=11 if a.seed is None else a.seed,
+        r = run_hard_bench(a.frames or 160, a.clutter, progress=not a.json, seed=11 if a.seed is None else a.seed,
                            model=a.model)
         print(json_text(r) if a.json else format_hard(r))
         return 0
     from nestedtag.bench.detector import BenchConfig, format_report, run_bench
 
-    r = run_bench(BenchConfig(frames=a.frames, seed=7 if a.seed is None else a.seed), progress=not a.json)
+    cfg = BenchConfig(frames=a.frames or BenchConfig.frames, seed=7 if a.seed is None else a.seed)
+    r = run_bench(cfg, progress=not a.json)
     print(json_text(r) if a.json else format_report(r))
     return 0
 

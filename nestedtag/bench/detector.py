@@ -27,7 +27,9 @@ __all__ = ["BenchConfig", "BenchFrame", "bench_frames", "run_bench", "format_rep
 
 @dataclass(frozen=True)
 class BenchConfig:
-    frames: int = 160
+    # 640: the smallest band (< 0.5 m) then holds about 70 frames; at 160 its p95 was its
+    # second-worst frame and swung with the seed
+    frames: int = 640
     seed: int = 7
     min_height_m: float = 0.3
     max_height_m: float = 30.0

@@ -121,6 +121,7 @@ class PnPResult:
     ambiguity : error of the rejected planar solution / error of the kept one (inf if none).
     twin_prob : the probability, by the two solutions' likelihoods, that the rejected planar
         solution is the truth (0 when it can't be); cov covers both (their mixture).
+    R_twin, t_twin : that other planar solution, or None when the corners rule it out.
     steps : flow steps taken for the kept solution; converged : a stopping rule fired.
     """
 
@@ -134,6 +135,8 @@ class PnPResult:
     steps: int
     converged: bool
     n_points: int
+    R_twin: np.ndarray | None = None
+    t_twin: np.ndarray | None = None
 
 
 def _residuals_jacobian(obj, img, K, rvec, tvec):
@@ -389,7 +392,8 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
     rms = float(np.sqrt(2 * V / npts)) if sw is None else reprojection_rms(obj, img, K, R, x[3:])
     return PnPResult(R_cp=R, t_cp=x[3:].copy(), rotvec=x[:3].copy(),
                      reproj_px=rms, cov=cov, ambiguity=float(ratio), twin_prob=twin_prob,
-                     steps=steps, converged=conv, n_points=npts)
+                     steps=steps, converged=conv, n_points=npts,
+                     R_twin=None if twin is None else twin[0], t_twin=None if twin is None else np.ravel(twin[1]).copy())
 
 
 def camera_position_in_pad(R_cp: np.ndarray, t_cp: np.ndarray) -> np.ndarray:
