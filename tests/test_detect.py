@@ -249,6 +249,34 @@ def test_refinement_takes_a_profile_per_pixel_of_side(spec, cam, seed, monkeypat
     assert mean["per_pixel"] < mean["fixed"] < 0.85 * mean["raw"], mean
 
 
+def test_far_single_layer_reports_both_planar_solutions(spec, cam, seed):
+    """At 18-30 m one ~30 px layer fits both planar solutions: the detector keeps one by
+    residual (no prior without capture times) and reports the other as R_twin. The truth is
+    one of the two (seeds 0-5: the nearer within 8-14 deg at worst, the kept one alone up to
+    46-57 deg off), and the JSONL line carries both."""
+    import json
+
+    from nestedtag.bench.detector import BenchConfig, bench_frames
+    from nestedtag.geometry.so3 import angle_between
+
+    det = Detector(spec, cam)
+    kept, nearer = [], []
+    for f in bench_frames(spec, cam, BenchConfig(seed=seed, frames=30, min_height_m=18.0, max_height_m=30.0)):
+        det.reset()
+        p = det.detect(f.image).pose
+        if p is None or not p.good:
+            continue
+        assert p.R_twin is not None and 0.0 < p.twin_prob <= 0.5
+        a, b = (float(np.degrees(angle_between(R, f.R_cp))) for R in (p.R_cp, p.R_twin))
+        kept.append(a)
+        nearer.append(min(a, b))
+        line = json.loads(json.dumps(p.to_json()))
+        assert np.allclose(line["R_twin"], p.R_twin, atol=1e-6)
+    assert len(kept) >= 20
+    assert max(nearer) < 16.0, nearer
+    assert max(kept) > 20.0  # the ambiguity is real: choosing by residual alone is a coin flip
+
+
 def test_large_frames_use_the_large_frame_settings(spec, cam):
     """4K frames: quads at decimate 3 on two threads (docs/detector.md, Large frames); the pose is
     as good, and the 720p detector never builds the second libapriltag instance."""

@@ -119,6 +119,7 @@ class Pose:
     ambiguity, twin_prob: the planar twin's error ratio, and the probability that the twin
     (a rotation mirrored about the line of sight, tens of degrees off for a small far layer)
     is the truth; cov covers both. Guidance uses t_cp only, which the twins share closely.
+    R_twin: that other planar solution's rotation where the corners cannot rule it out, else None.
     """
 
     R_cp: np.ndarray
@@ -130,6 +131,7 @@ class Pose:
     good: bool = True
     flags: tuple[str, ...] = ()
     twin_prob: float = 0.0
+    R_twin: np.ndarray | None = None
 
     @property
     def range_m(self) -> float:
@@ -139,7 +141,9 @@ class Pose:
         return {"R_cp": np.round(self.R_cp, 6).tolist(), "t_cp": np.round(self.t_cp, 5).tolist(),
                 "reproj_px": round(self.reproj_px, 4), "cov": self.cov.tolist(),
                 "ambiguity": None if not np.isfinite(self.ambiguity) else round(self.ambiguity, 3),
-                "twin_prob": round(self.twin_prob, 4), "layers": list(self.layers), "good": self.good,
+                "twin_prob": round(self.twin_prob, 4),
+                "R_twin": None if self.R_twin is None else np.round(self.R_twin, 6).tolist(),
+                "layers": list(self.layers), "good": self.good,
                 "flags": list(self.flags)}
 
 
@@ -300,7 +304,7 @@ class Detector:
                 layers_used = tuple(sorted(dets[i].layer for i in use))
                 flags = self._implausible(res, [und[i] for i in use])
                 pose = Pose(res.R_cp, res.t_cp, res.reproj_px, res.cov, res.ambiguity, layers_used, not flags, flags,
-                            res.twin_prob)
+                            res.twin_prob, res.R_twin)
                 if pose.good:  # a flagged pose never becomes the next frame's prior
                     self._prior = (t, res.R_cp)
                     if any(dets[i].decoded for i in use):
