@@ -166,7 +166,8 @@ def _bench_args(p):
     p.add_argument("--seed", type=_number(int, 0), default=None,
                    help="frame seed (default 7; --hard: 11 for its frames, seed + 1 for the clutter)")
     p.add_argument("--hard", action="store_true", help="the verifier's benchmark: hard frames and 1000 clutter frames")
-    p.add_argument("--clutter", type=_number(int, 0), default=1000, help="--hard: background-only frames (default 1000)")
+    p.add_argument("--clutter", type=_number(int, 0), default=None,
+                   help="--hard: background-only frames (default 1000; --severe 2000)")
     p.add_argument("--model", help="--hard: an ONNX verifier to measure instead of the bundled one")
     p.add_argument("--severe", action="store_true",
                    help="with --hard: adverse classes at a tester's severities and their pairs (--frames per class, "
@@ -185,14 +186,15 @@ def _bench(a) -> int:
     if a.severe:
         from nestedtag.bench.severe import format_severe, run_severe_bench
 
-        r = run_severe_bench(a.frames or 20, min(a.clutter, 500) if a.clutter == 1000 else a.clutter,
+        r = run_severe_bench(a.frames or 20, 2000 if a.clutter is None else a.clutter,
                              progress=not a.json, seed=21 if a.seed is None else a.seed, model=a.model)
         print(json_text(r) if a.json else format_severe(r))
         return 0
     if a.hard:
         from nestedtag.bench.hard import format_hard, run_hard_bench
 
-        r = run_hard_bench(a.frames or 160, a.clutter, progress=not a.json, seed=11 if a.seed is None else a.seed,
+        r = run_hard_bench(a.frames or 160, 1000 if a.clutter is None else a.clutter, progress=not a.json,
+                           seed=11 if a.seed is None else a.seed,
                            model=a.model)
         print(json_text(r) if a.json else format_hard(r))
         return 0

@@ -360,6 +360,49 @@ def test_find_candidates_on_a_plain_square():
     np.testing.assert_allclose(np.sort(q[:, 0]), [99.5, 99.5, 180.5, 180.5], atol=2.5)  # half-res: coarse
 
 
+def test_line_quads_find_a_border_an_occluder_cuts():
+    """A dark ring (bright inside, as the border square of a tag) cut by a bright bar: no
+    contour closes, the line stage finds the square from its four broken sides."""
+    from nestedtag.detect.lines import line_quads
+
+    img = np.full((360, 480), 120, np.uint8)
+    cv2.rectangle(img, (140, 80), (340, 280), 25, -1)  # the black ring ...
+    cv2.rectangle(img, (170, 110), (310, 250), 235, -1)  # ... around a white inside
+    cv2.line(img, (100, 330), (380, 30), 235, 30)  # a bright bar across it
+    truth = np.array([[170, 110], [170, 250], [310, 250], [310, 110]], float) - 0.5
+
+    def err(q):
+        return min(float(np.abs(np.roll(q, k, axis=0) - truth).max()) for k in range(4))
+
+    assert all(err(q) > 5 for q in find_candidates(img))
+    found = line_quads(img)
+    assert found and min(err(q) for q in found) < 2.5
+    q = min(found, key=err)
+    assert cv2.contourArea(q.astype(np.float32), oriented=True) < 0  # libapriltag's sense
+
+
+def test_line_candidates_find_glared_and_occluded_pads(spec, cam, seed):
+    """On glare and occlusion frames at the severities of `bench --hard --severe`, the line
+    stage adds poses and none of them wrong (seeds 1-5, 12345, 40 frames each: 10-14 poses
+    without it, 15-23 with it)."""
+    from nestedtag.bench import severe
+
+    frames = severe.severe_frames(spec, cam, 20, seed, classes=(("glare",), ("occlusion",)))
+    counts = {}
+    for on in (False, True):
+        det = Detector(spec, cam, DetectorConfig(line_candidates=on))
+        good = wrong = 0
+        for _, img, r in frames:
+            det.reset()
+            p = det.detect(img).pose
+            if p is not None and p.good:
+                ok = np.linalg.norm(p.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
+                good, wrong = good + ok, wrong + (not ok)
+        counts[on] = (good, wrong)
+    assert counts[True][1] == 0
+    assert counts[True][0] >= counts[False][0] + 2, counts
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="layer_tol must be in"):
         DetectorConfig(layer_tol=2)

@@ -117,8 +117,9 @@ def _apply(img: np.ndarray, kind: str, truth, rng: np.random.Generator) -> np.nd
     raise ValueError(kind)
 
 
-def severe_frames(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21):
-    """[(class, image uint8, Rendered)] with ``per_class`` frames of every class and pair."""
+def severe_frames(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21, classes: tuple = CLASSES):
+    """[(class, image uint8, Rendered)] with ``per_class`` frames of every class and pair
+    (or of ``classes``, tuples of class names)."""
     from nestedtag.scene.backgrounds import water_background
     from nestedtag.scene.render import render_pad
 
@@ -126,7 +127,7 @@ def severe_frames(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21)
     bgs = [water_background(camera.height, camera.width, np.random.default_rng(seed + k)) for k in range(3)]
     out = []
     for i in range(per_class):
-        for cls in CLASSES:
+        for cls in classes:
             R, t = _view(spec, camera, rng, "partial" in cls)
             r = render_pad(spec, camera, R, t, bgs[i % len(bgs)])
             img = r.image.astype(np.float32)
@@ -138,7 +139,7 @@ def severe_frames(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21)
     return out
 
 
-def run_severe_bench(per_class: int = 20, n_clutter: int = 500, spec: PadSpec | None = None,
+def run_severe_bench(per_class: int = 20, n_clutter: int = 2000, spec: PadSpec | None = None,
                      camera: Camera | None = None, progress: bool = True, config=None, seed: int = 21,
                      model: str | None = None) -> dict:
     """Per class: pose rate of raw libapriltag and of the detector with its CNN, with intervals;

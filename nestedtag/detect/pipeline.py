@@ -24,6 +24,7 @@ from nestedtag.pad import PadSpec
 from .candidates import CandidateConfig, find_candidates, quad_overlaps
 from .decode import Decoder, LayerDetection
 from .layers import consistent_layers
+from .lines import line_quads
 from .refine import refine_corners
 from .verify import Verifier
 
@@ -67,6 +68,9 @@ class DetectorConfig:
     # patches with the bundled model, validation accuracy 99.59 % (MODEL_CARD.md; at 0.9: 1.1e-4, 99.70 %)
     max_verify: int = 16  # candidates per frame the CNN sees (nested predictions first, then the largest)
     edge_candidates_when_decoded: bool = False  # True: also search edges when a layer decoded (slower)
+    # nothing decoded or verified: quads from straight edge segments (lines.py), for borders a glare
+    # blob or an occluder breaks (about 7-10 ms at 1280x720, only on those frames)
+    line_candidates: bool = True
     roi: bool = True  # video: decode only around where the pad was (capture times within prior_timeout_s)
     roi_margin: float = 1.0  # ... grown by this share of its size on every side (and 48 px)
     roi_full_every: int = 10  # ... and the whole frame every this many frames (a second pad, a jump)
@@ -228,11 +232,11 @@ class Detector:
             roi = None  # the pad left the region (or part of it did): the whole frame
             dets = self._decoder(gray)
         if not dets and cfg.low_contrast_retry and _span(gray) < cfg.low_contrast_span:
-            enhanced = normalise_contrast(gray)
-            dets = self._retry_decoder(enhanced)
-            if dets:
-                gray = enhanced
-                roi = None
+            # the later stages (candidates, CNN, cell read, refinement) use the enhanced copy too:
+            # at 3-10 % contrast no edge in the frame itself clears their thresholds
+            gray = normalise_contrast(gray)
+            dets = self._retry_decoder(gray)
+            roi = None
         self._frames_since_full = 0 if roi is None else self._frames_since_full + 1
         t1 = time.perf_counter()
         timings["decode"] = (t1 - t0) * 1e3
@@ -249,20 +253,14 @@ class Detector:
 
         refined: dict[int, np.ndarray] = {}  # mid-score verdicts: corners refined for their code read
         if self.verifier is not None and quads:
-            for verdict in self.verifier(gray, quads[:cfg.max_verify]):
-                if (verdict.layer is None or verdict.corners is None or not 0 <= verdict.layer < len(self.pad.layers)
-                        or verdict.score < cfg.verifier_confirm_threshold
-                        or any(quad_overlaps(verdict.corners, d.corners) for d in dets)):
-                    continue
-                d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
-                                   np.asarray(verdict.corners, float), False, verdict.score)
-                if verdict.score >= cfg.verifier_threshold:
-                    dets.append(d)
-                    continue
-                rc = refine_corners(gray, d.corners)
-                if self._code_reads(gray, rc, d.layer):
-                    refined[len(dets)] = rc
-                    dets.append(d)
+            self._verify(gray, quads[:cfg.max_verify], dets, refined)
+        if not dets and self.verifier is not None and cfg.candidates.enabled and cfg.line_candidates:
+            # nothing decoded or accepted: quads from straight edge segments, for a border that a
+            # glare blob or an occluder breaks (lines.py; 7-10 ms, on these frames only)
+            more = [q for q in line_quads(gray, cfg.candidates.min_side_px) if not any(_close(q, o) for o in quads)]
+            quads += more
+            if more:
+                self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True)
         t3 = time.perf_counter()
         timings["verify"] = (t3 - t2) * 1e3
 
@@ -314,6 +312,29 @@ class Detector:
         kept_sorted = sorted(kept, key=lambda i: dets[i].layer)
         return FrameResult(t, tuple(dets[i] for i in kept_sorted), pose, tuple(quads),
                            tuple(dets[i] for i in rejected), timings)
+
+    def _verify(self, gray: np.ndarray, quads: list[np.ndarray], dets: list[LayerDetection],
+                refined: dict[int, np.ndarray], code_always: bool = False) -> None:
+        """The CNN's verdicts on candidate quads: a layer is appended to ``dets`` on a high score
+        alone, or on a mid score when its cells, read on the edge-refined corners (kept in
+        ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
+        must read at any score (quads from line segments: on 2000 clutter frames the CNN alone
+        accepted 35 of them as a layer, none a pose)."""
+        cfg = self.config
+        for verdict in self.verifier(gray, quads):
+            if (verdict.layer is None or verdict.corners is None or not 0 <= verdict.layer < len(self.pad.layers)
+                    or verdict.score < cfg.verifier_confirm_threshold
+                    or any(quad_overlaps(verdict.corners, d.corners) for d in dets)):
+                continue
+            d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
+                               np.asarray(verdict.corners, float), False, verdict.score)
+            if verdict.score >= cfg.verifier_threshold and not code_always:
+                dets.append(d)
+                continue
+            rc = refine_corners(gray, d.corners)
+            if self._code_reads(gray, rc, d.layer):
+                refined[len(dets)] = rc
+                dets.append(d)
 
     def _predicted_quads(self, gray: np.ndarray, dets: list[LayerDetection], cam: Camera) -> list[np.ndarray]:
         """Where the nesting says the undecoded layers are: the largest decoded layer's
@@ -465,6 +486,13 @@ class Detector:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _close(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
+    """The same quad, corner for corner (in any cyclic order), within frac of its size."""
+    d1, d2 = a[2] - a[0], a[3] - a[1]  # the diagonals: area = |d1 x d2| / 2
+    tol = frac * float(np.sqrt(abs(d1[0] * d2[1] - d1[1] * d2[0]) / 2)) + 2.0
+    return min(float(np.abs(np.roll(a, k, axis=0) - b).max()) for k in range(4)) < tol
 
 
 def _span(gray: np.ndarray) -> float:

@@ -1,0 +1,156 @@
+"""Stage 2b: candidate quads from straight edge segments, for borders that glare or an occluder breaks.
+
+The contour stage (candidates.py) needs the tag's black ring closed: a glare blob over one
+side or a bar across the tag cuts it, and the quad is gone although most of all four sides is
+still in view (``bench --hard --severe``: on glare and occlusion misses the CNN and the cell
+read accept the true quad, but no contour comes near it). Here the sides are found one by one:
+
+1. straight segments (OpenCV's LSD, half resolution), each with its bright side: the border
+   square of tagCustom48h12 is dark outside (the black ring) and bright inside (the white ring);
+2. pairs of roughly parallel segments whose bright sides face each other (opposite sides);
+3. two such pairs, roughly perpendicular, make a quad: the intersections of the four lines.
+   Each segment must lie on its side, and the segments must cover enough of the perimeter.
+
+Only run when nothing decoded (it costs about 7 ms at 1280x720). The quads go to the verifier
+CNN and the cell read like any other candidate; they are never a pose by themselves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["line_quads"]
+
+_MIN_SEG_PX = 5.0  # half-resolution pixels
+_MIN_STEP = 12.0  # grey levels across a segment (bright side minus dark side)
+_PARALLEL_COS = np.cos(np.radians(30))  # opposite sides: within 30 deg (perspective)
+_PERP_COS = np.cos(np.radians(50))  # adjacent sides: 50-130 deg apart
+_MAX_PAIRS = 80  # opposite pairs kept (longest first): bounds the pair-of-pairs search
+_MIN_COVER = 0.45  # of the perimeter, by the four segments
+_LSD_SCALE = 0.8  # LSD's own down-scaling of the half-resolution frame
+_lsd = None
+
+
+def _detector():
+    global _lsd
+    if _lsd is None:
+        import cv2
+
+        _lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_NONE, _LSD_SCALE)
+    return _lsd
+
+
+def _segments(small: np.ndarray):
+    """(p, d, nrm, length): segment start, unit direction, unit normal towards the bright side,
+    length, for the segments long and sharp enough."""
+    import cv2
+
+    found = _detector().detect(small)[0]
+    if found is None:
+        return None
+    S = found.reshape(-1, 4).astype(np.float64)
+    p, q = S[:, :2], S[:, 2:]
+    length = np.sqrt(((q - p) ** 2).sum(axis=1))
+    keep = length >= _MIN_SEG_PX
+    p, q, length = p[keep], q[keep], length[keep]
+    if len(p) < 4:
+        return None
+    d = (q - p) / length[:, None]
+    nrm = np.stack([-d[:, 1], d[:, 0]], axis=1)
+    # the step across each segment at three stations, 2 px either side
+    ts = np.array([0.25, 0.5, 0.75])
+    st = p[:, None, :] + ts[None, :, None] * (q - p)[:, None, :]  # (n, 3, 2)
+    a = (st + 2.0 * nrm[:, None, :]).astype(np.float32)
+    b = (st - 2.0 * nrm[:, None, :]).astype(np.float32)
+    va = cv2.remap(small, a[..., 0], a[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    vb = cv2.remap(small, b[..., 0], b[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+    step = va.astype(np.float64).mean(axis=1) - vb.astype(np.float64).mean(axis=1)
+    keep = np.abs(step) >= _MIN_STEP
+    nrm = nrm * np.sign(step)[:, None]
+    return p[keep], d[keep], nrm[keep], length[keep]
+
+
+def _intersect(p1, d1, p2, d2):
+    """Intersections of the lines p1 + s d1 and p2 + u d2, row by row; (n, 2) and |det|."""
+    det = d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0]
+    safe = np.where(np.abs(det) > 1e-9, det, 1e-9)
+    w = p2 - p1
+    s = (w[:, 0] * d2[:, 1] - w[:, 1] * d2[:, 0]) / safe
+    return p1 + s[:, None] * d1, np.abs(det)
+
+
+def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8) -> list[np.ndarray]:
+    """Quads (4, 2) in full-resolution pixels, best covered first, in libapriltag's rotational
+    sense (negative oriented area in image coordinates)."""
+    import cv2
+
+    small = cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    seg = _segments(small)
+    if seg is None:
+        return []
+    p, d, nrm, length = seg
+    n = len(p)
+    if n < 4:
+        return []
+    mid = p + 0.5 * length[:, None] * d
+    # opposite sides: parallel-ish, bright sides facing each other, apart by a plausible side
+    i, j = np.triu_indices(n, 1)
+    gap = mid[j] - mid[i]
+    sep = np.abs((gap * nrm[i]).sum(axis=1))
+    ok = (np.abs((d[i] * d[j]).sum(axis=1)) >= _PARALLEL_COS) \
+        & ((gap * nrm[i]).sum(axis=1) > 0) & ((-gap * nrm[j]).sum(axis=1) > 0) \
+        & (sep >= min_side_px / 2) & (np.abs((gap * d[i]).sum(axis=1)) < sep)  # facing, not offset
+    i, j, sep = i[ok], j[ok], sep[ok]
+    if len(i) < 2:
+        return []
+    order = np.argsort(-np.minimum(length[i], length[j]))[:_MAX_PAIRS]
+    i, j, sep = i[order], j[order], sep[order]
+    # two opposite pairs, about perpendicular, about as far apart: a quad
+    a, b = np.triu_indices(len(i), 1)
+    ok = (np.abs((d[i[a]] * d[i[b]]).sum(axis=1)) <= _PERP_COS) & (sep[a] < 4 * sep[b]) & (sep[b] < 4 * sep[a])
+    a, b = a[ok], b[ok]
+    if len(a) == 0:
+        return []
+    sides = np.stack([i[a], i[b], j[a], j[b]], axis=1)  # around the quad: A1, B1, A2, B2
+    P, D = p[sides], d[sides]  # (m, 4, 2)
+    corners = np.empty_like(P)
+    good = np.ones(len(a), bool)
+    for k in range(4):  # corner k: side k meets side k+1
+        c, det = _intersect(P[:, k], D[:, k], P[:, (k + 1) % 4], D[:, (k + 1) % 4])
+        corners[:, k] = c
+        good &= det > 0.3
+    # each segment on its own side: its ends project inside the side's span (10 % slack)
+    cover = np.zeros(len(a))
+    perim = np.zeros(len(a))
+    for k in range(4):
+        c0, c1 = corners[:, (k - 1) % 4], corners[:, k]  # side k runs between these corners
+        e = c1 - c0
+        L = np.sqrt((e * e).sum(axis=1))
+        perim += L
+        u = e / np.maximum(L, 1e-9)[:, None]
+        s0 = ((P[:, k] - c0) * u).sum(axis=1) / np.maximum(L, 1e-9)
+        s1 = s0 + length[sides[:, k]] * (D[:, k] * u).sum(axis=1) / np.maximum(L, 1e-9)
+        lo, hi = np.minimum(s0, s1), np.maximum(s0, s1)
+        good &= (lo > -0.1) & (hi < 1.1) & (L >= min_side_px / 2)
+        cover += np.clip(hi, 0, 1) * L - np.clip(lo, 0, 1) * L
+    good &= cover >= _MIN_COVER * np.maximum(perim, 1e-9)
+    if not np.any(good):
+        return []
+    corners, score = corners[good], (cover / perim)[good]
+    out: list[np.ndarray] = []
+    centres: list[tuple[float, np.ndarray]] = []
+    for k in np.argsort(-score):
+        q = corners[k]
+        area = cv2.contourArea(q.astype(np.float32), oriented=True)
+        if not cv2.isContourConvex(q.astype(np.float32)) or abs(area) < (min_side_px / 2) ** 2:
+            continue
+        size, centre = float(np.sqrt(abs(area))), q.mean(axis=0)
+        if any(max(size, s) / min(size, s) < 1.15 and np.sum((centre - c) ** 2) < (0.1 * max(size, s)) ** 2
+               for s, c in centres):
+            continue
+        centres.append((size, centre))
+        full = (q + 0.5) * 2 - 0.5
+        out.append(full[::-1].copy() if area > 0 else full)
+        if len(out) >= max_quads:
+            break
+    return out
