@@ -9,6 +9,7 @@ import pytest
 from nestedtag import Camera, Detector, DetectorConfig
 from nestedtag.detect import Verdict
 from nestedtag.detect.candidates import find_candidates
+from nestedtag.errors import ConfigError
 from nestedtag.scene.backgrounds import water_background
 from nestedtag.scene.render import render_pad
 from nestedtag.scene.views import look_at, random_view
@@ -381,6 +382,31 @@ def test_line_quads_find_a_border_an_occluder_cuts():
     assert cv2.contourArea(q.astype(np.float32), oriented=True) < 0  # libapriltag's sense
 
 
+def test_a_line_quad_needs_its_code_to_read(spec, cam):
+    """A quad from line segments becomes a layer detection only when its cells read as the
+    layer's code, whatever the CNN says: a codeless square ring cut by a bar, called layer 0 at
+    0.99, is neither reported nor rejected later (it never was a detection)."""
+    img = np.full((720, 1280), 120, np.uint8)
+    cv2.rectangle(img, (440, 160), (840, 560), 25, -1)
+    cv2.rectangle(img, (500, 220), (780, 500), 235, -1)
+    cv2.line(img, (380, 660), (900, 60), 235, 60)
+    truth = np.array([[500, 220], [500, 500], [780, 500], [780, 220]], float) - 0.5
+
+    class Near:  # layer 0 at its true corners for a quad near the square, nothing otherwise
+        def __call__(self, gray, quads):
+            out = []
+            for q in quads:
+                near = min(float(np.abs(np.roll(q, k, axis=0) - truth).max()) for k in range(4)) < 20
+                out.append(Verdict(0 if near else None, 0.99, truth if near else None))
+            return out
+
+    res = Detector(spec, cam, verifier=Near()).detect(img)
+    assert any(min(float(np.abs(np.roll(q, k, axis=0) - truth).max()) for k in range(4)) < 20
+               for q in res.candidates)  # the line stage found it ...
+    assert res.layer(0) is None and res.pose is None  # ... and the cells refused it
+    assert not any(d.layer == 0 for d in res.rejected)
+
+
 def test_line_candidates_find_glared_and_occluded_pads(spec, cam, seed):
     """On glare and occlusion frames at the severities of `bench --hard --severe`, the line
     stage adds poses and none of them wrong (seeds 1-5, 12345, 40 frames each: 10-14 poses
@@ -401,6 +427,32 @@ def test_line_candidates_find_glared_and_occluded_pads(spec, cam, seed):
         counts[on] = (good, wrong)
     assert counts[True][1] == 0
     assert counts[True][0] >= counts[False][0] + 2, counts
+
+
+def test_cnn_only_pose_covariance_is_widened(spec, cam, seed):
+    """A pose from CNN-verified layers alone carries cnn_cov_scale times the solver's covariance
+    (its corners are the CNN's: measured 3x the position error of decoded ones for the same
+    covariance); a pose with a decoded layer keeps the solver's."""
+    from nestedtag.bench import severe
+
+    frames = severe.severe_frames(spec, cam, 12, seed, classes=(("glare",), ("partial",)))
+    plain = Detector(spec, cam, DetectorConfig(cnn_cov_scale=1.0))
+    wide = Detector(spec, cam)
+    seen = set()
+    for _, img, _ in frames:
+        plain.reset()
+        wide.reset()
+        a, b = plain.detect(img), wide.detect(img)
+        if a.pose is None:
+            continue
+        decoded = any(a.layer(k).decoded for k in a.pose.layers)
+        ratio = wide.config.cnn_cov_scale if not decoded else 1.0
+        np.testing.assert_allclose(b.pose.cov, a.pose.cov * ratio, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(b.pose.t_cp, a.pose.t_cp)
+        seen.add(decoded)
+    assert seen == {True, False}
+    with pytest.raises(ConfigError):
+        DetectorConfig(cnn_cov_scale=0.5)
 
 
 def test_config_validation():

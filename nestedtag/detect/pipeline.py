@@ -66,6 +66,10 @@ class DetectorConfig:
     min_layer_px: float = 8.0
     verifier_threshold: float = 0.97  # the CNN alone: false-positive rate 6.9e-5 on 102k held-out not-a-pad
     # patches with the bundled model, validation accuracy 99.59 % (MODEL_CARD.md; at 0.9: 1.1e-4, 99.70 %)
+    # a pose from CNN-verified layers alone: its covariance times this. Its corners are the CNN's,
+    # edge-refined: on bench --hard --severe (seeds 100, 21) the Mahalanobis distance of their
+    # position error had median 2.3 / p99 12.4 against 0.7 / 6.3 for poses with a decoded layer
+    cnn_cov_scale: float = 9.0
     max_verify: int = 16  # candidates per frame the CNN sees (nested predictions first, then the largest)
     edge_candidates_when_decoded: bool = False  # True: also search edges when a layer decoded (slower)
     # nothing decoded or verified: quads from straight edge segments (lines.py), for borders a glare
@@ -110,6 +114,8 @@ class DetectorConfig:
         if not 0 <= self.verifier_confirm_threshold <= self.verifier_threshold:
             raise ConfigError(f"verifier_confirm_threshold must be in [0, verifier_threshold], got "
                              f"{self.verifier_confirm_threshold}")
+        if not (np.isfinite(self.cnn_cov_scale) and self.cnn_cov_scale >= 1):
+            raise ConfigError(f"cnn_cov_scale must be >= 1, got {self.cnn_cov_scale}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -301,7 +307,8 @@ class Detector:
                 self._last_seen = (t, np.concatenate([dets[i].corners for i in kept]))
                 layers_used = tuple(sorted(dets[i].layer for i in use))
                 flags = self._implausible(res, [und[i] for i in use])
-                pose = Pose(res.R_cp, res.t_cp, res.reproj_px, res.cov, res.ambiguity, layers_used, not flags, flags,
+                cov = res.cov if any(dets[i].decoded for i in use) else res.cov * cfg.cnn_cov_scale
+                pose = Pose(res.R_cp, res.t_cp, res.reproj_px, cov, res.ambiguity, layers_used, not flags, flags,
                             res.twin_prob, res.R_twin)
                 if pose.good:  # a flagged pose never becomes the next frame's prior
                     self._prior = (t, res.R_cp)
