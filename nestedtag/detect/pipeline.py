@@ -59,10 +59,10 @@ class DetectorConfig:
     verified_alone_layers: int = 2  # a pose from CNN-verified layers only needs this many that agree,
     # or a decoded fix within prior_timeout_s, or its cells read as the layer's code (cells.py)
     code_min_known: int = 24  # of the 48 code cells (rings excluded: every tag shares them)
-    code_max_mismatch: int = 8  # measured: the pad's layers <= 5 with good corners (bench --hard), 6-10
-    # under an occluding bar (bench --hard --severe); 623 CNN-accepted clutter quads >= 12; codes of
-    # the family differ in >= 12. 8 (chosen on severe seed 100; seeds 21, 1234: occlusion 55 -> 60 %,
-    # 40 -> 65 %, no new wrong pose; 0 poses on 2000 clutter frames)
+    code_max_mismatch: int = 5  # measured (bench --hard): the pad's layers <= 5 with good corners;
+    # 623 CNN-accepted clutter quads >= 12; codes of the family differ in >= 12. Occluded layers read
+    # 6-10 wrong (bench --hard --severe), but 8 also let through single CNN layers with corners
+    # 12-16 px off: on seeds 21, 1234, 4321, 18 more right poses and 2 more wrong (7 vs 5 of 900)
     verifier_confirm_threshold: float = 0.5  # below verifier_threshold, a candidate is accepted
     # only if its cells also read as the layer's code: two independent pieces of evidence
     min_layer_px: float = 8.0
