@@ -169,6 +169,8 @@ def _bench_args(p):
     p.add_argument("--clutter", type=_number(int, 0), default=None,
                    help="--hard: background-only frames (default 1000; --severe 2000)")
     p.add_argument("--model", help="--hard: an ONNX verifier to measure instead of the bundled one")
+    p.add_argument("--ids", type=_number(int, 0), nargs="+", default=None,
+                   help="--hard --severe: the pad's tag ids, outermost first (default 0 1 2)")
     p.add_argument("--severe", action="store_true",
                    help="with --hard: adverse classes at a tester's severities and their pairs (--frames per class, "
                         "default 20), 95 %% intervals")
@@ -183,10 +185,14 @@ def _bench(a) -> int:
 
     if a.severe and not a.hard:
         raise ConfigError("--severe is a set of --hard frames: run `nestedtag bench --hard --severe`")
+    if a.ids is not None and not a.severe:
+        raise ConfigError("--ids is for `nestedtag bench --hard --severe` (the other benches use the default pad)")
     if a.severe:
         from nestedtag.bench.severe import format_severe, run_severe_bench
+        from nestedtag.pad import PadSpec
 
-        r = run_severe_bench(a.frames or 20, 2000 if a.clutter is None else a.clutter,
+        spec = PadSpec.nested(ids=a.ids) if a.ids is not None else None
+        r = run_severe_bench(a.frames or 20, 2000 if a.clutter is None else a.clutter, spec=spec,
                              progress=not a.json, seed=21 if a.seed is None else a.seed, model=a.model)
         print(json_text(r) if a.json else format_severe(r))
         return 0
@@ -595,6 +601,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("nestedtag: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `nestedtag ... | head`: the reader left; nothing more to say
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
+        return 0
 
 
 if __name__ == "__main__":  # pragma: no cover
