@@ -212,5 +212,6 @@ def format_severe(r: dict) -> str:
                      f"   wrong poses {s['wrong_pose']}" if s["wrong_pose"] else ""))
     L.append(f"  wrong poses (range off by > 5 %): {r['wrong_poses']}; clutter: {r['false_poses']} false poses in "
              f"{r['clutter_frames']} background-only frames")
-    L.append(f"  median {r['ms']:.1f} ms/frame with the CNN = {1e3 / r['ms']:.0f} frames/s")
+    L.append(f"  median {r['ms']:.1f} ms/frame {'with' if r.get('verifier') else 'without'} the CNN = "
+             f"{1e3 / r['ms']:.0f} frames/s")
     return "\n".join(L)
