@@ -380,6 +380,31 @@ def test_line_quads_find_a_border_an_occluder_cuts():
     assert found and min(err(q) for q in found) < 2.5
     q = min(found, key=err)
     assert cv2.contourArea(q.astype(np.float32), oriented=True) < 0  # libapriltag's sense
+    # a large frame is searched at a bounded width (640 px); corners come back in its pixels
+    big = cv2.resize(img, (1920, 1440), interpolation=cv2.INTER_LINEAR)
+    truth = (truth + 0.5) * 4 - 0.5
+    assert min(err(q) for q in line_quads(big)) < 10.0
+
+
+def test_line_stage_runs_on_every_third_video_frame(spec, cam, monkeypatch):
+    """With capture times, a run of frames with nothing found gets the line stage on every
+    line_every-th frame (3); frames without times get it every time."""
+    import nestedtag.detect.pipeline as pipeline
+
+    calls = []
+    real = pipeline.line_quads
+    monkeypatch.setattr(pipeline, "line_quads", lambda *a, **k: calls.append(1) or real(*a, **k))
+    water = np.clip(water_background(cam.height, cam.width, np.random.default_rng(3)), 0, 255).astype(np.uint8)
+    det = Detector(spec, cam)
+    for i in range(9):
+        det.detect(water, t=i / 30)
+    assert len(calls) == 3
+    calls.clear()
+    for _ in range(4):
+        det.detect(water)
+    assert len(calls) == 4
+    with pytest.raises(ConfigError):
+        DetectorConfig(line_every=0)
 
 
 def test_a_line_quad_needs_its_code_to_read(spec, cam):

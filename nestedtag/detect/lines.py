@@ -79,12 +79,21 @@ def _intersect(p1, d1, p2, d2):
     return p1 + s[:, None] * d1, np.abs(det)
 
 
-def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8) -> list[np.ndarray]:
+def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
+               max_width_px: int = 640) -> list[np.ndarray]:
     """Quads (4, 2) in full-resolution pixels, best covered first, in libapriltag's rotational
-    sense (negative oriented area in image coordinates)."""
+    sense (negative oriented area in image coordinates).
+
+    The segments are found on the frame scaled to half its width, at most ``max_width_px``
+    wide: LSD's cost grows with the pixels (at 3840x2160 and half width it took 83 ms on
+    clutter), and tags too small to be seen there decode or verify by the other stages.
+    """
     import cv2
 
-    small = cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    h, w = gray.shape[:2]
+    scale = min(0.5, max_width_px / w)
+    small = cv2.resize(gray, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+    min_side_px = max(min_side_px * scale * 2, 8.0)  # in the half-width frame's terms below
     seg = _segments(small)
     if seg is None:
         return []
@@ -149,7 +158,7 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8) 
                for s, c in centres):
             continue
         centres.append((size, centre))
-        full = (q + 0.5) * 2 - 0.5
+        full = (q + 0.5) / scale - 0.5
         out.append(full[::-1].copy() if area > 0 else full)
         if len(out) >= max_quads:
             break

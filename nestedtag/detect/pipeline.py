@@ -77,6 +77,9 @@ class DetectorConfig:
     # nothing decoded or verified: quads from straight edge segments (lines.py), for borders a glare
     # blob or an occluder breaks (about 7-10 ms at 1280x720, only on those frames)
     line_candidates: bool = True
+    line_every: int = 3  # video (capture times given): on a run of frames with nothing found, the
+    # line stage runs on every this-many-th (it costs 13-14 ms a frame on clutter, at any size);
+    # frames without times get it every time
     roi: bool = True  # video: decode only around where the pad was (capture times within prior_timeout_s)
     roi_margin: float = 1.0  # ... grown by this share of its size on every side (and 48 px)
     roi_full_every: int = 10  # ... and the whole frame every this many frames (a second pad, a jump)
@@ -116,6 +119,8 @@ class DetectorConfig:
         if not 0 <= self.verifier_confirm_threshold <= self.verifier_threshold:
             raise ConfigError(f"verifier_confirm_threshold must be in [0, verifier_threshold], got "
                              f"{self.verifier_confirm_threshold}")
+        if not (isinstance(self.line_every, int) and self.line_every >= 1):
+            raise ConfigError(f"line_every must be a whole number >= 1, got {self.line_every!r}")
         if not (np.isfinite(self.cnn_cov_scale) and self.cnn_cov_scale >= 1):
             raise ConfigError(f"cnn_cov_scale must be >= 1, got {self.cnn_cov_scale}")
 
@@ -216,6 +221,7 @@ class Detector:
         self._decoded: tuple[float | None, bool] | None = None  # when a decoded layer last made a pose
         self._last_seen: tuple[float | None, np.ndarray] | None = None  # (t, corners) of the last pose
         self._frames_since_full = 0
+        self._frames_since_lines = 0  # frames since the line stage last ran (video: line_every)
 
     def camera_for(self, w: int, h: int) -> Camera:
         """The camera for frames of this size (K rescaled once per size, with a warning)."""
@@ -262,13 +268,17 @@ class Detector:
         refined: dict[int, np.ndarray] = {}  # mid-score verdicts: corners refined for their code read
         if self.verifier is not None and quads:
             self._verify(gray, quads[:cfg.max_verify], dets, refined)
-        if not dets and self.verifier is not None and cfg.candidates.enabled and cfg.line_candidates:
+        if not dets and self.verifier is not None and cfg.candidates.enabled and cfg.line_candidates \
+                and (t is None or self._frames_since_lines + 1 >= cfg.line_every):
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
-            # glare blob or an occluder breaks (lines.py; 7-10 ms, on these frames only)
+            # glare blob or an occluder breaks (lines.py; on these frames only)
+            self._frames_since_lines = 0
             more = [q for q in line_quads(gray, cfg.candidates.min_side_px) if not any(_close(q, o) for o in quads)]
             quads += more
             if more:
                 self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True)
+        else:
+            self._frames_since_lines += 1
         t3 = time.perf_counter()
         timings["verify"] = (t3 - t2) * 1e3
 
@@ -484,6 +494,7 @@ class Detector:
         self._decoded = None
         self._last_seen = None
         self._frames_since_full = 0
+        self._frames_since_lines = 0
 
     def close(self) -> None:
         self._decoder.close()
@@ -501,6 +512,8 @@ def _close(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
     """The same quad, corner for corner (in any cyclic order), within frac of its size."""
     d1, d2 = a[2] - a[0], a[3] - a[1]  # the diagonals: area = |d1 x d2| / 2
     tol = frac * float(np.sqrt(abs(d1[0] * d2[1] - d1[1] * d2[0]) / 2)) + 2.0
+    if float(np.abs(a.sum(axis=0) - b.sum(axis=0)).max()) > 4 * tol:  # centres apart: not the same
+        return False
     return min(float(np.abs(np.roll(a, k, axis=0) - b).max()) for k in range(4)) < tol
 
 
