@@ -11,8 +11,9 @@ read accept the true quad, but no contour comes near it). Here the sides are fou
 3. two such pairs, roughly perpendicular, make a quad: the intersections of the four lines.
    Each segment must lie on its side, and the segments must cover enough of the perimeter.
 
-Only run when nothing decoded (it costs about 7 ms at 1280x720). The quads go to the verifier
-CNN and the cell read like any other candidate; they are never a pose by themselves.
+Only run when nothing decoded or verified (12-13 ms on a clutter frame, at any size: the
+segments are found at most 640 px wide). The quads go to the verifier CNN, and a layer from
+one needs its cells to read as the layer's code; they are never a pose by themselves.
 """
 
 from __future__ import annotations

@@ -75,7 +75,7 @@ class DetectorConfig:
     max_verify: int = 16  # candidates per frame the CNN sees (nested predictions first, then the largest)
     edge_candidates_when_decoded: bool = False  # True: also search edges when a layer decoded (slower)
     # nothing decoded or verified: quads from straight edge segments (lines.py), for borders a glare
-    # blob or an occluder breaks (about 7-10 ms at 1280x720, only on those frames)
+    # blob or an occluder breaks (13-14 ms at any frame size, only on those frames)
     line_candidates: bool = True
     line_every: int = 3  # video (capture times given): on a run of frames with nothing found, the
     # line stage runs on every this-many-th (it costs 13-14 ms a frame on clutter, at any size);
