@@ -386,6 +386,24 @@ def test_line_quads_find_a_border_an_occluder_cuts():
     assert min(err(q) for q in line_quads(big)) < 10.0
 
 
+def test_line_quads_complete_a_border_with_one_side_hidden():
+    """A glare blob over one whole side: three sides and the opposite pair's spacing give the
+    fourth (the 4-sided search alone finds nothing)."""
+    from nestedtag.detect import lines
+
+    img = np.full((360, 480), 120, np.uint8)
+    cv2.rectangle(img, (140, 80), (340, 280), 25, -1)
+    cv2.rectangle(img, (170, 110), (310, 250), 235, -1)
+    cv2.rectangle(img, (290, 60), (400, 300), 255, -1)  # the right side under glare
+    truth = np.array([[170, 110], [170, 250], [310, 250], [310, 110]], float) - 0.5
+
+    def err(q):
+        return min(float(np.abs(np.roll(q, k, axis=0) - truth).max()) for k in range(4))
+
+    found = lines.line_quads(img)
+    assert found and min(err(q) for q in found) < 0.1 * 140 + 2
+
+
 def test_line_stage_runs_on_every_third_video_frame(spec, cam, monkeypatch):
     """With capture times, a run of frames with nothing found gets the line stage on every
     line_every-th frame (3); frames without times get it every time."""

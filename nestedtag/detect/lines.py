@@ -80,6 +80,37 @@ def _intersect(p1, d1, p2, d2):
     return p1 + s[:, None] * d1, np.abs(det)
 
 
+def _quads(P, D, seglen, seen, min_side_px):
+    """(corners (m, 4, 2), coverage (m,)) of the valid quads among m candidates, each four
+    lines (point P, direction D) around it, seglen the length of the segment on each side and
+    seen whether there is one: each corner where neighbouring lines meet at a real angle, each
+    segment inside its side's span (10 % slack), the segments covering enough of the perimeter."""
+    m = len(P)
+    if m == 0:
+        return np.zeros((0, 4, 2)), np.zeros(0)
+    corners = np.empty_like(P)
+    good = np.ones(m, bool)
+    for k in range(4):  # corner k: side k meets side k+1
+        c, det = _intersect(P[:, k], D[:, k], P[:, (k + 1) % 4], D[:, (k + 1) % 4])
+        corners[:, k] = c
+        good &= det > 0.3
+    cover = np.zeros(m)
+    perim = np.zeros(m)
+    for k in range(4):
+        c0, c1 = corners[:, (k - 1) % 4], corners[:, k]  # side k runs between these corners
+        e = c1 - c0
+        L = np.sqrt((e * e).sum(axis=1))
+        perim += L
+        u = e / np.maximum(L, 1e-9)[:, None]
+        s0 = ((P[:, k] - c0) * u).sum(axis=1) / np.maximum(L, 1e-9)
+        s1 = s0 + seglen[:, k] * (D[:, k] * u).sum(axis=1) / np.maximum(L, 1e-9)
+        lo, hi = np.minimum(s0, s1), np.maximum(s0, s1)
+        good &= (~seen[:, k] | ((lo > -0.1) & (hi < 1.1))) & (L >= min_side_px / 2)
+        cover += np.where(seen[:, k], np.clip(hi, 0, 1) * L - np.clip(lo, 0, 1) * L, 0.0)
+    good &= cover >= _MIN_COVER * np.maximum(perim, 1e-9)
+    return corners[good], (cover / np.maximum(perim, 1e-9))[good]
+
+
 def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
                max_width_px: int = 640) -> list[np.ndarray]:
     """Quads (4, 2) in full-resolution pixels, best covered first, in libapriltag's rotational
@@ -119,34 +150,26 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     a, b = np.triu_indices(len(i), 1)
     ok = (np.abs((d[i[a]] * d[i[b]]).sum(axis=1)) <= _PERP_COS) & (sep[a] < 4 * sep[b]) & (sep[b] < 4 * sep[a])
     a, b = a[ok], b[ok]
-    if len(a) == 0:
-        return []
     sides = np.stack([i[a], i[b], j[a], j[b]], axis=1)  # around the quad: A1, B1, A2, B2
-    P, D = p[sides], d[sides]  # (m, 4, 2)
-    corners = np.empty_like(P)
-    good = np.ones(len(a), bool)
-    for k in range(4):  # corner k: side k meets side k+1
-        c, det = _intersect(P[:, k], D[:, k], P[:, (k + 1) % 4], D[:, (k + 1) % 4])
-        corners[:, k] = c
-        good &= det > 0.3
-    # each segment on its own side: its ends project inside the side's span (10 % slack)
-    cover = np.zeros(len(a))
-    perim = np.zeros(len(a))
-    for k in range(4):
-        c0, c1 = corners[:, (k - 1) % 4], corners[:, k]  # side k runs between these corners
-        e = c1 - c0
-        L = np.sqrt((e * e).sum(axis=1))
-        perim += L
-        u = e / np.maximum(L, 1e-9)[:, None]
-        s0 = ((P[:, k] - c0) * u).sum(axis=1) / np.maximum(L, 1e-9)
-        s1 = s0 + length[sides[:, k]] * (D[:, k] * u).sum(axis=1) / np.maximum(L, 1e-9)
-        lo, hi = np.minimum(s0, s1), np.maximum(s0, s1)
-        good &= (lo > -0.1) & (hi < 1.1) & (L >= min_side_px / 2)
-        cover += np.clip(hi, 0, 1) * L - np.clip(lo, 0, 1) * L
-    good &= cover >= _MIN_COVER * np.maximum(perim, 1e-9)
-    if not np.any(good):
+    c4, s4 = _quads(p[sides], d[sides], length[sides], np.ones((len(a), 4), bool), min_side_px)
+    # three sides seen (glare or an occluder over the fourth): an opposite pair and one segment
+    # across it; the fourth side parallel to that one, as far from it as the pair is apart
+    k = np.arange(n)
+    a, k = np.repeat(np.arange(len(i)), n), np.tile(k, len(i))
+    off = ((mid[k] - mid[i[a]]) * nrm[i[a]]).sum(axis=1)
+    ok = (np.abs((d[k] * d[i[a]]).sum(axis=1)) <= _PERP_COS) & (k != i[a]) & (k != j[a]) \
+        & (off > 0) & (off < sep[a])
+    a, k = a[ok], k[ok]
+    P = np.stack([p[i[a]], p[k], p[j[a]], p[k] + sep[a][:, None] * nrm[k]], axis=1)
+    D = np.stack([d[i[a]], d[k], d[j[a]], d[k]], axis=1)
+    Ls = np.stack([length[i[a]], length[k], length[j[a]], np.zeros(len(a))], axis=1)
+    seen = np.ones((len(a), 4), bool)
+    seen[:, 3] = False
+    c3, s3 = _quads(P, D, Ls, seen, min_side_px)
+    corners = np.concatenate([c4, c3])
+    score = np.concatenate([s4, s3 - 1.0])  # any four-sided quad first
+    if len(corners) == 0:
         return []
-    corners, score = corners[good], (cover / perim)[good]
     out: list[np.ndarray] = []
     centres: list[tuple[float, np.ndarray]] = []
     for k in np.argsort(-score):
