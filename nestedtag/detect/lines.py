@@ -8,8 +8,11 @@ read accept the true quad, but no contour comes near it). Here the sides are fou
 1. straight segments (OpenCV's LSD, half resolution), each with its bright side: the border
    square of tagCustom48h12 is dark outside (the black ring) and bright inside (the white ring);
 2. pairs of roughly parallel segments whose bright sides face each other (opposite sides);
-3. two such pairs, roughly perpendicular, make a quad: the intersections of the four lines.
-   Each segment must lie on its side, and the segments must cover enough of the perimeter.
+3. two such pairs, roughly perpendicular, make a quad: the intersections of the four lines;
+   or, with the fourth side hidden, one pair and a segment across it, the fourth line parallel
+   to that segment as far from it as the pair is apart (a square seen almost head-on; the
+   CNN's corners and the edge refinement correct the rest). Each segment must lie on its side,
+   and the segments must cover enough of the perimeter; four-sided quads come first.
 
 Only run when nothing decoded or verified (12-13 ms on a clutter frame, at any size: the
 segments are found at most 640 px wide). The quads go to the verifier CNN, and a layer from
