@@ -83,7 +83,7 @@ def _intersect(p1, d1, p2, d2):
     return p1 + s[:, None] * d1, np.abs(det)
 
 
-def _quads(P, D, seglen, seen, min_side_px):
+def _quads(P, D, seglen, seen, min_side):
     """(corners (m, 4, 2), coverage (m,)) of the valid quads among m candidates, each four
     lines (point P, direction D) around it, seglen the length of the segment on each side and
     seen whether there is one: each corner where neighbouring lines meet at a real angle, each
@@ -108,7 +108,7 @@ def _quads(P, D, seglen, seen, min_side_px):
         s0 = ((P[:, k] - c0) * u).sum(axis=1) / np.maximum(L, 1e-9)
         s1 = s0 + seglen[:, k] * (D[:, k] * u).sum(axis=1) / np.maximum(L, 1e-9)
         lo, hi = np.minimum(s0, s1), np.maximum(s0, s1)
-        good &= (~seen[:, k] | ((lo > -0.1) & (hi < 1.1))) & (L >= min_side_px / 2)
+        good &= (~seen[:, k] | ((lo > -0.1) & (hi < 1.1))) & (L >= min_side)
         cover += np.where(seen[:, k], np.clip(hi, 0, 1) * L - np.clip(lo, 0, 1) * L, 0.0)
     good &= cover >= _MIN_COVER * np.maximum(perim, 1e-9)
     return corners[good], (cover / np.maximum(perim, 1e-9))[good]
@@ -128,7 +128,7 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     h, w = gray.shape[:2]
     scale = min(0.5, max_width_px / w)
     small = cv2.resize(gray, (max(1, round(w * scale)), max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
-    min_side_px = max(min_side_px * scale * 2, 8.0)  # in the half-width frame's terms below
+    min_side = max(min_side_px * scale, 4.0)  # shortest side, in the scaled frame's pixels
     seg = _segments(small)
     if seg is None:
         return []
@@ -143,7 +143,7 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     sep = np.abs((gap * nrm[i]).sum(axis=1))
     ok = (np.abs((d[i] * d[j]).sum(axis=1)) >= _PARALLEL_COS) \
         & ((gap * nrm[i]).sum(axis=1) > 0) & ((-gap * nrm[j]).sum(axis=1) > 0) \
-        & (sep >= min_side_px / 2) & (np.abs((gap * d[i]).sum(axis=1)) < sep)  # facing, not offset
+        & (sep >= min_side) & (np.abs((gap * d[i]).sum(axis=1)) < sep)  # facing, not offset
     i, j, sep = i[ok], j[ok], sep[ok]
     if len(i) < 2:
         return []
@@ -154,7 +154,7 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     ok = (np.abs((d[i[a]] * d[i[b]]).sum(axis=1)) <= _PERP_COS) & (sep[a] < 4 * sep[b]) & (sep[b] < 4 * sep[a])
     a, b = a[ok], b[ok]
     sides = np.stack([i[a], i[b], j[a], j[b]], axis=1)  # around the quad: A1, B1, A2, B2
-    c4, s4 = _quads(p[sides], d[sides], length[sides], np.ones((len(a), 4), bool), min_side_px)
+    c4, s4 = _quads(p[sides], d[sides], length[sides], np.ones((len(a), 4), bool), min_side)
     # three sides seen (glare or an occluder over the fourth): an opposite pair and one segment
     # across it; the fourth side parallel to that one, as far from it as the pair is apart
     k = np.arange(n)
@@ -168,7 +168,7 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     Ls = np.stack([length[i[a]], length[k], length[j[a]], np.zeros(len(a))], axis=1)
     seen = np.ones((len(a), 4), bool)
     seen[:, 3] = False
-    c3, s3 = _quads(P, D, Ls, seen, min_side_px)
+    c3, s3 = _quads(P, D, Ls, seen, min_side)
     corners = np.concatenate([c4, c3])
     score = np.concatenate([s4, s3 - 1.0])  # any four-sided quad first
     if len(corners) == 0:
@@ -178,7 +178,7 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     for k in np.argsort(-score):
         q = corners[k]
         area = cv2.contourArea(q.astype(np.float32), oriented=True)
-        if not cv2.isContourConvex(q.astype(np.float32)) or abs(area) < (min_side_px / 2) ** 2:
+        if not cv2.isContourConvex(q.astype(np.float32)) or abs(area) < min_side ** 2:
             continue
         size, centre = float(np.sqrt(abs(area))), q.mean(axis=0)
         if any(max(size, s) / min(size, s) < 1.15 and np.sum((centre - c) ** 2) < (0.1 * max(size, s)) ** 2
