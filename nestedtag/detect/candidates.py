@@ -14,7 +14,10 @@ import numpy as np
 
 from nestedtag.errors import ConfigError
 
-__all__ = ["CandidateConfig", "find_candidates", "quad_overlaps"]
+__all__ = ["CandidateConfig", "find_candidates", "quad_overlaps", "NEAR_DUPLICATE"]
+
+# two candidate quads that are one: centres within a tenth of the size, sizes within 15 %
+NEAR_DUPLICATE = {"centre_tol": 0.1, "scale_tol": 1.15}
 
 
 @dataclass(frozen=True)
@@ -84,7 +87,7 @@ def find_candidates(gray: np.ndarray, cfg: CandidateConfig = CandidateConfig(),
         # hide its border square (6 cells), the quad the verifier knows
         if any(_same(sq, cq, se, ce) for se, ce in explained):
             continue
-        if any(_same(sq, cq, se, ce, centre_tol=0.1, scale_tol=1.15) for se, ce in kept):
+        if any(_same(sq, cq, se, ce, **NEAR_DUPLICATE) for se, ce in kept):
             continue
         out.append(q)
         kept.append((sq, cq))
@@ -94,9 +97,10 @@ def find_candidates(gray: np.ndarray, cfg: CandidateConfig = CandidateConfig(),
 
 
 def _size(q: np.ndarray) -> float:
-    import cv2
-
-    return float(np.sqrt(abs(cv2.contourArea(np.asarray(q, np.float32)))))
+    """Square root of the quad's area (half the cross product of its diagonals: exact for any
+    simple quad, and cheaper than a contour call on this per-pair path)."""
+    (x0, y0), (x1, y1), (x2, y2), (x3, y3) = np.asarray(q, float).tolist()
+    return float(np.sqrt(abs((x2 - x0) * (y3 - y1) - (y2 - y0) * (x3 - x1)) / 2))
 
 
 def _same(sa: float, ca: np.ndarray, sb: float, cb: np.ndarray, centre_tol: float = 0.25,
@@ -107,6 +111,7 @@ def _same(sa: float, ca: np.ndarray, sb: float, cb: np.ndarray, centre_tol: floa
     return max(sa, sb) / min(sa, sb) < scale_tol and float(d @ d) < (centre_tol * max(sa, sb)) ** 2
 
 
-def quad_overlaps(a: np.ndarray, b: np.ndarray) -> bool:
-    """Same object: centres within a quarter of the size, sizes within a factor 1.8."""
-    return _same(_size(a), a.mean(axis=0), _size(b), b.mean(axis=0))
+def quad_overlaps(a: np.ndarray, b: np.ndarray, centre_tol: float = 0.25, scale_tol: float = 1.8) -> bool:
+    """Same object: centres within centre_tol of the size, sizes within a factor scale_tol
+    (``NEAR_DUPLICATE``: the same candidate)."""
+    return _same(_size(a), a.mean(axis=0), _size(b), b.mean(axis=0), centre_tol, scale_tol)

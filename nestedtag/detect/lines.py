@@ -14,7 +14,7 @@ read accept the true quad, but no contour comes near it). Here the sides are fou
    CNN's corners and the edge refinement correct the rest). Each segment must lie on its side,
    and the segments must cover enough of the perimeter; four-sided quads come first.
 
-Only run when nothing decoded or verified (12-13 ms on a clutter frame, at any size: the
+Only run when nothing decoded or verified (14-16 ms on a clutter frame, at any size: the
 segments are found at most 640 px wide). The quads go to the verifier CNN, and a layer from
 one needs its cells to read as the layer's code; they are never a pose by themselves.
 """
@@ -22,6 +22,8 @@ one needs its cells to read as the layer's code; they are never a pose by themse
 from __future__ import annotations
 
 import numpy as np
+
+from .candidates import NEAR_DUPLICATE, quad_overlaps
 
 __all__ = ["line_quads"]
 
@@ -32,16 +34,6 @@ _PERP_COS = np.cos(np.radians(50))  # adjacent sides: 50-130 deg apart
 _MAX_PAIRS = 80  # opposite pairs kept (longest first): bounds the pair-of-pairs search
 _MIN_COVER = 0.45  # of the perimeter, by the four segments
 _LSD_SCALE = 0.8  # LSD's own down-scaling of the half-resolution frame
-_lsd = None
-
-
-def _detector():
-    global _lsd
-    if _lsd is None:
-        import cv2
-
-        _lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_NONE, _LSD_SCALE)
-    return _lsd
 
 
 def _segments(small: np.ndarray):
@@ -49,7 +41,7 @@ def _segments(small: np.ndarray):
     length, for the segments long and sharp enough."""
     import cv2
 
-    found = _detector().detect(small)[0]
+    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_NONE, _LSD_SCALE).detect(small)[0]  # 0.3 us to make
     if found is None:
         return None
     S = found.reshape(-1, 4).astype(np.float64)
@@ -174,18 +166,14 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     if len(corners) == 0:
         return []
     out: list[np.ndarray] = []
-    centres: list[tuple[float, np.ndarray]] = []
     for k in np.argsort(-score):
         q = corners[k]
         area = cv2.contourArea(q.astype(np.float32), oriented=True)
         if not cv2.isContourConvex(q.astype(np.float32)) or abs(area) < min_side ** 2:
             continue
-        size, centre = float(np.sqrt(abs(area))), q.mean(axis=0)
-        if any(max(size, s) / min(size, s) < 1.15 and np.sum((centre - c) ** 2) < (0.1 * max(size, s)) ** 2
-               for s, c in centres):
-            continue
-        centres.append((size, centre))
         full = (q + 0.5) / scale - 0.5
+        if any(quad_overlaps(full, o, **NEAR_DUPLICATE) for o in out):
+            continue
         out.append(full[::-1].copy() if area > 0 else full)
         if len(out) >= max_quads:
             break

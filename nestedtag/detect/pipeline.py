@@ -21,7 +21,7 @@ from nestedtag.geometry.pnp import PnPConfig, PnPResult, reprojection_rms, solve
 from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
 from nestedtag.pad import PadSpec
 
-from .candidates import CandidateConfig, find_candidates, quad_overlaps
+from .candidates import NEAR_DUPLICATE, CandidateConfig, find_candidates, quad_overlaps
 from .decode import Decoder, LayerDetection
 from .layers import consistent_layers
 from .lines import line_quads
@@ -75,10 +75,10 @@ class DetectorConfig:
     max_verify: int = 16  # candidates per frame the CNN sees (nested predictions first, then the largest)
     edge_candidates_when_decoded: bool = False  # True: also search edges when a layer decoded (slower)
     # nothing decoded or verified: quads from straight edge segments (lines.py), for borders a glare
-    # blob or an occluder breaks (13-14 ms at any frame size, only on those frames)
+    # blob or an occluder breaks (17-18 ms at any frame size, only on those frames)
     line_candidates: bool = True
     line_every: int = 3  # video (capture times given): on a run of frames with nothing found, the
-    # line stage runs on every this-many-th (it costs 13-14 ms a frame on clutter, at any size);
+    # line stage runs on every this-many-th (it costs 17-18 ms a frame on clutter, at any size);
     # frames without times get it every time
     roi: bool = True  # video: decode only around where the pad was (capture times within prior_timeout_s)
     roi_margin: float = 1.0  # ... grown by this share of its size on every side (and 48 px)
@@ -273,7 +273,8 @@ class Detector:
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
             # glare blob or an occluder breaks (lines.py; on these frames only)
             self._frames_since_lines = 0
-            more = [q for q in line_quads(gray, cfg.candidates.min_side_px) if not any(_close(q, o) for o in quads)]
+            more = [q for q in line_quads(gray, cfg.candidates.min_side_px)
+                    if not any(quad_overlaps(q, o, **NEAR_DUPLICATE) for o in quads)]
             quads += more
             if more:
                 self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True)
@@ -506,15 +507,6 @@ class Detector:
 
     def __exit__(self, *exc) -> None:
         self.close()
-
-
-def _close(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
-    """The same quad, corner for corner (in any cyclic order), within frac of its size."""
-    d1, d2 = a[2] - a[0], a[3] - a[1]  # the diagonals: area = |d1 x d2| / 2
-    tol = frac * float(np.sqrt(abs(d1[0] * d2[1] - d1[1] * d2[0]) / 2)) + 2.0
-    if float(np.abs(a.sum(axis=0) - b.sum(axis=0)).max()) > 4 * tol:  # centres apart: not the same
-        return False
-    return min(float(np.abs(np.roll(a, k, axis=0) - b).max()) for k in range(4)) < tol
 
 
 def _span(gray: np.ndarray) -> float:
