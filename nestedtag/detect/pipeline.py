@@ -21,7 +21,7 @@ from nestedtag.geometry.pnp import PnPConfig, PnPResult, reprojection_rms, solve
 from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
 from nestedtag.pad import PadSpec
 
-from .candidates import NEAR_DUPLICATE, CandidateConfig, find_candidates, quad_overlaps
+from .candidates import CandidateConfig, find_candidates, quad_overlaps
 from .decode import Decoder, LayerDetection
 from .layers import consistent_layers
 from .lines import line_quads
@@ -273,8 +273,9 @@ class Detector:
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
             # glare blob or an occluder breaks (lines.py; on these frames only)
             self._frames_since_lines = 0
-            more = [q for q in line_quads(gray, cfg.candidates.min_side_px)
-                    if not any(quad_overlaps(q, o, **NEAR_DUPLICATE) for o in quads)]
+            # a line quad is new unless it matches a candidate corner for corner: one at the same
+            # place and size with other corners (a skewed contour the CNN refused) deserves its try
+            more = [q for q in line_quads(gray, cfg.candidates.min_side_px) if not any(_same_corners(q, o) for o in quads)]
             quads += more
             if more:
                 self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True)
@@ -507,6 +508,15 @@ class Detector:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _same_corners(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
+    """The same quad, corner for corner (in any cyclic order), within frac of its size."""
+    d1, d2 = a[2] - a[0], a[3] - a[1]  # the diagonals: area = |d1 x d2| / 2
+    tol = frac * float(np.sqrt(abs(d1[0] * d2[1] - d1[1] * d2[0]) / 2)) + 2.0
+    if float(np.abs(a.sum(axis=0) - b.sum(axis=0)).max()) > 4 * tol:  # centres apart: not the same
+        return False
+    return min(float(np.abs(np.roll(a, k, axis=0) - b).max()) for k in range(4)) < tol
 
 
 def _span(gray: np.ndarray) -> float:
