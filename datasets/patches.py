@@ -10,6 +10,12 @@ one pulled away by glare): it shows the pad, so it is no "not a pad" example.
 Targets: the class (layer, or ``n_layers`` for not-a-pad), the rotation r (the
 tag's corner i is the quad's corner (i + r) % 4), and the corner offsets in
 patch units.
+
+any_ids (a model for any pad, trained on frames of random pads): the class counts
+the layers nested inside the tag (the innermost 0; the outer of a 3-layer pad 2,
+of a 2-layer pad 1; ``n_layers`` is then the most layers a pad may have), and the
+offsets are in the quad's own corner order with r = 0: which corner is the tag's
+corner 0 depends on the id's code, which the detector's cell read finds.
 """
 
 from __future__ import annotations
@@ -58,7 +64,8 @@ def _targets(H: np.ndarray, corners: np.ndarray, r: int) -> np.ndarray:
     return ((p - CANONICAL[(np.arange(4) + r) % 4]) / OFFSET_SCALE).reshape(-1)
 
 
-def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int = 2, progress: bool = False):
+def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int = 2, progress: bool = False,
+                 any_ids: bool = False):
     """Arrays: X (N, PATCH, PATCH) uint8, cls (N,), rot (N,), off (N, 8) float32, frame (N,) index."""
     import cv2
 
@@ -69,6 +76,8 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
         patch, H = cut_patch(gray, quad)
         if c < n_layers and patch[12:36, 12:36].std() < MIN_CONTRAST:
             return  # a label nobody could see: teaching it would be teaching noise
+        if corners is not None and any_ids:  # the quad's own order: its corner j is the tag's (j - r) % 4
+            corners, r = corners[(np.arange(4) - r) % 4], 0
         X.append(patch)
         C.append(c)
         R.append(r)
@@ -83,7 +92,9 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
     for f in frames:
         gray = cv2.imread(str(f.path), cv2.IMREAD_GRAYSCALE)
         fidx = int(f.label["index"])
-        labelled = [(L["layer"], np.asarray(L["corners"], float), L["width_px"]) for L in f.layers
+        # the class: the layer, or (any_ids) how many layers lie inside it
+        labelled = [(len(f.layers) - 1 - L["layer"] if any_ids else L["layer"], np.asarray(L["corners"], float),
+                     L["width_px"]) for L in f.layers
                     if L["in_view"] and L["width_px"] >= MIN_WIDTH_PX and L["layer"] < n_layers]
         for k, corners, width in labelled:
             for _ in range(jitter):
@@ -113,19 +124,19 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
             np.array(F, np.int64))
 
 
-def load_patches(data_dir: str | Path, n_layers: int, seed: int = 0, progress: bool = False):
+def load_patches(data_dir: str | Path, n_layers: int, seed: int = 0, progress: bool = False, any_ids: bool = False):
     """make_patches over a dataset folder, cached in DIR/patches-<hash>.npz (hash of the labels)."""
     from nestedtag.io import atomic_path
 
     d = Path(data_dir)
     frames = load_frames(d)
-    key = [f.label["index"] for f in frames] + [n_layers, seed, PATCH, PATCHES_VERSION]
+    key = [f.label["index"] for f in frames] + [n_layers, seed, PATCH, PATCHES_VERSION] + (["any"] if any_ids else [])
     h = hashlib.sha1(json.dumps(key).encode()).hexdigest()[:10]
     cache = d / f"patches-{h}.npz"
     if cache.exists():
         z = np.load(cache)
         return z["X"], z["cls"], z["rot"], z["off"], z["frame"]
-    X, C, R, O, F = make_patches(frames, n_layers, seed, progress=progress)
+    X, C, R, O, F = make_patches(frames, n_layers, seed, progress=progress, any_ids=any_ids)
     with atomic_path(cache, suffix=".npz") as tmp:
         np.savez_compressed(tmp, X=X, cls=C, rot=R, off=O, frame=F)
     return X, C, R, O, F

@@ -44,6 +44,9 @@ class SynthConfig:
     max_tilt_deg: float = 35.0
     effects: bool = True
     occluders: bool = True
+    # every frame its own pad: 2 or 3 layers of random tagCustom48h12 ids (the pad argument sets only
+    # the size), so a verifier trained on it knows the family, not one pad's codes (any-pad model)
+    random_pads: bool = False
 
     def __post_init__(self) -> None:
         if self.count < 1:
@@ -95,6 +98,11 @@ def frame_params(cfg: SynthConfig, index: int) -> dict:
         "occluder_seed": int(rng.integers(2**31)),
         "clutter": int(rng.integers(10, 60)) if rng.random() < 0.5 else 0,  # quad-like hard negatives
     }
+    if cfg.random_pads:  # drawn last: the draws above stay those of a fixed-pad dataset
+        from nestedtag.apriltag import load_family
+
+        n = 2 if rng.random() < 0.5 else 3
+        p["ids"] = [int(i) for i in rng.choice(load_family().ncodes, n, replace=False)]
     return p
 
 
@@ -142,6 +150,8 @@ def render_frame(params: dict, spec: PadSpec, camera: Camera, photos: list[np.nd
         img = np.clip(bg * 255, 0, 255).astype(np.uint8)
         layers = []
     else:
+        if "ids" in params:  # a random pad (random_pads) of the spec's size
+            spec = PadSpec.nested(spec.size_m, params["ids"])
         r = render_pad(spec, camera, R, t, bg)
         img = r.image
         layers = [{"layer": k, "id": L.tag_id, "corners": np.round(L.corners, 3).tolist(),

@@ -370,6 +370,8 @@ def _dataset_args(p):
                    help="synth: share of frames without the pad (default 0.15; 1 = a false-positive test set "
                    "for `nestedtag eval --all`)")
     p.add_argument("--pad", help="pad spec YAML (default: the 80/16/3.2 cm pad, ids 0 1 2)")
+    p.add_argument("--random-pads", action="store_true", help="synth: every frame a pad of 2 or 3 random ids "
+                   "(of --pad's size), for a verifier that knows any pad (`nestedtag train --any-ids`)")
     p.add_argument("--camera", help="import: camera file (ROS camera_info, OpenCV FileStorage, Kalibr camchain)")
     p.add_argument("--camera-name", help="import: which camera of a Kalibr camchain (default: the first)")
     _source_args(p, live=False)
@@ -394,7 +396,8 @@ def _dataset(a) -> int:
             raise ConfigError(f"--shard must be K/N (e.g. 0/4) and --size WxH, got {a.shard!r}, {a.size!r}") from None
         if not 0 <= k < n:
             raise ConfigError(f"--shard {a.shard}: need 0 <= K < N")
-        cfg = SynthConfig(count=a.count, seed=a.seed, width=w, height=h, background_only=a.background_only)
+        cfg = SynthConfig(count=a.count, seed=a.seed, width=w, height=h, background_only=a.background_only,
+                          random_pads=a.random_pads)
         wrote = build_synthetic(a.out, cfg, (k, n), pad, progress=not a.quiet)
         print(f"wrote {wrote} frames into {a.out} (shard {k}/{n}); annotations: {a.out}/annotations.json")
         return 0
@@ -426,6 +429,8 @@ def _train_args(p):
     p.add_argument("--seed", type=_number(int, 0), default=0)
     p.add_argument("--device", default="auto", help="auto (GPU when present), cpu, cuda")
     p.add_argument("--export", help="also write the ONNX model here when done")
+    p.add_argument("--any-ids", action="store_true", help="a model for any pad: classes count the layers inside a "
+                   "tag and the cell read names the id (train on `nestedtag dataset synth --random-pads`)")
     p.add_argument("--quiet", action="store_true")
 
 
@@ -439,7 +444,7 @@ def _train(a) -> int:
     check_output_file(a.export, "--export")
     data = a.data[0] if len(a.data) == 1 else tuple(a.data)
     cfg = TrainConfig(data, a.out, a.epochs, a.batch_size, a.lr, loss=a.loss, seed=a.seed, device=a.device,
-                      init=a.init)
+                      init=a.init, any_ids=a.any_ids)
     m = train_main(cfg, progress=not a.quiet)
     print(f"epoch {m.get('epoch')}: train loss {m.get('train_loss', float('nan')):.4f}, "
           f"val accuracy {100 * m.get('val_accuracy', float('nan')):.2f} %")

@@ -565,12 +565,53 @@ def test_mid_score_needs_the_code_to_read(spec, cam):
         assert low.layer(2) is None
 
 
+class _AnyPadVerifier:
+    """A verifier for any pad: every candidate "a tag" at 0.99, in the quad's own corner order."""
+
+    def __init__(self, score=0.99):
+        self.score = score
+
+    def __call__(self, gray, quads):
+        return [Verdict(None, self.score, np.asarray(q, float), oriented=False, inside=0) for q in quads]
+
+
+@pytest.mark.parametrize("yaw", [0.4, 2.0, 3.5, 5.1])
+def test_any_pad_verdicts_get_layer_and_corner_order_from_the_cell_read(cam, yaw):
+    """A model for any pad cannot name the layer or the tag's corner 0: the cell read does, over
+    the pad's layers and the four corner orders. A box it calls a tag at 0.99 stays out (its
+    cells carry no code of the pad); the pad's layers come out in their own order and make the
+    pose (nothing decoded here: the decoder is switched off)."""
+    from nestedtag import PadSpec
+
+    spec = PadSpec.nested(ids=(7, 23, 101))
+    R, t = look_at((0.05, -0.03, 2.0), (0, 0, 0), up_p=(np.cos(yaw), np.sin(yaw), 0))
+    r = render_pad(spec, cam, R, t, 0.55)
+    img = r.image.copy()
+    cv2.rectangle(img, (60, 60), (260, 260), 10, -1)  # a printed box beside the pad
+    cv2.rectangle(img, (100, 100), (220, 220), 240, -1)
+    det = Detector(spec, cam, verifier=_AnyPadVerifier())
+    det._decoder = lambda gray, roi=None: []  # the decoder reads nothing: the CNN and the cells must
+    res = det.detect(img)
+    assert res.pose is not None and {d.layer for d in res.layers} >= {0, 1}
+    for d in res.layers:
+        assert d.tag_id == spec.layers[d.layer].tag_id and not d.decoded
+        assert np.abs(d.corners - r.layers[d.layer].corners).max() < 2.0  # the tag's order, not the quad's
+    assert res.pose.range_m == pytest.approx(np.linalg.norm(t), rel=0.01)
+    assert all(np.abs(d.corners - [160, 160]).max(axis=1).min() > 40 for d in res.layers)  # not the box
+
+
 def test_bundled_verifier_only_for_its_pad(cam):
     from nestedtag import PadSpec
 
     assert Detector(PadSpec.nested(), cam).verifier is not None  # the model ships in the package
-    with pytest.warns(UserWarning, match=r"knows the pad with ids \(0, 1, 2\)"):
-        assert Detector(PadSpec.nested(ids=(5, 6, 7)), cam).verifier is None
+    if Detector(PadSpec.nested(), cam).verifier.any_ids:  # a model for any pad: every pad gets it
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")
+            assert Detector(PadSpec.nested(ids=(5, 6, 7)), cam).verifier is not None
+            assert Detector(PadSpec.nested(ids=(0, 10)), cam).verifier is not None
+    else:
+        with pytest.warns(UserWarning, match=r"knows the pad with ids \(0, 1, 2\)"):
+            assert Detector(PadSpec.nested(ids=(5, 6, 7)), cam).verifier is None
 
 
 def test_video_roi_decoding_matches_the_whole_frame(spec, cam):

@@ -87,6 +87,56 @@ def test_patches_have_both_classes(tiny):
     assert set(np.unique(R[C < 3])) <= {0, 1, 2, 3}
 
 
+def test_random_pads_draw_their_own_ids_after_the_fixed_pad_draws(tmp_path):
+    """--random-pads: each frame a pad of 2 or 3 distinct random ids (labels say which); every
+    other draw is that of the fixed-pad dataset (same pose, background, effects)."""
+    fixed, rand = SynthConfig(count=12, seed=4), SynthConfig(count=12, seed=4, random_pads=True)
+    for i in range(12):
+        p, q = frame_params(rand, i), frame_params(fixed, i)
+        assert {k: v for k, v in p.items() if k != "ids"} == q
+        assert len(p["ids"]) in (2, 3) and len(set(p["ids"])) == len(p["ids"])
+    assert len({tuple(frame_params(rand, i)["ids"]) for i in range(12)}) == 12
+    assert {len(frame_params(rand, i)["ids"]) for i in range(40)} == {2, 3}
+    build_synthetic(tmp_path, rand, progress=False)
+    for f in load_frames(tmp_path):
+        if f.layers:
+            assert [L["id"] for L in f.layers] == f.label["params"]["ids"]
+
+
+def test_any_id_patches_count_the_layers_inside_and_keep_the_quads_order(tmp_path, monkeypatch):
+    """any_ids: a positive's class is how many layers lie inside it (a 2-layer pad's: 1 and 0),
+    its rotation 0, and its offsets give the tag's corners in the quad's own order: the model
+    cannot know a random id's corner 0 (the cell read finds it). For one pad: class = layer,
+    offsets in the tag's order with the rotation."""
+    import cv2
+
+    import nestedtag.datasets.patches as patches
+    from nestedtag.detect.patch import corners_from_patch, cut_patch
+
+    build_synthetic(tmp_path, SynthConfig(count=40, seed=6, random_pads=True), progress=False)
+    seen = set()
+    for f in load_frames(tmp_path):
+        gray = cv2.imread(str(f.path), cv2.IMREAD_GRAYSCALE)
+        for L in f.layers:
+            if not (L["in_view"] and L["width_px"] > 20):
+                continue
+            true = np.asarray(L["corners"], float)
+            s = (L["layer"] + f.label["index"]) % 4
+            quad = np.roll(true, -s, axis=0)  # the quad's corner j is the tag's corner (j + s) % 4
+            monkeypatch.setattr(patches, "find_candidates", lambda gray, cfg, q=quad: [q])
+            X, C, R, O, _ = patches.make_patches([f], 3, jitter=0, any_ids=True)
+            _, Cl, Rl, Ol, _ = patches.make_patches([f], 3, jitter=0)
+            if not len(C):
+                continue  # too faint to teach (MIN_CONTRAST)
+            H = cut_patch(gray, quad)[1]
+            assert C[0] == len(f.layers) - 1 - L["layer"] and R[0] == 0
+            np.testing.assert_allclose(corners_from_patch(H, 0, O[0]), quad, atol=1e-6)
+            assert Cl[0] == L["layer"] and Rl[0] == (-s) % 4
+            np.testing.assert_allclose(corners_from_patch(H, int(Rl[0]), Ol[0]), true, atol=1e-6)
+            seen.add((len(f.layers), int(C[0])))
+    assert {(2, 1), (2, 0), (3, 2)} <= seen
+
+
 def test_a_quad_on_the_pad_with_one_corner_astray_is_no_negative(tiny, monkeypatch):
     """Glare pulls one corner of a layer's candidate away: it still shows the pad, so it must not be
     taught (or scored) as "not a pad"; a quad beside the pad still is a negative."""
@@ -220,6 +270,22 @@ def test_onnx_matches_torch_and_verifier_runs(tmp_path, tiny):
     p = torch.softmax(cls, 1)[0].numpy()
     assert len(out) == 1 and out[0].score == pytest.approx(p.max(), abs=1e-5)
     assert out[0].layer == (None if p.argmax() == 3 else int(p.argmax()))
+    assert out[0].oriented and not OnnxVerifier(path).any_ids
+    # a model for any pad says so in its metadata: verdicts without a layer, scored as "a tag of
+    # the family" (1 - P(not a pad)), corners in the quad's own order
+    with torch.no_grad():
+        model.cls.bias.copy_(torch.tensor([0.0, 3.0, 0.0, 0.0]))  # "1 layer inside"
+    anyp = export_onnx(model, tmp_path / "any.onnx", any_ids=True)
+    v = OnnxVerifier(anyp)
+    got = v(gray, [quad])[0]
+    with torch.no_grad():
+        cls, _, off = model(torch.from_numpy(model_input([cut_patch(gray, quad)[0]])))
+    p = torch.softmax(cls, 1)[0].numpy()
+    from nestedtag.detect.patch import corners_from_patch
+
+    assert v.any_ids and not got.oriented and got.layer is None and got.inside == 1
+    assert got.score == pytest.approx(1 - p[3], abs=1e-5)
+    np.testing.assert_allclose(got.corners, corners_from_patch(cut_patch(gray, quad)[1], 0, off[0].numpy()), atol=1e-3)
 
 
 @pytest.mark.slow

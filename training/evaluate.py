@@ -22,10 +22,10 @@ def evaluate_model(model_path: str | Path, data_dir: str | Path, threshold: floa
     from nestedtag.detect.onnx_verifier import OnnxVerifier, _softmax
     from nestedtag.detect.patch import CANONICAL, OFFSET_SCALE, model_input
 
-    X, C, R, O, Fr = load_patches(data_dir, n_layers, seed, progress=progress)
+    v = OnnxVerifier(model_path)
+    X, C, R, O, Fr = load_patches(data_dir, n_layers, seed, progress=progress, any_ids=v.any_ids)
     sel = np.ones(len(X), bool) if all_frames else split_frames(Fr, val_frac, seed)
     X, C, R, O = X[sel], C[sel], R[sel], O[sel]
-    v = OnnxVerifier(model_path)
     probs, rots, offs = [], [], []
     for i in range(0, len(X), 512):
         c, r, o = v.session.run(None, {"patch": model_input(X[i:i + 512])})
@@ -59,7 +59,8 @@ def evaluate_model(model_path: str | Path, data_dir: str | Path, threshold: floa
         "patches": int(len(X)), "negatives": int(neg.sum()), "threshold": threshold,
         "accuracy": float((pred_op == C).mean()),
         "precision": prec, "recall": rec, "confusion": conf.tolist(),
-        "classes": [f"layer{i}" for i in range(n_layers)] + ["not-a-pad"],
+        "classes": [f"{i} inside" if v.any_ids else f"layer{i}" for i in range(n_layers)] + ["not-a-pad"],
+        "any_ids": v.any_ids,
         "false_positive_rate": fpr, "roc_auc": auc, "roc": roc,
         "rotation_accuracy": float((Rp == R)[C < n_layers].mean()) if (C < n_layers).any() else None,
         "corner_err_patch_px_median": float(np.median(err)) if err.size else None,

@@ -15,7 +15,7 @@ from __future__ import annotations
 import json
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +49,9 @@ class TrainConfig:
     workers: int = 0
     device: str = "auto"
     init: str | None = None  # start the weights from this checkpoint (fine-tuning); a resume ignores it
+    # a model for any pad (datasets/patches.py): classes count the layers inside a tag, corners come
+    # in the quad's own order, and the detector's cell read names the id and its corner 0
+    any_ids: bool = False
 
     def __post_init__(self) -> None:
         if self.loss not in ("mse", "ce"):
@@ -132,6 +135,8 @@ RESUMABLE_CHANGES = ("epochs", "init", "workers", "device", "out")  # a resume m
 def _same_settings(saved: dict, cfg: TrainConfig, out: Path) -> None:
     """A resume with other settings would silently mix two runs: refuse it, naming the difference."""
     now = asdict(cfg)
+    defaults = {f.name: f.default for f in fields(TrainConfig)}  # settings added since the run was saved
+    saved = {**{k: v for k, v in defaults.items() if v is not MISSING}, **saved}
     diff = [f"{k} {_show(saved.get(k))} -> {_show(now.get(k))}" for k in sorted(set(saved) | set(now))
             if k not in RESUMABLE_CHANGES and _show(saved.get(k)) != _show(now.get(k))]
     if diff:
@@ -169,7 +174,7 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
     folders = (cfg.data,) if isinstance(cfg.data, str) else tuple(cfg.data)
     parts = []
     for d in folders:
-        X, C, R, O, Fr = load_patches(d, cfg.n_layers, cfg.seed, progress=progress and rank == 0)
+        X, C, R, O, Fr = load_patches(d, cfg.n_layers, cfg.seed, progress=progress and rank == 0, any_ids=cfg.any_ids)
         if len(X) == 0:
             raise DatasetError(f"{d} gave no patches: no labelled layer is large enough and in view, and no "
                                "candidate quads; add frames (nestedtag dataset synth --count N)")

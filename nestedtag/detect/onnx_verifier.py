@@ -18,7 +18,7 @@ from .verify import Verdict
 __all__ = ["OnnxVerifier", "load_default_verifier", "DEFAULT_MODEL", "BUNDLED_IDS"]
 
 DEFAULT_MODEL = DATA_DIR / "verifier.onnx"
-BUNDLED_IDS = (0, 1, 2)  # the pad the bundled model was trained on (its card says how)
+BUNDLED_IDS = (0, 1, 2)  # the pad a model without "any pad" metadata was trained on (its card says how)
 
 
 def _softmax(z):
@@ -50,6 +50,10 @@ class OnnxVerifier:
             raise ConfigError(f"verifier model {path} is not a nestedtag verifier (inputs {[i.name for i in ins]}, "
                               f"outputs {[o.name for o in outs]}; want patch -> cls, rot, off)")
         self.n_layers = outs[0].shape[1] - 1
+        # what its classes mean (training/export.py): the pad's layers, or (a model for any pad) how
+        # many layers lie inside the tag, with corners in the quad's own order
+        meta = self.session.get_modelmeta().custom_metadata_map
+        self.any_ids = meta.get("nestedtag.classes", "layer") == "layers_inside"
 
     def __call__(self, gray: np.ndarray, quads: list[np.ndarray]) -> list[Verdict]:
         if not quads:
@@ -61,7 +65,11 @@ class OnnxVerifier:
         out = []
         for i, H in enumerate(Hs):
             k = int(p[i].argmax())
-            if k >= self.n_layers:
+            if self.any_ids:
+                tag = float(1 - p[i, self.n_layers])
+                out.append(Verdict(None, tag, corners_from_patch(H, 0, off[i]) if k < self.n_layers else None,
+                                   oriented=False, inside=k if k < self.n_layers else None))
+            elif k >= self.n_layers:
                 out.append(Verdict(None, float(p[i, k])))
             else:
                 out.append(Verdict(k, float(p[i, k]), corners_from_patch(H, int(r[i]), off[i])))

@@ -208,10 +208,11 @@ class Detector:
             from .onnx_verifier import BUNDLED_IDS, load_default_verifier
 
             ids = tuple(layer.tag_id for layer in pad.layers)
-            verifier = load_default_verifier() if ids == BUNDLED_IDS[:len(ids)] else None
-            if verifier is None and ids != BUNDLED_IDS[:len(ids)]:
+            verifier = load_default_verifier()
+            if verifier is not None and not verifier.any_ids and ids != BUNDLED_IDS[:len(ids)]:
                 warnings.warn(f"the bundled verifier CNN knows the pad with ids {BUNDLED_IDS}; this pad has ids "
                               f"{ids}: decoding only (train a model for it with `nestedtag train`)", stacklevel=2)
+                verifier = None
         self.verifier = verifier
         self._decoder = Decoder(pad, config.apriltag, (config.large_frame_px, config.apriltag_for(config.large_frame_px))
                                 if config.large_frame_px else None)
@@ -256,8 +257,10 @@ class Detector:
         timings["decode"] = (t1 - t0) * 1e3
 
         quads: list[np.ndarray] = []
+        predicted: list[tuple[int, np.ndarray]] = []  # (layer, corners in its order) where the nesting says
         if cfg.candidates.enabled and len(dets) < len(self.pad.layers):
-            quads = self._predicted_quads(gray, dets, cam)
+            predicted = self._predicted_quads(gray, dets, cam)
+            quads = [q for _, q in predicted]
             # with a decoded layer the nesting says where every other layer is: the edge stage (the
             # detector's costliest, 2-3 ms) only runs when nothing decoded
             if not dets or cfg.edge_candidates_when_decoded:
@@ -267,7 +270,7 @@ class Detector:
 
         refined: dict[int, np.ndarray] = {}  # mid-score verdicts: corners refined for their code read
         if self.verifier is not None and quads:
-            self._verify(gray, quads[:cfg.max_verify], dets, refined)
+            self._verify(gray, quads[:cfg.max_verify], dets, refined, layers_of=[k for k, _ in predicted])
         if not dets and self.verifier is not None and cfg.candidates.enabled and cfg.line_candidates \
                 and (t is None or self._frames_since_lines + 1 >= cfg.line_every):
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
@@ -335,16 +338,28 @@ class Detector:
                            tuple(dets[i] for i in rejected), timings)
 
     def _verify(self, gray: np.ndarray, quads: list[np.ndarray], dets: list[LayerDetection],
-                refined: dict[int, np.ndarray], code_always: bool = False) -> None:
+                refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = ()) -> None:
         """The CNN's verdicts on candidate quads: a layer is appended to ``dets`` on a high score
         alone, or on a mid score when its cells, read on the edge-refined corners (kept in
         ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
         must read at any score (quads from line segments: on 2000 clutter frames the CNN alone
-        accepted 35 of them as a layer, none a pose)."""
+        accepted 35 of them as a layer, none a pad). layers_of: the layer of each of the first
+        quads (predictions from a decoded layer's nesting, corners in the layer's order).
+
+        A verdict of a model for any pad (not ``oriented``) names neither the layer nor the
+        tag's corner 0: the cell read does, over the pad's layers and the four corner orders
+        (code_min_known and code_max_mismatch as for any read; the family's codes differ in
+        >= 12 cells under every rotation). A prediction keeps its layer and order: there the
+        CNN's score alone may accept it, as an oriented verdict's."""
         cfg = self.config
-        for verdict in self.verifier(gray, quads):
-            if (verdict.layer is None or verdict.corners is None or not 0 <= verdict.layer < len(self.pad.layers)
-                    or verdict.score < cfg.verifier_confirm_threshold
+        for q, verdict in enumerate(self.verifier(gray, quads)):
+            if verdict.corners is None or verdict.score < cfg.verifier_confirm_threshold:
+                continue
+            if not verdict.oriented:
+                self._verify_unoriented(gray, verdict, layers_of[q] if q < len(layers_of) else None, dets,
+                                        refined, code_always)
+                continue
+            if (verdict.layer is None or not 0 <= verdict.layer < len(self.pad.layers)
                     or any(quad_overlaps(verdict.corners, d.corners) for d in dets)):
                 continue
             d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
@@ -357,9 +372,39 @@ class Detector:
                 refined[len(dets)] = rc
                 dets.append(d)
 
-    def _predicted_quads(self, gray: np.ndarray, dets: list[LayerDetection], cam: Camera) -> list[np.ndarray]:
-        """Where the nesting says the undecoded layers are: the largest decoded layer's
-        homography maps their corners into the image (then refined on the edges).
+    def _verify_unoriented(self, gray, verdict, layer: int | None, dets, refined, code_always: bool) -> None:
+        """An any-pad verdict: the layer and corner order from the prediction or the cell read."""
+        cfg = self.config
+        corners = np.asarray(verdict.corners, float)
+        if any(quad_overlaps(corners, d.corners) for d in dets):
+            return
+        if layer is not None and verdict.score >= cfg.verifier_threshold and not code_always:
+            dets.append(LayerDetection(self.pad.layers[layer].tag_id, layer, corners, False, verdict.score))
+            return
+        rc = refine_corners(gray, corners)
+        options = [layer] if layer is not None else [k for k in range(len(self.pad.layers))
+                                                     if k not in {d.layer for d in dets}]
+        best = None
+        for k in options:
+            for r in range(4):
+                oc = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
+                known, mism = self._cell_read(gray, oc, k)
+                if known >= cfg.code_min_known and mism <= cfg.code_max_mismatch \
+                        and (best is None or (mism, -known) < best[0]):
+                    best = ((mism, -known), k, r)
+            if layer is not None:
+                break
+        if best is None:
+            return
+        _, k, r = best
+        if layer is not None and r != 0:
+            return  # the prediction's own order is the tag's: another order reading is a coincidence
+        refined[len(dets)] = np.roll(rc, -r, axis=0)
+        dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, verdict.score))
+
+    def _predicted_quads(self, gray: np.ndarray, dets: list[LayerDetection], cam: Camera) -> list[tuple[int, np.ndarray]]:
+        """(layer, corners) where the nesting says the undecoded layers are: the largest decoded
+        layer's homography maps their corners into the image (then refined on the edges).
 
         Small tags at the edge of their range, blurred or glared, are exactly the ones the
         edge stage at half resolution misses; these candidates go to the verifier too.
@@ -376,7 +421,7 @@ class Detector:
             corners = _distorted(cam, apply_homography(H, layer.corners_m[:, :2]))
             if not _inside(corners, gray.shape) or mean_side(corners) < self.config.candidates.min_side_px:
                 continue  # the border square must be in view (a layer cut by the frame is reported, not used)
-            out.append(refine_corners(gray, corners))
+            out.append((k, refine_corners(gray, corners)))
         return out
 
     def _whole_tag_in_view(self, und_corners: np.ndarray, layer: int, cam: Camera, shape) -> bool:
@@ -388,10 +433,14 @@ class Detector:
 
     def _code_reads(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> bool:
         """The quad's code cells read as this layer's code (cells.py)."""
+        known, mism = self._cell_read(gray, corners, layer)
+        return known >= self.config.code_min_known and mism <= self.config.code_max_mismatch
+
+    def _cell_read(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> tuple[int, int]:
+        """(known, mismatching) code cells of the quad read as this layer (cells.py)."""
         from .cells import cell_agreement
 
-        known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True)
-        return known >= self.config.code_min_known and mism <= self.config.code_max_mismatch
+        return cell_agreement(gray, corners, self.pad.layers[layer], data_only=True)
 
     def _roi(self, t: float | None, shape) -> tuple[int, int, int, int] | None:
         """Video (capture times given): the region around where the pad was a moment ago, grown

@@ -2,8 +2,13 @@
 
 The detector calls ``verifier(gray, quads)`` and gets one :class:`Verdict` per
 quad. A verdict names the layer (or None: not the pad) and, when accepted, the
-refined corners in libapriltag's order. ``nestedtag.detect.onnx_verifier``
-implements this with the bundled CNN; any object with this call works.
+refined corners in libapriltag's order. A verifier for any pad (``oriented``
+False) cannot know the layer or which corner is the tag's corner 0 (both depend
+on the id's code): it says how sure it is that the quad is a tag of the family,
+how many layers it sees inside, and gives the corners in the quad's own order;
+the detector's cell read then names the layer and the corner order.
+``nestedtag.detect.onnx_verifier`` implements this with the bundled CNN; any
+object with this call works.
 """
 
 from __future__ import annotations
@@ -18,9 +23,11 @@ __all__ = ["Verdict", "Verifier"]
 
 @dataclass(frozen=True, eq=False)
 class Verdict:
-    layer: int | None  # pad layer index, None = not a pad tag
-    score: float  # probability of ``layer``
-    corners: np.ndarray | None = None  # (4, 2) px in libapriltag's order when accepted
+    layer: int | None  # pad layer index, None = not a pad tag (or, not oriented: not known)
+    score: float  # probability of ``layer`` (not oriented: of "a tag of the family")
+    corners: np.ndarray | None = None  # (4, 2) px in libapriltag's order when accepted (not oriented: the quad's)
+    oriented: bool = True  # False: a verifier for any pad (layer and corner 0 from the cell read)
+    inside: int | None = None  # not oriented: how many layers the CNN sees nested inside the tag
 
 
 class Verifier(Protocol):
