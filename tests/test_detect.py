@@ -529,6 +529,26 @@ def test_cell_read_separates_the_right_code(spec, cam):
     assert bad_data >= 12 and bad_all - bad_data <= 2  # the rings match; the mismatches are code cells
 
 
+@pytest.mark.parametrize("yaw", [0.3, 2.0])
+def test_cells_read_in_every_corner_order_equal_reading_each_order(cam, yaw):
+    """cell_agreement_any_order samples once and turns the grid: the same counts as reading each
+    layer at each cyclic shift of the corners; only the true layer in the true order reads."""
+    from nestedtag import PadSpec
+    from nestedtag.detect.cells import cell_agreement, cell_agreement_any_order
+
+    spec = PadSpec.nested(ids=(7, 23, 101))
+    R, t = look_at((0.05, -0.03, 2.0), (0, 0, 0), up_p=(np.cos(yaw), np.sin(yaw), 0))
+    r = render_pad(spec, cam, R, t, 0.55)
+    for k in (0, 1):
+        quad = np.roll(r.layers[k].corners, 1, axis=0)  # the tag's corner 0 is the quad's corner 1
+        got = cell_agreement_any_order(r.image, quad, spec.layers)
+        want = [[cell_agreement(r.image, np.roll(quad, -s, axis=0), L, data_only=True) for s in range(4)]
+                for L in spec.layers]
+        np.testing.assert_array_equal(got, want)
+        assert got[k, 1, 1] <= 1 and got[k, 1, 0] == 48
+        assert np.delete(got[:, :, 1].ravel(), 4 * k + 1).min() >= 12
+
+
 class _MidScoreVerifier:
     """Every candidate is layer 2 at the given corners, with a score below the plain threshold."""
 

@@ -22,6 +22,7 @@ from nestedtag.geometry.quad import apply_homography, homography_from_quads, mea
 from nestedtag.pad import PadSpec
 
 from .candidates import CandidateConfig, find_candidates, quad_overlaps
+from .cells import cell_agreement, cell_agreement_any_order
 from .decode import Decoder, LayerDetection
 from .layers import consistent_layers
 from .lines import line_quads
@@ -382,18 +383,15 @@ class Detector:
             dets.append(LayerDetection(self.pad.layers[layer].tag_id, layer, corners, False, verdict.score))
             return
         rc = refine_corners(gray, corners)
-        options = [layer] if layer is not None else [k for k in range(len(self.pad.layers))
-                                                     if k not in {d.layer for d in dets}]
+        reads = cell_agreement_any_order(gray, rc, self.pad.layers)  # (layer, order, (known, mismatching))
+        have = {d.layer for d in dets}
         best = None
-        for k in options:
+        for k in ([layer] if layer is not None else range(len(self.pad.layers))):
             for r in range(4):
-                oc = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
-                known, mism = self._cell_read(gray, oc, k)
-                if known >= cfg.code_min_known and mism <= cfg.code_max_mismatch \
+                known, mism = reads[k, r]
+                if k not in have and known >= cfg.code_min_known and mism <= cfg.code_max_mismatch \
                         and (best is None or (mism, -known) < best[0]):
                     best = ((mism, -known), k, r)
-            if layer is not None:
-                break
         if best is None:
             return
         _, k, r = best
@@ -438,8 +436,6 @@ class Detector:
 
     def _cell_read(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> tuple[int, int]:
         """(known, mismatching) code cells of the quad read as this layer (cells.py)."""
-        from .cells import cell_agreement
-
         return cell_agreement(gray, corners, self.pad.layers[layer], data_only=True)
 
     def _roi(self, t: float | None, shape) -> tuple[int, int, int, int] | None:
