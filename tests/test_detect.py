@@ -620,18 +620,23 @@ def test_any_pad_verdicts_get_layer_and_corner_order_from_the_cell_read(cam, yaw
     assert all(np.abs(d.corners - [160, 160]).max(axis=1).min() > 40 for d in res.layers)  # not the box
 
 
-def test_bundled_verifier_only_for_its_pad(cam):
+def test_bundled_verifiers_cover_every_pad(cam, monkeypatch):
+    """The default pad gets the model trained on its codes; any other pad (other ids, 2 layers)
+    the any-pad model, without a warning; an install without it warns and decodes only."""
     from nestedtag import PadSpec
+    from nestedtag.detect import onnx_verifier
 
-    assert Detector(PadSpec.nested(), cam).verifier is not None  # the model ships in the package
-    if Detector(PadSpec.nested(), cam).verifier.any_ids:  # a model for any pad: every pad gets it
-        with warnings.catch_warnings():
-            warnings.simplefilter("error")
-            assert Detector(PadSpec.nested(ids=(5, 6, 7)), cam).verifier is not None
-            assert Detector(PadSpec.nested(ids=(0, 10)), cam).verifier is not None
-    else:
-        with pytest.warns(UserWarning, match=r"knows the pad with ids \(0, 1, 2\)"):
-            assert Detector(PadSpec.nested(ids=(5, 6, 7)), cam).verifier is None
+    det = Detector(PadSpec.nested(), cam)
+    assert det.verifier is not None and not det.verifier.any_ids  # the models ship in the package
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for ids in ((5, 6, 7), (0, 10), (7, 23, 101)):
+            v = Detector(PadSpec.nested(ids=ids), cam).verifier
+            assert v is not None and v.any_ids, ids
+    monkeypatch.setattr(onnx_verifier, "ANY_PAD_MODEL", missing := onnx_verifier.DATA_DIR / "no-such.onnx")
+    assert not missing.exists()
+    with pytest.warns(UserWarning, match=r"no verifier CNN for a pad with ids \(5, 6, 7\)"):
+        assert Detector(PadSpec.nested(ids=(5, 6, 7)), cam).verifier is None
 
 
 def test_video_roi_decoding_matches_the_whole_frame(spec, cam):

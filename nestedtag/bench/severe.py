@@ -191,7 +191,9 @@ def run_severe_bench(per_class: int = 20, n_clutter: int = 2000, spec: PadSpec |
     pose = sum(s["pose"] for s in stats.values())
     raw_pose = sum(s["raw_pose"] for s in stats.values())
     return {"frames": n, "per_class": per_class, "seed": seed, "ids": [L.tag_id for L in spec.layers],
-            "verifier": None if det.verifier is None else (model or "bundled"), "by_class": stats,
+            "verifier": None if det.verifier is None else (model or ("bundled, for any pad" if getattr(det.verifier, "any_ids", False)
+                                                                      else "bundled, for this pad")),
+            "by_class": stats,
             "pose_rate": pose / n, "pose_ci": wilson(pose, n), "raw_pose_rate": raw_pose / n,
             "raw_ci": wilson(raw_pose, n), "wrong_poses": sum(s["wrong_pose"] for s in stats.values()),
             "clutter_frames": n_clutter, "false_poses": false_poses, "ms": float(np.median(times) * 1e3)}
@@ -201,7 +203,7 @@ def format_severe(r: dict) -> str:
     pct = lambda ci: f"[{100 * ci[0]:.0f}, {100 * ci[1]:.0f}]"
     L = [f"severe frames: {r['frames']} ({r['per_class']} per class and pair), 1280x720, seed {r['seed']}, pad ids "
          f"{' '.join(map(str, r['ids']))}, verifier CNN: "
-         + (r["verifier"] or "none (the bundled model knows the pad with ids 0 1 2 only)"),
+         + (r["verifier"] or "none (this install has no model for this pad)"),
          f"  pose rate: ours {100 * r['pose_rate']:.1f} % {pct(r['pose_ci'])}   raw libapriltag "
          f"{100 * r['raw_pose_rate']:.1f} % {pct(r['raw_ci'])}   (95 % intervals; target >= 85 % overall, "
          ">= 70 % per class)"]

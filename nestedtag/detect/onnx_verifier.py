@@ -15,10 +15,15 @@ from nestedtag.io import DATA_DIR
 from .patch import corners_from_patch, cut_patch, model_input
 from .verify import Verdict
 
-__all__ = ["OnnxVerifier", "load_default_verifier", "DEFAULT_MODEL", "BUNDLED_IDS"]
+__all__ = ["OnnxVerifier", "load_default_verifier", "bundled_model_for", "DEFAULT_MODEL", "ANY_PAD_MODEL",
+           "BUNDLED_IDS"]
 
+# two bundled models (MODEL_CARD.md says how each was made): one trained on the default pad (it knows
+# its codes, so it names the layer and the tag's corner 0 itself), and one trained on random pads
+# of 2 and 3 layers, for every other pad (the detector's cell read names the layer and corner 0)
 DEFAULT_MODEL = DATA_DIR / "verifier.onnx"
-BUNDLED_IDS = (0, 1, 2)  # the pad a model without "any pad" metadata was trained on (its card says how)
+ANY_PAD_MODEL = DATA_DIR / "verifier_any.onnx"
+BUNDLED_IDS = (0, 1, 2)  # the pad DEFAULT_MODEL was trained on
 
 
 def _softmax(z):
@@ -76,8 +81,15 @@ class OnnxVerifier:
         return out
 
 
-def load_default_verifier() -> OnnxVerifier | None:
-    """The bundled model, or None when this install has none."""
-    if not DEFAULT_MODEL.exists():
+def bundled_model_for(ids) -> Path:
+    """The bundled model for a pad with these layer ids (outermost first): the default pad's own
+    for ids 0, 1, 2 (or their first layers), the any-pad model otherwise."""
+    return DEFAULT_MODEL if tuple(ids) == BUNDLED_IDS[:len(tuple(ids))] else ANY_PAD_MODEL
+
+
+def load_default_verifier(ids=BUNDLED_IDS) -> OnnxVerifier | None:
+    """The bundled model for a pad with these ids, or None when this install has none."""
+    path = bundled_model_for(ids)
+    if not path.exists():
         return None
-    return OnnxVerifier(DEFAULT_MODEL)
+    return OnnxVerifier(path)

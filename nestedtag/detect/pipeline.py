@@ -206,14 +206,14 @@ class Detector:
         if isinstance(verifier, str):
             if verifier != "default":
                 raise ValueError(f"verifier must be 'default', None or a Verifier, got {verifier!r}")
-            from .onnx_verifier import BUNDLED_IDS, load_default_verifier
+            from .onnx_verifier import bundled_model_for, load_default_verifier
 
             ids = tuple(layer.tag_id for layer in pad.layers)
-            verifier = load_default_verifier()
-            if verifier is not None and not verifier.any_ids and ids != BUNDLED_IDS[:len(ids)]:
-                warnings.warn(f"the bundled verifier CNN knows the pad with ids {BUNDLED_IDS}; this pad has ids "
-                              f"{ids}: decoding only (train a model for it with `nestedtag train`)", stacklevel=2)
-                verifier = None
+            verifier = load_default_verifier(ids)
+            if verifier is None:
+                warnings.warn(f"this install has no verifier CNN for a pad with ids {ids} ({bundled_model_for(ids)} "
+                              "is missing): decoding only (reinstall, or train one with `nestedtag train`)",
+                              stacklevel=2)
         self.verifier = verifier
         self._decoder = Decoder(pad, config.apriltag, (config.large_frame_px, config.apriltag_for(config.large_frame_px))
                                 if config.large_frame_px else None)
