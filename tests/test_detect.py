@@ -620,6 +620,36 @@ def test_any_pad_verdicts_get_layer_and_corner_order_from_the_cell_read(cam, yaw
     assert all(np.abs(d.corners - [160, 160]).max(axis=1).min() > 40 for d in res.layers)  # not the box
 
 
+class _EchoAnyPadVerifier:
+    """A verifier for any pad that calls every quad a tag at ``score``, corners as given."""
+
+    def __init__(self, score):
+        self.score = score
+
+    def __call__(self, gray, quads):
+        return [Verdict(None, self.score, np.asarray(q, float), oriented=False, inside=0) for q in quads]
+
+
+def test_any_pad_verdict_on_a_predicted_quad_keeps_the_predicted_layer(spec, cam):
+    """Where a decoded layer's nesting predicts a layer, an any-pad verdict keeps the prediction's
+    layer and corner order: at a high score alone, at a mid score only if the cells read as that
+    layer in that order (an inner tag printed with another id does not)."""
+    from nestedtag import PadSpec
+
+    R, t = look_at((0.02, 0.01, 0.45), (0, 0, 0), up_p=(np.cos(2.2), np.sin(2.2), 0))
+    for printed_id, want in ((2, True), (7, False)):
+        r = render_pad(PadSpec.nested(ids=(0, 1, printed_id)), cam, R, t, 0.5)
+        img = r.image.copy()
+        inner = r.layers[2].corners
+        cv2.line(img, tuple(np.round(inner[0]).astype(int)), tuple(np.round(inner[2]).astype(int)), 128, 2)
+        assert Detector(spec, cam, verifier=None).detect(img).layer(2) is None  # the decoder can't
+        mid = Detector(spec, cam, verifier=_EchoAnyPadVerifier(0.6)).detect(img)
+        assert (mid.layer(2) is not None) == want
+        high = Detector(spec, cam, verifier=_EchoAnyPadVerifier(0.99)).detect(img)
+        for res in (mid, high) if want else (high,):
+            assert np.abs(res.layer(2).corners - inner).max() < 1.0 and 2 in res.pose.layers
+
+
 def test_bundled_verifiers_cover_every_pad(cam, monkeypatch):
     """The default pad gets the model trained on its codes; any other pad (other ids, 2 layers)
     the any-pad model, without a warning; an install without it warns and decodes only."""
