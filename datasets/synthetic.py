@@ -29,6 +29,9 @@ from .format import clean_temp_files, read_label, write_coco
 
 __all__ = ["SynthConfig", "frame_params", "render_frame", "build_synthetic", "backgrounds"]
 
+# the adverse classes a frame may get (scene/degrade.py); low contrast is left out: the detector
+# sees such frames through its normalised copy, where the pad has full contrast again
+TRAIN_ADVERSE = ("motion_blur", "glare", "occlusion")
 BANDS_M = ((5.0, 15.0), (1.2, 5.0), (0.25, 1.2), (15.0, 40.0))  # the paper's three, and beyond
 PHOTOS = ("brick.png", "grass.png", "gravel.png", "coins.png", "page.png", "text.png", "chessboard_GRAY.png",
           "rocket.jpg", "coffee.png", "motorcycle_left.png", "camera.png", "moon.png")  # scikit-image ships these
@@ -47,10 +50,15 @@ class SynthConfig:
     # every frame its own pad: 2 or 3 layers of random tagCustom48h12 ids (the pad argument sets only
     # the size), so a verifier trained on it knows the family, not one pad's codes (any-pad model)
     random_pads: bool = False
+    # share of pad frames with one or two adverse classes at a tester's severity (scene/degrade.py:
+    # 15-45 px motion blur, saturating glare, occluding bars) instead of the albumentations effects
+    severe: float = 0.0
 
     def __post_init__(self) -> None:
         if self.count < 1:
             raise ConfigError(f"count must be >= 1, got {self.count}")
+        if not 0 <= self.severe <= 1:
+            raise ConfigError(f"severe (--severe) must be a share in [0, 1], got {self.severe}")
         if not 0 <= self.background_only <= 1:
             raise ConfigError(f"background_only (--background-only) must be a share in [0, 1], got "
                               f"{self.background_only}")
@@ -103,6 +111,10 @@ def frame_params(cfg: SynthConfig, index: int) -> dict:
 
         n = 2 if rng.random() < 0.5 else 3
         p["ids"] = [int(i) for i in rng.choice(load_family().ncodes, n, replace=False)]
+    if cfg.severe and rng.random() < cfg.severe:  # drawn last too
+        kinds = rng.choice(TRAIN_ADVERSE, int(rng.integers(1, 3)), replace=False)
+        p["adverse"] = [str(k) for k in kinds]
+        p["adverse_seed"] = int(rng.integers(2**31))
     return p
 
 
@@ -165,8 +177,17 @@ def render_frame(params: dict, spec: PadSpec, camera: Camera, photos: list[np.nd
         box = cv2.boxPoints(((float(c[0]), float(c[1])), (float(ln), float(wd)), float(rng.uniform(0, 180))))
         cv2.fillPoly(img, [np.round(box).astype(np.int32)], int(rng.integers(5, 60)))
         occl.append(box.tolist())
+    adverse_kinds = params.get("adverse") if layers else None
+    if adverse_kinds:
+        from nestedtag.scene.degrade import adverse
+
+        arng = np.random.default_rng(params["adverse_seed"])
+        f = img.astype(np.float32)
+        for kind in adverse_kinds:
+            f = adverse(f, kind, r.layers, arng)
+        img = np.clip(np.round(f + arng.normal(0, 2.5, f.shape)), 0, 255).astype(np.uint8)
     bgr = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
-    if cfg.effects:
+    if cfg.effects and not adverse_kinds:
         bgr = _effects(params["effects_seed"])(image=bgr)["image"]
     label = {"index": params["index"], "file_name": f"images/{params['index']:06d}.png", "width": W, "height": H,
              "layers": layers, "occluders": occl, "pose": {"R": np.round(R, 8).tolist(), "t": np.round(t, 6).tolist()},

@@ -29,12 +29,12 @@ import numpy as np
 from nestedtag.apriltag import AprilTagDetector
 from nestedtag.geometry.camera import Camera
 from nestedtag.pad import PadSpec
-from nestedtag.scene.degrade import motion_blur_kernel
+from nestedtag.scene.degrade import ADVERSE, adverse
 from nestedtag.scene.views import random_view
 
 __all__ = ["CLASSES", "severe_frames", "run_severe_bench", "format_severe", "wilson"]
 
-SINGLE = ("low_contrast", "motion_blur", "glare", "occlusion", "partial")
+SINGLE = ADVERSE
 CLASSES = tuple((k,) for k in SINGLE) + tuple(itertools.combinations(SINGLE, 2))
 
 
@@ -69,54 +69,6 @@ def _view(spec: PadSpec, camera: Camera, rng: np.random.Generator, partial: bool
             return R, t
 
 
-def _target(truth):
-    visible = [L for L in truth if L.in_view and L.width_px > 12]
-    return max(visible, key=lambda L: L.width_px) if visible else max(truth, key=lambda L: L.width_px)
-
-
-def _apply(img: np.ndarray, kind: str, truth, rng: np.random.Generator) -> np.ndarray:
-    """One class on a float32 frame (grey levels), before sensor noise."""
-    import cv2
-
-    h, w = img.shape[:2]
-    if kind == "low_contrast":
-        level = rng.uniform(60, 190)
-        return (img / 255.0 - 0.5) * (rng.uniform(0.03, 0.10) * 255) + level
-    if kind == "motion_blur":
-        return cv2.filter2D(img, -1, motion_blur_kernel(int(rng.integers(15, 46)), rng.uniform(0, 180)))
-    if kind == "glare":
-        tag = _target(truth)
-        area = tag.width_px**2 * (10 / 6) ** 2  # the whole printed tag, not its border square
-        r = np.sqrt(rng.uniform(0.1, 1 / 3) * area / np.pi)
-        c = tag.corners.mean(0) + rng.uniform(-0.35, 0.35, 2) * tag.width_px
-        yy, xx = np.mgrid[0:h, 0:w]
-        d2 = ((xx - c[0]) ** 2 + (yy - c[1]) ** 2) / (r * r)
-        core = np.where(d2 <= 1, 255.0, 255.0 * np.exp(-(d2 - 1) * 3))  # saturated core, bright halo
-        return np.maximum(img, core.astype(np.float32))
-    if kind == "occlusion":
-        outer = truth[0]
-        width = rng.uniform(0.1, 1 / 3) * outer.width_px * 10 / 6
-        c = outer.corners.mean(0)
-        if rng.random() < 0.5:  # along the border instead of across the centre
-            side = int(rng.integers(4))
-            a, b = outer.corners[side], outer.corners[(side + 1) % 4]
-            c = (a + b) / 2
-        ang = rng.uniform(0, np.pi)
-        d = np.array([np.cos(ang), np.sin(ang)]) * 3 * outer.width_px
-        n = np.array([-np.sin(ang), np.cos(ang)]) * width / 2
-        poly = np.array([c - d - n, c + d - n, c + d + n, c - d + n])
-        mask = np.zeros((h, w), np.float32)
-        cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1.0)
-        if rng.random() < 0.5:  # a blurred occluder (out of focus, a leg close to the lens)
-            k = int(max(3, width * 0.3)) | 1
-            mask = cv2.GaussianBlur(mask, (k, k), 0)
-        value = rng.uniform(5, 50) if rng.random() < 0.5 else rng.uniform(200, 250)
-        return img * (1 - mask) + value * mask
-    if kind == "partial":
-        return img  # the view itself is the class
-    raise ValueError(kind)
-
-
 def severe_frames(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21, classes: tuple = CLASSES):
     """[(class, image uint8, Rendered)] with ``per_class`` frames of every class and pair
     (or of ``classes``, tuples of class names)."""
@@ -132,7 +84,7 @@ def severe_frames(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21,
             r = render_pad(spec, camera, R, t, bgs[i % len(bgs)])
             img = r.image.astype(np.float32)
             for kind in cls:
-                img = _apply(img, kind, r.layers, rng)
+                img = adverse(img, kind, r.layers, rng)
             sigma = rng.uniform(3, 8) if "low_contrast" in cls else 2.5
             img = img + rng.normal(0, sigma, img.shape)
             out.append(("+".join(cls), np.clip(np.round(img), 0, 255).astype(np.uint8), r))

@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["motion_blur_kernel", "degrade"]
+__all__ = ["motion_blur_kernel", "degrade", "adverse", "ADVERSE"]
+
+ADVERSE = ("low_contrast", "motion_blur", "glare", "occlusion", "partial")  # "partial" is a view, not an effect
 
 
 def motion_blur_kernel(n: int, angle_deg: float) -> np.ndarray:
@@ -29,3 +31,52 @@ def degrade(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         img = cv2.filter2D(img, -1, motion_blur_kernel(int(rng.integers(3, 8)), rng.uniform(0, 180)))
     img += rng.normal(0, rng.uniform(2, 6), img.shape)
     return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def _target(truth):
+    visible = [L for L in truth if L.in_view and L.width_px > 12]
+    return max(visible, key=lambda L: L.width_px) if visible else max(truth, key=lambda L: L.width_px)
+
+
+def adverse(img: np.ndarray, kind: str, truth, rng: np.random.Generator) -> np.ndarray:
+    """One adverse class at a tester's severity (``nestedtag.bench.severe`` lists them) on a float32
+    frame of grey levels, before sensor noise; ``truth``: the layers' projected truth, outermost first."""
+    import cv2
+
+    h, w = img.shape[:2]
+    if kind == "low_contrast":
+        level = rng.uniform(60, 190)
+        return (img / 255.0 - 0.5) * (rng.uniform(0.03, 0.10) * 255) + level
+    if kind == "motion_blur":
+        return cv2.filter2D(img, -1, motion_blur_kernel(int(rng.integers(15, 46)), rng.uniform(0, 180)))
+    if kind == "glare":
+        tag = _target(truth)
+        area = tag.width_px**2 * (10 / 6) ** 2  # the whole printed tag, not its border square
+        r = np.sqrt(rng.uniform(0.1, 1 / 3) * area / np.pi)
+        c = tag.corners.mean(0) + rng.uniform(-0.35, 0.35, 2) * tag.width_px
+        yy, xx = np.mgrid[0:h, 0:w]
+        d2 = ((xx - c[0]) ** 2 + (yy - c[1]) ** 2) / (r * r)
+        core = np.where(d2 <= 1, 255.0, 255.0 * np.exp(-(d2 - 1) * 3))  # saturated core, bright halo
+        return np.maximum(img, core.astype(np.float32))
+    if kind == "occlusion":
+        outer = truth[0]
+        width = rng.uniform(0.1, 1 / 3) * outer.width_px * 10 / 6
+        c = outer.corners.mean(0)
+        if rng.random() < 0.5:  # along the border instead of across the centre
+            side = int(rng.integers(4))
+            a, b = outer.corners[side], outer.corners[(side + 1) % 4]
+            c = (a + b) / 2
+        ang = rng.uniform(0, np.pi)
+        d = np.array([np.cos(ang), np.sin(ang)]) * 3 * outer.width_px
+        n = np.array([-np.sin(ang), np.cos(ang)]) * width / 2
+        poly = np.array([c - d - n, c + d - n, c + d + n, c - d + n])
+        mask = np.zeros((h, w), np.float32)
+        cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1.0)
+        if rng.random() < 0.5:  # a blurred occluder (out of focus, a leg close to the lens)
+            k = int(max(3, width * 0.3)) | 1
+            mask = cv2.GaussianBlur(mask, (k, k), 0)
+        value = rng.uniform(5, 50) if rng.random() < 0.5 else rng.uniform(200, 250)
+        return img * (1 - mask) + value * mask
+    if kind == "partial":
+        return img  # the view itself is the class
+    raise ValueError(kind)
