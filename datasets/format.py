@@ -20,7 +20,7 @@ from nestedtag.errors import ConfigError
 from nestedtag.io import atomic_write_text
 from nestedtag.pad import PadSpec
 
-__all__ = ["DatasetError", "Frame", "write_coco", "load_frames", "label_paths", "read_label", "image_path",
+__all__ = ["DatasetError", "Frame", "write_coco", "load_frames", "require_dataset", "label_paths", "read_label", "image_path",
            "clean_temp_files"]
 
 KEYPOINTS = ["bottom_left", "bottom_right", "top_right", "top_left"]
@@ -103,12 +103,18 @@ def write_coco(out_dir: str | Path, spec: PadSpec) -> Path:
     return path
 
 
-def load_frames(data_dir: str | Path) -> list[Frame]:
-    """Every labelled frame, checked: image present, JSON parses, corners inside the image."""
+def require_dataset(data_dir: str | Path) -> Path:
+    """The folder as a Path; DatasetError naming the fix when it is no dataset (no labels/)."""
     d = Path(data_dir)
     if not (d / "labels").is_dir():
         raise DatasetError(f"{d} is not a nestedtag dataset (no labels/ folder); build one with "
                            "`nestedtag dataset synth --out DIR` or `nestedtag dataset import VIDEO`")
+    return d
+
+
+def load_frames(data_dir: str | Path) -> list[Frame]:
+    """Every labelled frame, checked: image present, JSON parses, corners inside the image."""
+    d = require_dataset(data_dir)
     frames = []
     for p in label_paths(d):
         lab = read_label(p)

@@ -74,12 +74,12 @@ def test_bench_json_is_strict_json(capsys):
     r = json.loads(capsys.readouterr().out, parse_constant=refuse)
     assert set(r["by_class"]) == {"+".join(c) for c in CLASSES} and r["frames"] == len(CLASSES)
     assert all(0 <= s["pose_ci"][0] <= s["pose_ci"][1] <= 1 for s in r["by_class"].values())
-    assert r["ids"] == [0, 1, 2] and r["verifier"] == "bundled"
-    # another pad: measured as it is, and the report says the bundled CNN is not used for it
+    assert r["ids"] == [0, 1, 2] and r["verifier"] == "bundled, for this pad"
+    # another pad: measured with the bundled any-pad model, and the report says which model ran
     assert main(["bench", "--hard", "--severe", "--frames", "1", "--clutter", "0", "--ids", "7", "23", "101",
                  "--json"]) == 0
     r = json.loads(capsys.readouterr().out, parse_constant=refuse)
-    assert r["ids"] == [7, 23, 101] and r["verifier"] is None
+    assert r["ids"] == [7, 23, 101] and r["verifier"] == "bundled, for any pad"
 
 
 def test_wilson_interval_matches_the_textbook():

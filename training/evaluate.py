@@ -18,11 +18,13 @@ __all__ = ["evaluate_model", "plot_report", "write_report"]
 def evaluate_model(model_path: str | Path, data_dir: str | Path, threshold: float = 0.5, n_layers: int = 3,
                    seed: int = 0, val_frac: float = 0.2, all_frames: bool = False, progress: bool = True) -> dict:
     """Runs the ONNX model (what flies) on the validation patches (or all with all_frames)."""
+    from nestedtag.datasets.format import require_dataset
     from nestedtag.datasets.patches import load_patches, split_frames
     from nestedtag.detect.onnx_verifier import OnnxVerifier, _softmax
     from nestedtag.detect.patch import CANONICAL, OFFSET_SCALE, model_input
 
-    v = OnnxVerifier(model_path)
+    require_dataset(data_dir)  # a wrong folder is named before the model is loaded
+    v = OnnxVerifier(model_path)  # its metadata says how to cut the patches (any_ids)
     X, C, R, O, Fr = load_patches(data_dir, n_layers, seed, progress=progress, any_ids=v.any_ids)
     sel = np.ones(len(X), bool) if all_frames else split_frames(Fr, val_frac, seed)
     X, C, R, O = X[sel], C[sel], R[sel], O[sel]
