@@ -20,8 +20,8 @@ from nestedtag.errors import ConfigError
 from nestedtag.io import atomic_write_text
 from nestedtag.pad import PadSpec
 
-__all__ = ["DatasetError", "Frame", "write_coco", "load_frames", "require_dataset", "label_paths", "read_label", "image_path",
-           "clean_temp_files"]
+__all__ = ["DatasetError", "Frame", "write_coco", "load_frames", "require_dataset", "label_paths", "read_label",
+           "image_path", "clean_temp_files"]
 
 KEYPOINTS = ["bottom_left", "bottom_right", "top_right", "top_left"]
 

@@ -559,20 +559,27 @@ class _MidScoreVerifier:
         return [Verdict(2, self.score, self.corners) for _ in quads]
 
 
+def _scratched_inner(spec, cam, R, t, printed_id):
+    """A frame of the pad with its innermost tag printed as ``printed_id`` (2: the pad's own; any
+    other: a tag of the family the pad lacks) and a thin scratch across it: libapriltag misses
+    it, its cells still read. (image, the inner tag's true corners)"""
+    from nestedtag import PadSpec
+
+    r = render_pad(PadSpec.nested(ids=(0, 1, printed_id)), cam, R, t, 0.5)
+    img = r.image.copy()
+    inner = r.layers[2].corners
+    cv2.line(img, tuple(np.round(inner[0]).astype(int)), tuple(np.round(inner[2]).astype(int)), 128, 2)
+    assert Detector(spec, cam, verifier=None).detect(img).layer(2) is None  # the decoder can't
+    return img, inner
+
+
 def test_mid_score_needs_the_code_to_read(spec, cam):
     """Between verifier_confirm_threshold and verifier_threshold, a candidate counts only if its
     cells read as the layer's code: the CNN proposes, the code confirms."""
-    from nestedtag import PadSpec
 
     R, t = look_at((0.02, 0.01, 0.45), (0, 0, 0))
     for printed_id, want in ((2, True), (7, False)):
-        # the innermost tag printed as id 2 (the pad's) or as id 7 (any other tag of the family)
-        r = render_pad(PadSpec.nested(ids=(0, 1, printed_id)), cam, R, t, 0.5)
-        img = r.image.copy()
-        inner = r.layers[2].corners
-        # a thin scratch across the inner tag: libapriltag misses it, its cells still read
-        cv2.line(img, tuple(np.round(inner[0]).astype(int)), tuple(np.round(inner[2]).astype(int)), 128, 2)
-        assert Detector(spec, cam, verifier=None).detect(img).layer(2) is None  # the decoder can't
+        img, inner = _scratched_inner(spec, cam, R, t, printed_id)
         mid = Detector(spec, cam, verifier=_MidScoreVerifier(inner)).detect(img)
         assert (mid.layer(2) is not None) == want
         if want:
@@ -620,32 +627,17 @@ def test_any_pad_verdicts_get_layer_and_corner_order_from_the_cell_read(cam, yaw
     assert all(np.abs(d.corners - [160, 160]).max(axis=1).min() > 40 for d in res.layers)  # not the box
 
 
-class _EchoAnyPadVerifier:
-    """A verifier for any pad that calls every quad a tag at ``score``, corners as given."""
-
-    def __init__(self, score):
-        self.score = score
-
-    def __call__(self, gray, quads):
-        return [Verdict(None, self.score, np.asarray(q, float), oriented=False, inside=0) for q in quads]
-
-
 def test_any_pad_verdict_on_a_predicted_quad_keeps_the_predicted_layer(spec, cam):
     """Where a decoded layer's nesting predicts a layer, an any-pad verdict keeps the prediction's
     layer and corner order: at a high score alone, at a mid score only if the cells read as that
     layer in that order (an inner tag printed with another id does not)."""
-    from nestedtag import PadSpec
 
     R, t = look_at((0.02, 0.01, 0.45), (0, 0, 0), up_p=(np.cos(2.2), np.sin(2.2), 0))
     for printed_id, want in ((2, True), (7, False)):
-        r = render_pad(PadSpec.nested(ids=(0, 1, printed_id)), cam, R, t, 0.5)
-        img = r.image.copy()
-        inner = r.layers[2].corners
-        cv2.line(img, tuple(np.round(inner[0]).astype(int)), tuple(np.round(inner[2]).astype(int)), 128, 2)
-        assert Detector(spec, cam, verifier=None).detect(img).layer(2) is None  # the decoder can't
-        mid = Detector(spec, cam, verifier=_EchoAnyPadVerifier(0.6)).detect(img)
+        img, inner = _scratched_inner(spec, cam, R, t, printed_id)
+        mid = Detector(spec, cam, verifier=_AnyPadVerifier(0.6)).detect(img)
         assert (mid.layer(2) is not None) == want
-        high = Detector(spec, cam, verifier=_EchoAnyPadVerifier(0.99)).detect(img)
+        high = Detector(spec, cam, verifier=_AnyPadVerifier(0.99)).detect(img)
         for res in (mid, high) if want else (high,):
             assert np.abs(res.layer(2).corners - inner).max() < 1.0 and 2 in res.pose.layers
 

@@ -143,12 +143,19 @@ def run_severe_bench(per_class: int = 20, n_clutter: int = 2000, spec: PadSpec |
     pose = sum(s["pose"] for s in stats.values())
     raw_pose = sum(s["raw_pose"] for s in stats.values())
     return {"frames": n, "per_class": per_class, "seed": seed, "ids": [L.tag_id for L in spec.layers],
-            "verifier": None if det.verifier is None else (model or ("bundled, for any pad" if getattr(det.verifier, "any_ids", False)
-                                                                      else "bundled, for this pad")),
-            "by_class": stats,
+            "verifier": _which_verifier(det.verifier, model), "by_class": stats,
             "pose_rate": pose / n, "pose_ci": wilson(pose, n), "raw_pose_rate": raw_pose / n,
             "raw_ci": wilson(raw_pose, n), "wrong_poses": sum(s["wrong_pose"] for s in stats.values()),
             "clutter_frames": n_clutter, "false_poses": false_poses, "ms": float(np.median(times) * 1e3)}
+
+
+def _which_verifier(verifier, model: str | None) -> str | None:
+    """What the report says ran: None, the --model path, or which bundled model."""
+    if verifier is None:
+        return None
+    if model:
+        return model
+    return "bundled, for any pad" if getattr(verifier, "any_ids", False) else "bundled, for this pad"
 
 
 def format_severe(r: dict) -> str:
