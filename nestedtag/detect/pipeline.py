@@ -198,8 +198,9 @@ class Detector:
 
     def __init__(self, pad: PadSpec, camera: Camera | None = None, config: DetectorConfig = DetectorConfig(),
                  verifier: Verifier | None | str = "default") -> None:
-        """verifier: "default" loads the bundled ONNX CNN (when this install ships one); None
-        turns it off (candidates are then reported, never used for pose); or any Verifier."""
+        """verifier: "default" loads the bundled ONNX CNN for this pad's ids (the default pad's own
+        model, or the any-pad model for every other pad); None turns it off (candidates are then
+        reported, never used for pose); or any Verifier."""
         self.pad = pad
         self.camera = camera or Camera.default()
         self.config = config
