@@ -345,7 +345,7 @@ class Detector:
         alone, or on a mid score when its cells, read on the edge-refined corners (kept in
         ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
         must read at any score (quads from line segments: on 2000 clutter frames the CNN alone
-        accepted 35 of them as a layer, none a pad). layers_of: the layer of each of the first
+        accepted 35 of them as a layer, none a pose). layers_of: the layer of each of the first
         quads (predictions from a decoded layer's nesting, corners in the layer's order).
 
         A verdict of a model for any pad (not ``oriented``) names neither the layer nor the
