@@ -708,3 +708,28 @@ def test_bench_reports_every_figure_it_promises():
     assert "640x360" in r["timing"] and r["ratio_tuned"] > 0
     text = format_report(r)
     assert "ratio" in text and "wrong poses" in text and "worse than libapriltag+IPPE" in text
+
+
+@pytest.mark.parametrize("seed", [5, 6])
+@pytest.mark.parametrize("ids", [(7, 23, 101), (0, 10)])
+def test_bundled_any_pad_model_finds_other_pads_under_glare_and_occlusion(cam, ids, seed):
+    """The bundled any-pad model on pads it never saw as such (random ids in training): on glare
+    and occlusion frames at the severe bench's severities it brings in layers decoding misses
+    (measured: 7-8 of 16 poses against 1-2 without a CNN), and no pose is off."""
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import severe_frames
+
+    spec = PadSpec.nested(ids=ids)
+    frames = severe_frames(spec, cam, 8, seed, classes=(("glare",), ("occlusion",)))
+    counts = {}
+    for name, verifier in (("none", None), ("any", "default")):
+        det = Detector(spec, cam, verifier=verifier)
+        right = wrong = 0
+        for _, img, r in frames:
+            pose = det.detect(img).pose
+            if pose is not None and pose.good:
+                ok = np.linalg.norm(pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
+                right, wrong = right + ok, wrong + (not ok)
+        counts[name] = (right, wrong)
+    assert counts["any"][1] == 0 and counts["none"][1] == 0
+    assert counts["any"][0] >= counts["none"][0] + 4, counts
