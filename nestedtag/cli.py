@@ -456,7 +456,7 @@ def _train(a) -> int:
 
         from nestedtag.training.export import export_onnx, load_checkpoint_model
 
-        export_onnx(load_checkpoint_model(Path(a.out) / "checkpoint.pt"), a.export)
+        export_onnx(load_checkpoint_model(Path(a.out) / "checkpoint.pt"), a.export, any_ids=a.any_ids)
         print(f"wrote {a.export}")
     return 0
 

@@ -599,7 +599,7 @@ class _AnyPadVerifier:
         self.score = score
 
     def __call__(self, gray, quads):
-        return [Verdict(None, self.score, np.asarray(q, float), oriented=False, inside=0) for q in quads]
+        return [Verdict(None, self.score, np.asarray(q, float), oriented=False) for q in quads]
 
 
 @pytest.mark.parametrize("yaw", [0.4, 2.0, 3.5, 5.1])

@@ -303,7 +303,7 @@ def test_onnx_matches_torch_and_verifier_runs(tmp_path, tiny):
     p = torch.softmax(cls, 1)[0].numpy()
     from nestedtag.detect.patch import corners_from_patch
 
-    assert v.any_ids and not got.oriented and got.layer is None and got.inside == 1
+    assert v.any_ids and not got.oriented and got.layer is None
     assert got.score == pytest.approx(1 - p[3], abs=1e-5)
     np.testing.assert_allclose(got.corners, corners_from_patch(cut_patch(gray, quad)[1], 0, off[0].numpy()), atol=1e-3)
 

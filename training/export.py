@@ -14,24 +14,22 @@ __all__ = ["export_onnx", "load_checkpoint_model", "max_output_difference"]
 
 
 def load_checkpoint_model(path: str | Path) -> VerifierNet:
-    """The checkpoint's model in eval mode; ``model.any_ids`` says whether it was trained for any pad."""
     ck = load_checkpoint(path, "checkpoint")
     model = VerifierNet(ck["config"]["n_layers"])
     load_weights(model, ck, str(path))
-    model.any_ids = bool(ck["config"].get("any_ids", False))
     return model.eval()
 
 
-def export_onnx(model: VerifierNet, out: str | Path, any_ids: bool | None = None) -> Path:
+def export_onnx(model: VerifierNet, out: str | Path, any_ids: bool = False) -> Path:
     """ONNX opset 17 with a dynamic batch. The file's metadata says what the classes mean
     (``nestedtag.classes``: "layer" or "layers_inside", see datasets/patches.py), which the
-    flight side reads (detect/onnx_verifier.py)."""
+    flight side reads (detect/onnx_verifier.py). any_ids: the model was trained with
+    ``TrainConfig.any_ids``."""
     import onnx
 
     from nestedtag.detect.patch import PATCH
     from nestedtag.io import atomic_path
 
-    any_ids = bool(getattr(model, "any_ids", False)) if any_ids is None else any_ids
     model = model.eval()
     dummy = torch.zeros(1, 1, PATCH, PATCH)
     with atomic_path(out, suffix=".onnx") as tmp:

@@ -112,7 +112,7 @@ def run_severe_bench(per_class: int = 20, n_clutter: int = 2000, spec: PadSpec |
     else:
         import warnings
 
-        with warnings.catch_warnings():  # the bundled CNN knows one pad: said in the report instead
+        with warnings.catch_warnings():  # a missing model: the report says none ran
             warnings.simplefilter("ignore")
             det = Detector(spec, camera, config)
     stats: dict[str, dict] = {}

@@ -68,9 +68,10 @@ def cell_agreement_any_order(gray: np.ndarray, corners: np.ndarray, layers, data
     gives corners in the quad's own order). The cells are sampled once: every layer has the
     same 10x10 grid in its own units, and a cyclic shift of the corners turns it by 90 deg."""
     vals, inside = _sample(gray, corners, layers[0])
+    wants = [layer.cells() for layer in layers]
     out = np.zeros((len(layers), 4, 2), int)
     for r in range(4):  # the grid read at np.roll(corners, -r) is this grid turned by -r quarter turns
         v, m = np.rot90(vals, -r), np.rot90(inside, -r)
-        for k, layer in enumerate(layers):
-            out[k, r] = _agreement(v, m, layer.cells(), data_only)
+        for k, want in enumerate(wants):
+            out[k, r] = _agreement(v, m, want, data_only)
     return out

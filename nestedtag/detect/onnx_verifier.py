@@ -73,7 +73,7 @@ class OnnxVerifier:
             if self.any_ids:
                 tag = float(1 - p[i, self.n_layers])
                 out.append(Verdict(None, tag, corners_from_patch(H, 0, off[i]) if k < self.n_layers else None,
-                                   oriented=False, inside=k if k < self.n_layers else None))
+                                   oriented=False))
             elif k >= self.n_layers:
                 out.append(Verdict(None, float(p[i, k])))
             else:

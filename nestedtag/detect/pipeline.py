@@ -358,9 +358,11 @@ class Detector:
             if verdict.corners is None or verdict.score < cfg.verifier_confirm_threshold:
                 continue
             if not verdict.oriented:
-                self._verify_unoriented(gray, verdict, layers_of[q] if q < len(layers_of) else None, dets,
-                                        refined, code_always)
-                continue
+                if q >= len(layers_of):
+                    self._verify_unoriented(gray, verdict, dets, refined)
+                    continue
+                # a prediction: its layer and corner order are known, the rest is an oriented verdict's
+                verdict = replace(verdict, layer=layers_of[q], oriented=True)
             if (verdict.layer is None or not 0 <= verdict.layer < len(self.pad.layers)
                     or any(quad_overlaps(verdict.corners, d.corners) for d in dets)):
                 continue
@@ -374,20 +376,19 @@ class Detector:
                 refined[len(dets)] = rc
                 dets.append(d)
 
-    def _verify_unoriented(self, gray, verdict, layer: int | None, dets, refined, code_always: bool) -> None:
-        """An any-pad verdict: the layer and corner order from the prediction or the cell read."""
+    def _verify_unoriented(self, gray, verdict, dets, refined) -> None:
+        """An any-pad verdict on a quad nothing predicted: the cell read, on the edge-refined
+        corners, names the layer and the tag's corner 0 (the best reading of the layers not yet
+        found, in the four corner orders), or the quad is dropped."""
         cfg = self.config
         corners = np.asarray(verdict.corners, float)
         if any(quad_overlaps(corners, d.corners) for d in dets):
-            return
-        if layer is not None and verdict.score >= cfg.verifier_threshold and not code_always:
-            dets.append(LayerDetection(self.pad.layers[layer].tag_id, layer, corners, False, verdict.score))
             return
         rc = refine_corners(gray, corners)
         reads = cell_agreement_any_order(gray, rc, self.pad.layers)  # (layer, order, (known, mismatching))
         have = {d.layer for d in dets}
         best = None
-        for k in ([layer] if layer is not None else range(len(self.pad.layers))):
+        for k in range(len(self.pad.layers)):
             for r in range(4):
                 known, mism = reads[k, r]
                 if k not in have and known >= cfg.code_min_known and mism <= cfg.code_max_mismatch \
@@ -396,9 +397,7 @@ class Detector:
         if best is None:
             return
         _, k, r = best
-        if layer is not None and r != 0:
-            return  # the prediction's own order is the tag's: another order reading is a coincidence
-        refined[len(dets)] = np.roll(rc, -r, axis=0)
+        refined[len(dets)] = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
         dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, verdict.score))
 
     def _predicted_quads(self, gray: np.ndarray, dets: list[LayerDetection], cam: Camera) -> list[tuple[int, np.ndarray]]:
@@ -432,12 +431,8 @@ class Detector:
 
     def _code_reads(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> bool:
         """The quad's code cells read as this layer's code (cells.py)."""
-        known, mism = self._cell_read(gray, corners, layer)
+        known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True)
         return known >= self.config.code_min_known and mism <= self.config.code_max_mismatch
-
-    def _cell_read(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> tuple[int, int]:
-        """(known, mismatching) code cells of the quad read as this layer (cells.py)."""
-        return cell_agreement(gray, corners, self.pad.layers[layer], data_only=True)
 
     def _roi(self, t: float | None, shape) -> tuple[int, int, int, int] | None:
         """Video (capture times given): the region around where the pad was a moment ago, grown

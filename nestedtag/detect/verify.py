@@ -4,8 +4,8 @@ The detector calls ``verifier(gray, quads)`` and gets one :class:`Verdict` per
 quad. A verdict names the layer (or None: not the pad) and, when accepted, the
 refined corners in libapriltag's order. A verifier for any pad (``oriented``
 False) cannot know the layer or which corner is the tag's corner 0 (both depend
-on the id's code): it says how sure it is that the quad is a tag of the family,
-how many layers it sees inside, and gives the corners in the quad's own order;
+on the id's code): it says how sure it is that the quad is a tag of the family
+and gives the corners in the quad's own order;
 the detector's cell read then names the layer and the corner order.
 ``nestedtag.detect.onnx_verifier`` implements this with the bundled CNN; any
 object with this call works.
@@ -27,7 +27,6 @@ class Verdict:
     score: float  # probability of ``layer`` (not oriented: of "a tag of the family")
     corners: np.ndarray | None = None  # (4, 2) px in libapriltag's order when accepted (not oriented: the quad's)
     oriented: bool = True  # False: a verifier for any pad (layer and corner 0 from the cell read)
-    inside: int | None = None  # not oriented: how many layers the CNN sees nested inside the tag
 
 
 class Verifier(Protocol):
