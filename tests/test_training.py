@@ -103,22 +103,24 @@ def test_random_pads_draw_their_own_ids_after_the_fixed_pad_draws(tmp_path):
             assert [L["id"] for L in f.layers] == f.label["params"]["ids"]
 
 
-def test_severe_frames_get_adverse_classes_drawn_last(tmp_path):
+@pytest.mark.parametrize("seed", [2, 9])
+def test_severe_frames_get_adverse_classes_drawn_last(tmp_path, seed):
     """--severe F: that share of frames gets one or two adverse classes at the bench's severities
-    (scene/degrade.py), drawn after every other draw; the frame then differs from the plain one."""
+    (scene/degrade.py), drawn after every other draw; a frame with the pad then differs from the
+    plain one (seeds 2 and 9: 9 has a background-only frame among the 8)."""
     from nestedtag.datasets.synthetic import TRAIN_ADVERSE
     from nestedtag.errors import ConfigError
 
-    sev, plain = SynthConfig(count=8, seed=2, severe=1.0), SynthConfig(count=8, seed=2)
+    sev, plain = SynthConfig(count=8, seed=seed, severe=1.0), SynthConfig(count=8, seed=seed)
     for i in range(8):
         p, q = frame_params(sev, i), frame_params(plain, i)
         assert {k: v for k, v in p.items() if k not in ("adverse", "adverse_seed")} == q
         assert 1 <= len(p["adverse"]) <= 2 and set(p["adverse"]) <= set(TRAIN_ADVERSE)
     build_synthetic(tmp_path / "s", sev, progress=False)
     build_synthetic(tmp_path / "p", plain, progress=False)
-    differ = [(tmp_path / f"s/images/{i:06d}.png").read_bytes() != (tmp_path / f"p/images/{i:06d}.png").read_bytes()
-              for i in range(8)]
-    assert all(differ)
+    for i in range(8):  # a background-only frame has no pad to degrade: it stays the plain frame
+        same = (tmp_path / f"s/images/{i:06d}.png").read_bytes() == (tmp_path / f"p/images/{i:06d}.png").read_bytes()
+        assert same == frame_params(plain, i)["background_only"], i
     with pytest.raises(ConfigError, match=r"severe \(--severe\) must be a share"):
         SynthConfig(severe=1.5)
 
