@@ -1,4 +1,5 @@
-"""Image degradations with OpenCV only (the flight side has no albumentations): blur and noise."""
+"""Image degradations with OpenCV only (the flight side has no albumentations): blur and noise,
+and the adverse classes at a tester's severities (the severe bench and `dataset synth --severe`)."""
 
 from __future__ import annotations
 
