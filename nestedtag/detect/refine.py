@@ -23,10 +23,26 @@ _MIN_SAMPLES, _MAX_SAMPLES = 24, 96  # about one profile per pixel of that stret
 _MAX_REACH_PX = 6.0  # wider windows only add noise
 
 
+_NEXT, _PREV = [1, 2, 3, 0], [3, 0, 1, 2]
+
+
 @cache
 def _stations(n: int) -> np.ndarray:
     """Where along a side its n profiles are taken (fractions of the side)."""
     return np.linspace(_T0, _T1, n)
+
+
+@cache
+def _profile_weights(n_off: int) -> np.ndarray:
+    """(n_off, 3): a profile times these is (lo, hi, trapezoid sum): the mean levels of its outer
+    and inner quarter, and the trapezoid rule's sum (every sample, the two ends at half weight)."""
+    q = max(2, n_off // 4)
+    W = np.zeros((n_off, 3))
+    W[:q, 0] = 1.0 / q
+    W[-q:, 1] = 1.0 / q
+    W[:, 2] = 1.0
+    W[[0, -1], 2] = 0.5
+    return W
 
 
 def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3.0) -> np.ndarray:
@@ -37,66 +53,66 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3
     import cv2
 
     c = np.asarray(corners, float)
-    b = c[[1, 2, 3, 0]]
-    sides = np.sqrt(((b - c) ** 2).sum(axis=1))
-    cell = sides.min() / 6.0  # 6 cells across the border square
+    e = c[_NEXT] - c  # side k runs from corner k to corner k + 1
+    sides = np.hypot(e[:, 0], e[:, 1])
+    smin = float(sides.min())
+    cell = smin / 6.0  # 6 cells across the border square
     if cell < min_cell_px:
         return c.copy()
     # one profile per pixel of side: on 1.5-5 m frames this cut the p95 range error of IPPE on
     # the refined corners from 0.023 % (a fixed 24 per side) to 0.017 %
-    n_ts = int(min(max((_T1 - _T0) * float(sides.min()), _MIN_SAMPLES), _MAX_SAMPLES))
+    n_ts = int(min(max((_T1 - _T0) * smin, _MIN_SAMPLES), _MAX_SAMPLES))
     ts = _stations(n_ts)
     reach = min(0.45 * cell, _MAX_REACH_PX)
     n_off = max(7, int(2 * reach) * 2 + 1)
     step = 2 * reach / (n_off - 1)
-    offsets = np.arange(n_off) * step - reach
-    a = c
-    d = (b - a) / sides[:, None]
-    # inward normal: corners are counter-clockwise in the image (y down), so inside is to the right
-    nrm = np.stack([-d[:, 1], d[:, 0]], axis=1)
-    flip = np.sign(((c.mean(axis=0) - a) * nrm).sum(axis=1))
-    nrm *= flip[:, None]
-    base = a[:, None, :] + ts[None, :, None] * (b - a)[:, None, :]  # (4, S, 2)
-    mx = (base[..., 0, None] + offsets * nrm[:, None, None, 0]).astype(np.float32).reshape(-1, n_off)
-    my = (base[..., 1, None] + offsets * nrm[:, None, None, 1]).astype(np.float32).reshape(-1, n_off)
-    prof = cv2.remap(gray, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    prof = prof.reshape(4, n_ts, n_off)
+    d = e / sides[:, None]
+    # inward normal: perpendicular to the side, on the side of the quad's centre
+    nrm = d[:, ::-1] * (-1.0, 1.0)
+    nrm *= np.sign(((c.mean(axis=0) - c) * nrm).sum(axis=1))[:, None]
+    # A side's profiles form a grid that is an affine image of the pixel grid (row: station along
+    # the side, column: offset along the normal from -reach), so warpAffine samples it directly
+    M = np.stack([step * nrm, (ts[1] - ts[0]) * e, c + ts[0] * e - reach * nrm], axis=2)  # (4, 2, 3)
+    prof = np.empty((4, n_ts, n_off), np.float32)
+    for k in range(4):
+        prof[k] = cv2.warpAffine(gray, M[k], (n_off, n_ts), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                 borderMode=cv2.BORDER_REPLICATE)
     # Edge position from the area under the profile: for a step edge blurred by any symmetric
     # kernel and area-sampled, x* = x_end - integral(p - lo) / (hi - lo) is exact, and noise
     # enters it with zero mean (a gradient peak or a clipped-gradient centroid is biased by
     # blur or by noise). lo and hi: mean levels over the outer quarter of each side.
-    q = max(2, n_off // 4)
-    lo = prof[..., :q].sum(axis=2) / q
-    hi = prof[..., -q:].sum(axis=2) / q
+    lo, hi, trap = (prof.reshape(-1, n_off) @ _profile_weights(n_off)).T.reshape(3, 4, n_ts)
     contrast = hi - lo
-    # the trapezoid rule, summed in closed form: sum((p[k] + p[k+1]) / 2 - lo) * step
-    area = (prof.sum(axis=2) - 0.5 * (prof[..., 0] + prof[..., -1]) - (n_off - 1) * lo) * step
-    pos = reach - area / np.where(contrast > 1e-3, contrast, 1.0)
+    area = (trap - (n_off - 1) * lo) * step
+    pos = reach - area / np.where(contrast > 1e-3, contrast, 1.0)  # along the normal, from the side
     weight = np.where((contrast > 8.0) & (np.abs(pos) < reach), contrast, 0.0)
-    edge_pts = base + pos[..., None] * nrm[:, None, :]
-    # one weighted total-least-squares line per side, all four at once: the normal is the
-    # eigenvector of the smaller eigenvalue of the weighted 2x2 scatter (closed form)
     wmax = weight.max(axis=1, keepdims=True)
     w = np.where(weight > 0.25 * wmax, weight, 0.0)
-    if np.any(wmax[:, 0] <= 0) or np.any(np.count_nonzero(w, axis=1) < 6):
+    if wmax.min() <= 0 or (w > 0).sum(axis=1).min() < 6:
         return c.copy()
+    # one weighted total-least-squares line per side, all four at once, in each side's own frame
+    # (u along the side from corner k, v = pos along the normal): the line's normal is the
+    # eigenvector of the smaller eigenvalue of the weighted 2x2 scatter (closed form)
+    u = ts[None, :] * sides[:, None]
     wsum = w.sum(axis=1)
-    m = np.einsum("ij,ijk->ik", w, edge_pts) / wsum[:, None]  # (4, 2) weighted means
-    dev = edge_pts - m[:, None, :]
-    sxx = np.einsum("ij,ij->i", w, dev[..., 0] ** 2)
-    syy = np.einsum("ij,ij->i", w, dev[..., 1] ** 2)
-    sxy = np.einsum("ij,ij->i", w, dev[..., 0] * dev[..., 1])
-    theta = 0.5 * np.arctan2(2 * sxy, sxx - syy)  # direction of the line
-    nx, ny = -np.sin(theta), np.cos(theta)  # its normal
+    mu = (w * u).sum(axis=1) / wsum
+    mv = (w * pos).sum(axis=1) / wsum
+    du, dv = u - mu[:, None], pos - mv[:, None]
+    suu = (w * du * du).sum(axis=1)
+    svv = (w * dv * dv).sum(axis=1)
+    suv = (w * du * dv).sum(axis=1)
+    theta = 0.5 * np.arctan2(2 * suv, suu - svv)  # direction of the line from the u axis
+    # its normal (-sin, cos) in (u, v), in the image: -sin * d + cos * nrm; a point on it: the mean
+    sn, cs = np.sin(theta)[:, None], np.cos(theta)[:, None]
+    nx, ny = (cs * nrm - sn * d).T
+    m = c + mu[:, None] * d + mv[:, None] * nrm
     cl = -(nx * m[:, 0] + ny * m[:, 1])
-    # corner i is where side i-1 meets side i: the cross product of the two lines
-    j = [3, 0, 1, 2]
-    px = ny[j] * cl - cl[j] * ny
-    py = cl[j] * nx - nx[j] * cl
+    # corner k is where side k-1 meets side k: the cross product of the two lines
+    j = _PREV
     pz = nx[j] * ny - ny[j] * nx
-    if np.any(np.abs(pz) < 1e-12):
+    if np.abs(pz).min() < 1e-12:
         return c.copy()
-    out = np.stack([px / pz, py / pz], axis=1)
+    out = np.stack([(ny[j] * cl - cl[j] * ny) / pz, (cl[j] * nx - nx[j] * cl) / pz], axis=1)
     if np.abs(out - c).max() > 0.5 * cell:  # the fit wandered off: keep the input
         return c.copy()
     return out
