@@ -129,32 +129,34 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     if n < 4:
         return []
     mid = p + 0.5 * length[:, None] * d
+    # every test below is on dot products of one segment's direction or normal with another's
+    # midpoint or direction: (n, n) matrices from three products, cheaper than gathering pairs
+    dd = d @ d.T  # cos of the angle between segments i and j
+    nm = nrm @ mid.T  # nm[i, j] = nrm_i . mid_j, so (mid_j - mid_i) . nrm_i = nm[i, j] - nm[i, i]
+    dm = d @ mid.T
+    across = nm - np.diag(nm)[:, None]  # how far j lies on i's bright side
+    along = dm - np.diag(dm)[:, None]  # how far j lies along i
     # opposite sides: parallel-ish, bright sides facing each other, apart by a plausible side
-    i, j = np.triu_indices(n, 1)
-    gap = mid[j] - mid[i]
-    sep = np.abs((gap * nrm[i]).sum(axis=1))
-    ok = (np.abs((d[i] * d[j]).sum(axis=1)) >= _PARALLEL_COS) \
-        & ((gap * nrm[i]).sum(axis=1) > 0) & ((-gap * nrm[j]).sum(axis=1) > 0) \
-        & (sep >= min_side) & (np.abs((gap * d[i]).sum(axis=1)) < sep)  # facing, not offset
-    i, j, sep = i[ok], j[ok], sep[ok]
+    ok = (np.abs(dd) >= _PARALLEL_COS) & (across > 0) & (across.T > 0) & (across >= min_side) \
+        & (np.abs(along) < across)  # facing, not offset
+    i, j = np.nonzero(np.triu(ok, 1))
+    sep = across[i, j]
     if len(i) < 2:
         return []
     order = np.argsort(-np.minimum(length[i], length[j]))[:_MAX_PAIRS]
     i, j, sep = i[order], j[order], sep[order]
     # two opposite pairs, about perpendicular, about as far apart: a quad
     a, b = np.triu_indices(len(i), 1)
-    ok = (np.abs((d[i[a]] * d[i[b]]).sum(axis=1)) <= _PERP_COS) & (sep[a] < 4 * sep[b]) & (sep[b] < 4 * sep[a])
+    ok = (np.abs(dd[i[a], i[b]]) <= _PERP_COS) & (sep[a] < 4 * sep[b]) & (sep[b] < 4 * sep[a])
     a, b = a[ok], b[ok]
     sides = np.stack([i[a], i[b], j[a], j[b]], axis=1)  # around the quad: A1, B1, A2, B2
     c4, s4 = _quads(p[sides], d[sides], length[sides], np.ones((len(a), 4), bool), min_side)
     # three sides seen (glare or an occluder over the fourth): an opposite pair and one segment
     # across it; the fourth side parallel to that one, as far from it as the pair is apart
+    off = across[i]  # (pairs, n): how far segment k lies inside pair a, from its first side
     k = np.arange(n)
-    a, k = np.repeat(np.arange(len(i)), n), np.tile(k, len(i))
-    off = ((mid[k] - mid[i[a]]) * nrm[i[a]]).sum(axis=1)
-    ok = (np.abs((d[k] * d[i[a]]).sum(axis=1)) <= _PERP_COS) & (k != i[a]) & (k != j[a]) \
-        & (off > 0) & (off < sep[a])
-    a, k = a[ok], k[ok]
+    ok = (np.abs(dd[i]) <= _PERP_COS) & (k != i[:, None]) & (k != j[:, None]) & (off > 0) & (off < sep[:, None])
+    a, k = np.nonzero(ok)
     P = np.stack([p[i[a]], p[k], p[j[a]], p[k] + sep[a][:, None] * nrm[k]], axis=1)
     D = np.stack([d[i[a]], d[k], d[j[a]], d[k]], axis=1)
     Ls = np.stack([length[i[a]], length[k], length[j[a]], np.zeros(len(a))], axis=1)
