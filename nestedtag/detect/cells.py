@@ -68,10 +68,19 @@ def cell_agreement_any_order(gray: np.ndarray, corners: np.ndarray, layers, data
     gives corners in the quad's own order). The cells are sampled once: every layer has the
     same 10x10 grid in its own units, and a cyclic shift of the corners turns it by 90 deg."""
     vals, inside = _sample(gray, corners, layers[0])
-    wants = [layer.cells() for layer in layers]
     out = np.zeros((len(layers), 4, 2), int)
-    for r in range(4):  # the grid read at np.roll(corners, -r) is this grid turned by -r quarter turns
-        v, m = np.rot90(vals, -r), np.rot90(inside, -r)
-        for k, want in enumerate(wants):
-            out[k, r] = _agreement(v, m, want, data_only)
+    dark, bright = np.median(vals[_RING]), np.median(vals[_WHITE])  # both rings turn onto themselves
+    if bright - dark < 20:
+        return out
+    # the grid read at np.roll(corners, -r) is this grid turned by -r quarter turns: (4, 10, 10)
+    v = np.stack([np.rot90(vals, -r) for r in range(4)])[None]
+    m = np.stack([np.rot90(inside, -r) for r in range(4)])[None]
+    want = np.stack([layer.cells() for layer in layers])[:, None]  # (layers, 1, 10, 10)
+    # as _agreement, for every layer and order at once
+    known = m & (want != HOLE) & (v < 250) & (v > 5)
+    if data_only:
+        known &= ~(_RING | _WHITE)
+    mism = known & ((v > (dark + bright) / 2) != (want == 1))
+    out[..., 0] = known.sum(axis=(2, 3))
+    out[..., 1] = mism.sum(axis=(2, 3))
     return out
