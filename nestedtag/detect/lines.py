@@ -5,7 +5,7 @@ side or a bar across the tag cuts it, and the quad is gone although most of all 
 still in view (``bench --hard --severe``: on glare and occlusion misses the CNN and the cell
 read accept the true quad, but no contour comes near it). Here the sides are found one by one:
 
-1. straight segments (OpenCV's LSD, a third of the resolution at 720p), each with its bright side: the border
+1. straight segments (OpenCV's LSD, half resolution or less), each with its bright side: the border
    square of tagCustom48h12 is dark outside (the black ring) and bright inside (the white ring);
 2. pairs of roughly parallel segments whose bright sides face each other (opposite sides);
 3. two such pairs, roughly perpendicular, make a quad: the intersections of the four lines;
@@ -14,8 +14,8 @@ read accept the true quad, but no contour comes near it). Here the sides are fou
    CNN's corners and the edge refinement correct the rest). Each segment must lie on its side,
    and the segments must cover enough of the perimeter; four-sided quads come first.
 
-Only run when nothing decoded or verified (7-9 ms on a noisy 720p frame, about the same at any
-size: the segments are found at most 440 px wide). The quads go to the verifier CNN, and a layer from
+Only run when nothing decoded or verified (10-12 ms on a noisy 720p frame, about the same at
+any size: the segments are found at most 640 px wide). The quads go to the verifier CNN, and a layer from
 one needs its cells to read as the layer's code; they are never a pose by themselves.
 """
 
@@ -107,22 +107,23 @@ def _quads(P, D, seglen, seen, min_side):
 
 
 def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
-               max_width_px: int = 440) -> list[np.ndarray]:
+               max_width_px: int = 640) -> list[np.ndarray]:
     """Quads (4, 2) in full-resolution pixels, best covered first, in libapriltag's rotational
     sense (negative oriented area in image coordinates).
 
     The segments are found on the frame scaled down by an integer factor, at least 2, to at
-    most ``max_width_px`` wide (1280 px: 427 px): LSD's cost grows with the pixels (at
+    most ``max_width_px`` wide (1280 and 1920 px: 640 px): LSD's cost grows with the pixels (at
     3840x2160 and half width it took 83 ms on clutter), and tags too small to be seen there
     decode or verify by the other stages.
-    On the analysis seeds 100 and 101 of ``bench --hard --severe``, 640, 480, 400 and 360 px
-    wide gave the same pose rates (39.3-41.0 % and 40.7-42.7 %, 0-2 wrong poses, no false
-    pose on 300 clutter frames); from 640 to 400 px the stage costs 2-4 ms less a frame.
+    On the analysis seeds 100 and 101 of ``bench --hard --severe`` (default pad), 360-640 px
+    gave the same pose rates, 2-4 ms faster at 400 px; but on glare and occlusion frames of
+    other pads (any-pad model, seeds 5-9) 427 px found 68 poses where 640 px found 76, and 2
+    were off (none at 640): the width stays 640.
     """
     import cv2
 
     h, w = gray.shape[:2]
-    # an integer factor: OpenCV's area averaging is 3-4x faster there (1.4 ms -> 0.4 ms at 720p)
+    # an integer factor: OpenCV's area averaging is 3x faster there than at a fractional one
     scale = 1.0 / max(2, int(np.ceil(w / max_width_px)))
     small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     min_side = max(min_side_px * scale, 4.0)  # shortest side, in the scaled frame's pixels
