@@ -733,3 +733,11 @@ def test_bundled_any_pad_model_finds_other_pads_under_glare_and_occlusion(cam, i
         counts[name] = (right, wrong)
     assert counts["any"][1] == 0 and counts["none"][1] == 0
     assert counts["any"][0] >= counts["none"][0] + 4, counts
+
+
+@pytest.mark.parametrize("up", [[0.0, 0.0], [0.0, 0.0, 0.0], [np.inf, 0.0, 1.0]])
+def test_bad_up_vector_is_one_clear_error(spec, cam, up):
+    from nestedtag.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="up_c must be 3 finite values"):
+        Detector(spec, cam, verifier=None).detect(np.zeros((cam.height, cam.width), np.uint8), up_c=up)

@@ -246,6 +246,31 @@ def test_pose_is_paired_with_the_state_at_its_capture_time(cam):
     assert np.linalg.norm(fused[:2] - pad[:2]) < 0.05  # the latest state would give 0.30 m
 
 
+def test_the_vehicle_attitude_reaches_the_detector(cam):
+    """Each frame goes to the detector with the world's up in the camera frame at its capture
+    time (it breaks planar-twin ties for far pads): hovering level with the camera down that is
+    the camera's -z, and the detector's pose of the level pad has its normal there too."""
+    spec = PadSpec.nested()
+    emu, link, now = _connect(dry_run=True)
+    flight = _flight(link, cam)
+    flight.start_telemetry(now)
+    now = _run(flight, emu, now, 2.0)
+    seen = []
+    real = flight.detector.detect
+
+    def spy(img, t=None, up_c=None):
+        seen.append((up_c, real(img, t, up_c=up_c)))
+        return seen[-1][1]
+
+    flight.detector.detect = spy
+    pad = emu.q + np.array([0.3, 0.2, -emu.q[2]])
+    _run(flight, emu, now, 0.1, frames=lambda t: (_frame_of_pad(cam, spec, emu.q.copy(), pad), t))
+    assert seen
+    up, res = seen[-1]
+    np.testing.assert_allclose(up, [0.0, 0.0, -1.0], atol=0.02)
+    assert res.pose is not None and np.degrees(np.arccos(np.clip(res.pose.R_cp[:, 2] @ up, -1, 1))) < 2.0
+
+
 def test_clock_sync_and_state_history():
     c = ClockSync()
     for k, lag in enumerate([0.03, 0.01, 0.05, 0.02]):

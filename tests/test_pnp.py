@@ -159,6 +159,53 @@ def test_far_single_layer_twins_are_reported_and_covered(rng, spec):
     assert np.percentile(ours, 95) <= np.percentile(ippe, 95) + 2.0
 
 
+def _tilted(n, max_deg, rng):
+    a = np.cross(n, rng.normal(size=3))
+    a /= np.linalg.norm(a)
+    return cv2.Rodrigues(a * np.radians(rng.uniform(0, max_deg)))[0] @ n
+
+
+def test_the_vehicle_attitude_breaks_the_far_single_layer_tie(rng, spec):
+    """The same coin flip with the world's up from the vehicle's attitude (prior_up, off the
+    pad's normal by up to 5 deg of deck roll and attitude error): the twin whose normal points
+    up wins, and the wrong-twin views (a third without it) all but go."""
+    free_wrong, up_wrong, errs = 0, 0, []
+    for _ in range(100):
+        obj, img, R, t = _view(rng, spec, rng.uniform(18, 32), (0,), noise=0.3, tilt=30)
+        free = solve_pnp(obj, img, K)
+        res = solve_pnp(obj, img, K, prior_up=_tilted(R[:, 2], 5.0, rng))
+        free_wrong += np.degrees(angle_between(free.R_cp, R)) > 20
+        errs.append(np.degrees(angle_between(res.R_cp, R)))
+        up_wrong += errs[-1] > 20  # the wrong twin is 20-58 deg off; noise alone reaches 17 deg here
+    assert free_wrong > 15  # the tie is there to break (seeds 0-6 and 12345: 25-41 of 100)
+    assert up_wrong <= 4, up_wrong  # the same seeds: 0-2
+    # the prior decides only twins more than 2 up_tol_deg (20 deg) apart: there, one that points
+    # at the other twin's normal takes the other twin; closer twins stay with the corners' choice
+    decided = kept = 0
+    for _ in range(200):
+        obj, img, R, t = _view(rng, spec, rng.uniform(18, 32), (0,), noise=0.3, tilt=30)
+        free = solve_pnp(obj, img, K)
+        if free.R_twin is None:
+            continue
+        other = solve_pnp(obj, img, K, prior_up=free.R_twin[:, 2])
+        # the normals' angle; R_twin may be the unintegrated seed, so margins either side of 20 deg
+        apart = np.degrees(np.arccos(np.clip(free.R_twin[:, 2] @ free.R_cp[:, 2], -1, 1)))
+        if apart > 24.0:
+            assert angle_between(other.R_cp, free.R_twin) < np.radians(3.0), apart
+            decided += 1
+        elif apart < 16.0:
+            assert angle_between(other.R_cp, free.R_cp) < np.radians(3.0), apart
+            kept += 1
+    assert decided > 20 and kept >= 2, (decided, kept)  # seeds 0-6 and 12345: 150-170 and 4-9
+
+
+@pytest.mark.parametrize("up", [[0, 0], [0, 0, 0], [np.nan, 0, 1]])
+def test_bad_prior_up(spec, up):
+    obj, img, _, _ = _view(np.random.default_rng(0), spec, 5.0)
+    with pytest.raises(ValueError, match="prior_up must be 3 finite values"):
+        solve_pnp(obj, img, K, prior_up=up)
+
+
 def test_integer_weights_are_repeated_corners(rng, spec):
     """Weight 3 on a corner is that corner three times: the weighted minimum is cv2 ITERATIVE's on
     the repeated points (a reference we did not write)."""

@@ -35,6 +35,10 @@ class BenchConfig:
     max_height_m: float = 30.0
     max_tilt_deg: float = 30.0
     pnp_trials: int = 2000
+    # the second pass gives the detector the world's up from the vehicle's attitude (up_c): it
+    # is off the pad's normal by the deck's roll/pitch and the attitude's error together, drawn
+    # uniformly up to this (a deck in a moderate sea rolls a few degrees)
+    up_error_deg: float = 5.0
 
     def __post_init__(self) -> None:
         if not (isinstance(self.frames, int) and self.frames >= 1):
@@ -47,6 +51,7 @@ class BenchConfig:
             raise ConfigError(f"BenchConfig: min_height_m {self.min_height_m} must be below max_height_m "
                               f"{self.max_height_m}")
         check_range("BenchConfig", "max_tilt_deg", self.max_tilt_deg, 0, 80)
+        check_range("BenchConfig", "up_error_deg", self.up_error_deg, 0, 45)
 
 
 @dataclass(frozen=True, eq=False)
@@ -79,6 +84,16 @@ def bench_frames(spec: PadSpec, camera: Camera, cfg: BenchConfig):
             img = degrade(img, rng)
         out.append(BenchFrame(img, R, t, h, tilt, degraded, r.layers))
     return out
+
+
+def _tilted(n: np.ndarray, max_deg: float, rng) -> np.ndarray:
+    """The unit vector n turned by an angle drawn uniformly up to max_deg about a random axis
+    perpendicular to it."""
+    import cv2
+
+    a = np.cross(n, rng.normal(size=3))
+    a /= np.linalg.norm(a)
+    return cv2.Rodrigues(a * np.radians(rng.uniform(0, max_deg)))[0] @ n
 
 
 def _median_ms(ts):
@@ -257,6 +272,13 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
             row[p.name] = None if o.t_cp is None else _errors(o.R_cp, o.t_cp, f)
             row[f"t_{p.name}"] = o.seconds
         rows.append(row)
+    # the same frames again, with the world's up from the vehicle's attitude (untimed)
+    rng = np.random.default_rng([cfg.seed, 1])
+    for r in rows:
+        f = r["f"]
+        det.reset()
+        res = det.detect(f.image, up_c=_tilted(f.R_cp[:, 2], cfg.up_error_deg, rng))
+        r["ours+up"] = None if res.pose is None or not res.pose.good else _errors(res.pose.R_cp, res.pose.t_cp, f)
     det.close()
     tuned.close()
     out = {
@@ -300,9 +322,18 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
         both = [r for r in rows if r["ours"] is not None and r[p.name] is not None]
         out["same_frames"][p.name] = {"ours": _band_stats(both, "ours"), "peer": _band_stats(both, p.name)}
     peer = peers[0].name
-    worse = [i for i, r in enumerate(rows) if r["ours"] is not None and r[peer] is not None
-             and (r["ours"][0] > r[peer][0] + WORSE_RANGE_PP or r["ours"][1] > r[peer][1] + WORSE_ROT_DEG)]
-    out["worse_than_peer"] = {"peer": peer, "frames": len(worse), "which": worse[:20]}
+
+    def worse(m):
+        return [i for i, r in enumerate(rows) if r[m] is not None and r[peer] is not None
+                and (r[m][0] > r[peer][0] + WORSE_RANGE_PP or r[m][1] > r[peer][1] + WORSE_ROT_DEG)]
+
+    w = worse("ours")
+    out["worse_than_peer"] = {"peer": peer, "frames": len(w), "which": w[:20]}
+    w = worse("ours+up")
+    out["with_up"] = {"up_error_deg": cfg.up_error_deg, "accuracy": _band_stats(rows, "ours+up"),
+                      "wrong_poses": sum(1 for r in rows if r["ours+up"] is not None
+                                         and (r["ours+up"][0] > WRONG_RANGE_PCT or r["ours+up"][1] > WRONG_ROT_DEG)),
+                      "worse_than_peer": {"peer": peer, "frames": len(w), "which": w[:20]}}
     out["timing"] = {f"{w}x{h}": _timing(spec, camera, cfg, (w, h), size_frames, py) for w, h in sizes}
     out.update(_time_pnp(spec, camera, frames, cfg.pnp_trials))
     return out
@@ -352,6 +383,13 @@ def format_report(r: dict) -> str:
     w = r["worse_than_peer"]
     L.append(f"  frames where ours is worse than {w['peer']} (> 0.5 pp of range or > 2 deg): {w['frames']}"
              + (f" {w['which']}" if w["frames"] else ""))
+    if "with_up" in r:
+        u, w = r["with_up"], r["with_up"]["worse_than_peer"]
+        far = lambda acc: acc[">15"]["rot_p95_deg"]
+        L.append(f"  with the vehicle's attitude (up_c, the pad up to {u['up_error_deg']:g} deg off level): wrong poses "
+                 f"{u['wrong_poses']}, worse than {w['peer']}: {w['frames']}" + (f" {w['which']}" if w["frames"] else "")
+                 + (f"; rotation p95 > 15 m {far(u['accuracy']):.1f} deg (without {far(r['accuracy']['ours']):.1f})"
+                    if u["accuracy"][">15"]["poses"] and r["accuracy"]["ours"][">15"]["poses"] else ""))
     if "pnp_us" in r:
         L.append(f"  PnP (4 corners, {r['pnp_sets']} sets): neurodynamic {r['pnp_us']:.1f} us, "
                  f"cv2 ITERATIVE {r['cv2_iterative_us']:.1f} us "

@@ -236,9 +236,21 @@ class Detector:
             cam = self._cams[(w, h)] = self.camera.scaled_to(w, h)
         return cam
 
-    def detect(self, image: np.ndarray, t: float | None = None) -> FrameResult:
-        """Detect the pad in a gray, BGR or BGRA uint8 frame captured at time ``t`` (s)."""
+    def detect(self, image: np.ndarray, t: float | None = None, up_c: np.ndarray | None = None) -> FrameResult:
+        """Detect the pad in a gray, BGR or BGRA uint8 frame captured at time ``t`` (s).
+
+        up_c : (3,) the world's up in the camera frame at capture, from the vehicle's attitude
+            and the camera mount (``R_bc.T @ R_wb.T @ [0, 0, 1]``), or None. For a pad lying
+            about level it is where the pad's normal points: it chooses between the two planar
+            solutions when both explain the corners and no recent pose does (small far layers;
+            see docs/detector.md, "Planar twins").
+        """
         cfg = self.config
+        if up_c is not None:
+            up_c = np.asarray(up_c, float).reshape(-1)
+            if up_c.shape != (3,) or not np.all(np.isfinite(up_c)) or np.linalg.norm(up_c) < 1e-9:
+                raise ConfigError(f"up_c must be 3 finite values, not all zero (the world's up in the camera "
+                                  f"frame, from the vehicle's attitude), got {up_c.tolist()}")
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         gray = as_gray_u8(image)
@@ -313,7 +325,7 @@ class Detector:
             use = []
         if use:
             prior_R = self._prior_R(t)
-            res = self._solve(dets, und, use, cam, prior_R)
+            res = self._solve(dets, und, use, cam, prior_R, up_c)
             # integrity: an undecoded layer whose residual is out of line with the decoded ones is
             # dropped and the pose solved again without it
             outlier = self._residual_outlier(dets, und, use, cam, res) if res is not None else None
@@ -321,7 +333,7 @@ class Detector:
                 use = [i for i in use if i != outlier]
                 kept = [i for i in kept if i != outlier]
                 rejected.append(outlier)
-                res = self._solve(dets, und, use, cam, prior_R)
+                res = self._solve(dets, und, use, cam, prior_R, up_c)
             if res is not None and res.t_cp[2] > 0:
                 self._last_seen = (t, np.concatenate([dets[i].corners for i in kept]))
                 layers_used = tuple(sorted(dets[i].layer for i in use))
@@ -474,7 +486,7 @@ class Detector:
         x0, y0, x1, y1 = roi
         return bool(lo[0] >= x0 and lo[1] >= y0 and hi[0] <= x1 - 1 and hi[1] <= y1 - 1)
 
-    def _solve(self, dets, und, use, cam: Camera, prior_R) -> PnPResult | None:
+    def _solve(self, dets, und, use, cam: Camera, prior_R, up_c=None) -> PnPResult | None:
         obj = np.concatenate([self.pad.layers[dets[i].layer].corners_m for i in use])
         img = np.concatenate([und[i] for i in use])
         weights = None
@@ -482,7 +494,7 @@ class Detector:
             sides = np.array([mean_side(und[i]) for i in use])
             weights = np.repeat((sides / sides.max()) ** self.config.layer_weight_power, 4)
         try:
-            return solve_pnp(obj, img, cam.K, self.config.pnp, prior_R, weights)
+            return solve_pnp(obj, img, cam.K, self.config.pnp, prior_R, weights, up_c)
         except ValueError:
             return None
 

@@ -253,7 +253,9 @@ class FlightLoop:
         if at is None:
             self._refuse("no_state", "a frame with no vehicle state at its capture time")
             return
-        res = self.detector.detect(frame, frame_t)
+        m = self.camera.mount
+        # the world's up in the camera frame: breaks a planar-twin tie for a far, level pad
+        res = self.detector.detect(frame, frame_t, up_c=m.R_bc.T @ (at.R_wb.T @ np.array([0.0, 0.0, 1.0])))
         pose = res.pose
         if pose is None:
             return
@@ -264,7 +266,6 @@ class FlightLoop:
         if not getattr(pose, "good", True):
             self._refuse("pose_flagged", "a pose the detector flagged as implausible")
             return
-        m = self.camera.mount
         if self.loop.add_vision(frame_t, pose.t_cp, pose.cov[3:, 3:], at.q, at.R_wb, m.R_bc, m.t_bc_m):
             self.fixes += 1
         target_b = m.R_bc @ pose.t_cp + m.t_bc_m  # the pad from the body origin, FRD

@@ -77,6 +77,12 @@ class PnPConfig:
         layer: 8 coordinates, 6 unknowns) the ratio of two tiny errors means nothing: measured
         on 1000 views at 18-32 m with 0.3 px noise, 35 % of the poses with a ratio >= 3 had
         taken the wrong twin (20-58 deg off).
+    up_tol_deg: how far the target's normal may be from ``prior_up`` (the deck's roll and
+        pitch plus the attitude's error). The prior chooses between twins only when their
+        normals are more than twice this apart: then only the right one can lie within it.
+        A plain nearest-to-up rule made frames worse where the twins are close (bench seed 9,
+        pad tilted up to 5 deg: 5 frames more than 2 deg worse than libapriltag + IPPE, 2
+        without a prior).
     """
 
     flow: str = "gauss-newton"
@@ -92,6 +98,7 @@ class PnPConfig:
     pixel_sigma: float = 0.5
     ambiguity_ratio: float = 3.0
     twin_nll: float = 6.9
+    up_tol_deg: float = 10.0
 
     def __post_init__(self) -> None:
         if self.flow not in ("gauss-newton", "gradient"):
@@ -108,6 +115,8 @@ class PnPConfig:
             raise ConfigError(f"twin_nll must be >= 0, got {self.twin_nll}")
         if not self.pixel_sigma > 0:
             raise ConfigError(f"pixel_sigma must be > 0, got {self.pixel_sigma}")
+        if not 0 <= self.up_tol_deg < 90:
+            raise ConfigError(f"up_tol_deg must be in [0, 90), got {self.up_tol_deg}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -305,11 +314,16 @@ def _second_seed(obj, img, K, rvec, tvec, V_seed, V_seed_best, V_best, cfg: PnPC
 
 
 def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = PnPConfig(),
-              prior_R: np.ndarray | None = None, weights: np.ndarray | None = None) -> PnPResult:
+              prior_R: np.ndarray | None = None, weights: np.ndarray | None = None,
+              prior_up: np.ndarray | None = None) -> PnPResult:
     """Pose of a planar target (z = 0 in its frame) from N >= 4 corners.
 
     obj : (N, 3) pad-frame points with z = 0; img : (N, 2) undistorted pixels;
     K : (3, 3). prior_R breaks planar ambiguity (the previous frame's R).
+    prior_up : (3,) unit vector or None: where the target's normal (its +z axis) points in
+        the camera frame, as the vehicle's attitude says (the world's up, for a deck about
+        level). Where no prior_R is given, it breaks the planar ambiguity: of two solutions
+        that both explain the corners, the one whose normal is closer to it.
     weights : (N,) > 0 per corner, or None (all alike, the paper's V). The covariance
         then takes corner i's noise as sigma^2 / (w_i / max w); reproj_px stays the
         plain RMS over all corners.
@@ -322,6 +336,11 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
         raise ValueError(f"need N >= 4 matching points, got {obj.shape[0]} object and {img.shape[0]} image")
     if np.abs(obj[:, 2]).max() > 1e-9:
         raise ValueError("object points must be planar with z = 0 (pad frame)")
+    if prior_up is not None:
+        prior_up = np.asarray(prior_up, dtype=np.float64).reshape(-1)
+        if prior_up.shape != (3,) or not np.all(np.isfinite(prior_up)) or np.linalg.norm(prior_up) < 1e-9:
+            raise ValueError(f"prior_up must be 3 finite values, not all zero, got {prior_up.tolist()}")
+        prior_up = prior_up / np.linalg.norm(prior_up)
     sw = None
     if weights is not None:
         w = np.asarray(weights, dtype=np.float64).reshape(-1)
@@ -353,15 +372,21 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
         rv2, tv2, V0_2 = seeds[1]
         V_best = sols[0][1]
         V_other, second = _second_seed(obj, img, K, rv2, tv2, V0_2, seeds[0][2], V_best, cfg, sw, noise_var(V_best))
-        if V_other < V_best or (prior_R is not None and plausible(V_other, V_best)):
+        decide = prior_R is not None or prior_up is not None  # a prior can choose between twins
+        if V_other < V_best or (decide and plausible(V_other, V_best)):
             sols.append(second if second is not None else refine_pose(obj, img, K, rv2, tv2, cfg, sw))
             sols.sort(key=lambda s: s[1])
             V_other = sols[1][1]
         ratio = V_other / max(sols[0][1], 1e-18)
         twin_ok = plausible(V_other, sols[0][1])
-        if len(sols) > 1 and twin_ok and prior_R is not None:
+        if len(sols) > 1 and twin_ok and decide:
             Ra, Rb = (cv2.Rodrigues(s[0][:3])[0] for s in sols)
-            if angle_between(prior_R, Rb) < angle_between(prior_R, Ra):
+            if prior_R is not None:
+                flip = angle_between(prior_R, Rb) < angle_between(prior_R, Ra)
+            else:  # the up prior decides only twins whose normals are over 2 up_tol_deg apart
+                apart = np.degrees(np.arccos(np.clip(float(Ra[:, 2] @ Rb[:, 2]), -1.0, 1.0)))
+                flip = apart > 2 * cfg.up_tol_deg and float(Rb[:, 2] @ prior_up) > float(Ra[:, 2] @ prior_up)
+            if flip:
                 sols.reverse()  # the prior decides; the reported ratio drops below 1
                 ratio = 1.0 / ratio
     x, V, H, steps, conv = sols[0]
