@@ -14,12 +14,14 @@ read accept the true quad, but no contour comes near it). Here the sides are fou
    CNN's corners and the edge refinement correct the rest). Each segment must lie on its side,
    and the segments must cover enough of the perimeter; four-sided quads come first.
 
-Only run when nothing decoded or verified (10-12 ms on a noisy 720p frame, about the same at
+Only run when nothing decoded or verified (about 10 ms on a noisy 720p frame, the same at
 any size: the segments are found at most 640 px wide). The quads go to the verifier CNN, and a layer from
 one needs its cells to read as the layer's code; they are never a pose by themselves.
 """
 
 from __future__ import annotations
+
+import threading
 
 import numpy as np
 
@@ -36,12 +38,25 @@ _MIN_COVER = 0.45  # of the perimeter, by the four segments
 _LSD_SCALE = 0.8  # LSD's own down-scaling of the half-resolution frame
 
 
+_LOCAL = threading.local()
+
+
+def _lsd():
+    """This thread's line segment detector. Made once: a new one costs 2.5 ms on its first
+    frame (its buffers), a third of what it then takes to find the segments at 640x360."""
+    if not hasattr(_LOCAL, "lsd"):
+        import cv2
+
+        _LOCAL.lsd = cv2.createLineSegmentDetector(cv2.LSD_REFINE_NONE, _LSD_SCALE)
+    return _LOCAL.lsd
+
+
 def _segments(small: np.ndarray):
     """(p, d, nrm, length): segment start, unit direction, unit normal towards the bright side,
     length, for the segments long and sharp enough."""
     import cv2
 
-    found = cv2.createLineSegmentDetector(cv2.LSD_REFINE_NONE, _LSD_SCALE).detect(small)[0]  # 0.3 us to make
+    found = _lsd().detect(small)[0]
     if found is None:
         return None
     S = found.reshape(-1, 4).astype(np.float64)
