@@ -76,11 +76,13 @@ class DetectorConfig:
     max_verify: int = 16  # candidates per frame the CNN sees (nested predictions first, then the largest)
     edge_candidates_when_decoded: bool = False  # True: also search edges when a layer decoded (slower)
     # nothing decoded or verified: quads from straight edge segments (lines.py), for borders a glare
-    # blob or an occluder breaks (17-18 ms at any frame size, only on those frames)
+    # blob or an occluder breaks (about 10 ms at any frame size, only on those frames)
     line_candidates: bool = True
     line_every: int = 3  # video (capture times given): on a run of frames with nothing found, the
-    # line stage runs on every this-many-th (it costs 17-18 ms a frame on clutter, at any size);
-    # frames without times get it every time
+    # line stage runs on every this-many-th (it costs about 10 ms a frame, at any size); frames
+    # without times get it every time
+    parallel_lines: bool = True  # the line stage on a second thread, beside the contour stage and
+    # the CNN (a frame with nothing decoded then waits for the longer of the two, not their sum)
     roi: bool = True  # video: decode only around where the pad was (capture times within prior_timeout_s)
     roi_margin: float = 1.0  # ... grown by this share of its size on every side (and 48 px)
     roi_full_every: int = 10  # ... and the whole frame every this many frames (a second pad, a jump)
@@ -219,6 +221,7 @@ class Detector:
         self._decoder = Decoder(pad, config.apriltag, (config.large_frame_px, config.apriltag_for(config.large_frame_px))
                                 if config.large_frame_px else None)
         self._retry: Decoder | None = None
+        self._lines = None  # the line stage's thread (_line_worker)
         self._cams: dict[tuple[int, int], Camera] = {}
         self._prior: tuple[float | None, np.ndarray] | None = None
         self._decoded: tuple[float | None, bool] | None = None  # when a decoded layer last made a pose
@@ -270,6 +273,12 @@ class Detector:
         t1 = time.perf_counter()
         timings["decode"] = (t1 - t0) * 1e3
 
+        # nothing decoded: the line stage may be wanted below. Its quads come from a second thread
+        # started now, beside the contour stage and the CNN; if those find the pad it is not used
+        lines_due = (not dets and self.verifier is not None and cfg.candidates.enabled and cfg.line_candidates
+                     and (t is None or self._frames_since_lines + 1 >= cfg.line_every))
+        pending = self._line_worker().submit(line_quads, gray, cfg.candidates.min_side_px) \
+            if lines_due and cfg.parallel_lines else None
         quads: list[np.ndarray] = []
         predicted: list[tuple[int, np.ndarray]] = []  # (layer, corners in its order) where the nesting says
         if cfg.candidates.enabled and len(dets) < len(self.pad.layers):
@@ -285,14 +294,14 @@ class Detector:
         refined: dict[int, np.ndarray] = {}  # mid-score verdicts: corners refined for their code read
         if self.verifier is not None and quads:
             self._verify(gray, quads[:cfg.max_verify], dets, refined, layers_of=[k for k, _ in predicted])
-        if not dets and self.verifier is not None and cfg.candidates.enabled and cfg.line_candidates \
-                and (t is None or self._frames_since_lines + 1 >= cfg.line_every):
+        if lines_due and not dets:
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
             # glare blob or an occluder breaks (lines.py; on these frames only)
             self._frames_since_lines = 0
+            found = pending.result() if pending is not None else line_quads(gray, cfg.candidates.min_side_px)
             # a line quad is new unless it matches a candidate corner for corner: one at the same
             # place and size with other corners (a skewed contour the CNN refused) deserves its try
-            more = [q for q in line_quads(gray, cfg.candidates.min_side_px) if not any(_same_corners(q, o) for o in quads)]
+            more = [q for q in found if not any(_same_corners(q, o) for o in quads)]
             quads += more
             if more:
                 self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True)
@@ -551,7 +560,18 @@ class Detector:
         self._frames_since_full = 0
         self._frames_since_lines = 0
 
+    def _line_worker(self):
+        """The thread the line stage runs on (made on first use)."""
+        if self._lines is None:
+            from concurrent.futures import ThreadPoolExecutor
+
+            self._lines = ThreadPoolExecutor(max_workers=1, thread_name_prefix="nestedtag-lines")
+        return self._lines
+
     def close(self) -> None:
+        if self._lines is not None:
+            self._lines.shutdown(wait=True)
+            self._lines = None
         self._decoder.close()
         if self._retry is not None:
             self._retry.close()
