@@ -741,3 +741,31 @@ def test_bad_up_vector_is_one_clear_error(spec, cam, up):
 
     with pytest.raises(ConfigError, match="up_c must be 3 finite values"):
         Detector(spec, cam, verifier=None).detect(np.zeros((cam.height, cam.width), np.uint8), up_c=up)
+
+
+@pytest.mark.parametrize("outer_id", [3, 5])
+@pytest.mark.parametrize("yaw, along", [(0.4, 0), (2.0, 1)])
+def test_a_dark_bar_across_a_tag_leaves_its_code_readable(cam, outer_id, yaw, along):
+    """Issue 14's example: a dark bar a third of the tag wide across the centre of the outer
+    tag covers its inner code cells (and the middle layer) while its outer code ring is in
+    plain view. Under the bar the white ring reads black, so the cells there are unknown, not
+    wrong, and the layer still reads as its code; counting them as wrong (6-9 mismatches for
+    these ids) refuses it."""
+    import nestedtag.detect.cells as cells
+    from nestedtag import PadSpec
+
+    spec = PadSpec.nested(ids=(outer_id, 7))
+    R, t = look_at((0.05, -0.03, 3.0), (0, 0, 0), up_p=(np.cos(yaw), np.sin(yaw), 0))
+    r = render_pad(spec, cam, R, t, 0.5)
+    q = r.layers[0].corners  # the border square: 6 cells across
+    e1, e2 = (q[1] - q[0]) / 6, (q[2] - q[1]) / 6  # one cell along each side
+    u, v = (e1, e2) if along == 0 else (e2, e1)
+    c = q.mean(axis=0)  # the bar: 5.2 cells long (into the white ring), 3 cells wide
+    bar = np.array([c - 2.6 * u - 1.5 * v, c + 2.6 * u - 1.5 * v, c + 2.6 * u + 1.5 * v, c - 2.6 * u + 1.5 * v])
+    img = r.image.copy()
+    cv2.fillConvexPoly(img, np.round(bar).astype(np.int32), 20)
+    known, mism = cells.cell_agreement(img, q, spec.layers[0], data_only=True)
+    assert known >= 24 and mism <= 5, (known, mism)
+    assert cells.cell_agreement(img, q, spec.layers[1], data_only=True)[1] > 5  # another code: still refused
+    # the test can fail: read with occluded cells counted as wrong
+    assert cells.cell_agreement(img, q, spec.layers[0], data_only=True, occluded_unknown=False)[1] > 5

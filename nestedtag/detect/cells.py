@@ -3,7 +3,8 @@
 For a quad the CNN accepted, sample every cell centre through the layer's
 homography, threshold at the midpoint of its own black and white border rings,
 and compare with the cells the layer must show. Cells washed out by glare
-(near saturation) or lost in shadow count as unknown, not as errors. A quad
+(near saturation) or lost in shadow count as unknown, not as errors, and so do code
+cells under an occluder where the tag's rings show one (``_occluded``). A quad
 with enough known cells and few mismatches carries the code; random boxes and
 tiles don't (tagCustom48h12 codes differ in at least 12 bits). The detector uses
 this to let a single CNN-verified layer make a pose without a decoded one.
@@ -40,29 +41,61 @@ def _sample(gray: np.ndarray, corners: np.ndarray, layer: Layer) -> tuple[np.nda
     return vals, inside.reshape(10, 10)
 
 
-def _agreement(vals: np.ndarray, inside: np.ndarray, want: np.ndarray, data_only: bool) -> tuple[int, int]:
+_DATA = ~(_RING | _WHITE)  # code cells (and the hole)
+_MIN_RING_HITS = 2  # white-ring cells reading black that mark an occluder (noise flips one)
+
+
+def _occluded(white: np.ndarray) -> np.ndarray:
+    """(10, 10) bool: code cells a dark occluder covers, as far as the rings show. White-ring
+    cells that read black (at least _MIN_RING_HITS) are under something dark, and so are the
+    black-reading code cells joined to them (4-neighbours, through such cells): they are
+    unknown, not wrong. A dark bar across a tag turns its inner code cells black, and a read
+    that counted them as mismatches refused a layer whose outer code ring (36 of the 48 cells)
+    was in plain view.
+
+    Only dark occluders: the same rule for bright ones (black-ring cells reading white) added
+    poses on occlusion frames but also let in wrong ones under glare, whose near-saturated
+    cells read as a bright occluder (any-pad model, glare and occlusion frames of seeds 5-9:
+    92 right and 2 wrong poses against 82 and 0 with dark occluders only, 76 and 0 without)."""
+    import cv2
+
+    wrong = _WHITE & ~white
+    if wrong.sum() < _MIN_RING_HITS:
+        return np.zeros((10, 10), bool)
+    _, lab = cv2.connectedComponents((wrong | (_DATA & ~white)).astype(np.uint8), connectivity=4)
+    hit = np.unique(lab[wrong])
+    return np.isin(lab, hit[hit > 0]) & _DATA
+
+
+def _agreement(vals: np.ndarray, inside: np.ndarray, want: np.ndarray, data_only: bool,
+               occluded_unknown: bool = True) -> tuple[int, int]:
     dark, bright = np.median(vals[_RING]), np.median(vals[_WHITE])
     if bright - dark < 20:
         return 0, 0
     mid = (dark + bright) / 2
     known = inside & (want != HOLE) & (vals < 250) & (vals > 5)  # saturated or black-clipped: unknown
+    if occluded_unknown:
+        known &= ~_occluded(vals > mid)
     if data_only:
         known &= ~(_RING | _WHITE)
     mism = known & ((vals > mid) != (want == 1))
     return int(known.sum()), int(mism.sum())
 
 
-def cell_agreement(gray: np.ndarray, corners: np.ndarray, layer: Layer, data_only: bool = False) -> tuple[int, int]:
+def cell_agreement(gray: np.ndarray, corners: np.ndarray, layer: Layer, data_only: bool = False,
+                   occluded_unknown: bool = True) -> tuple[int, int]:
     """(known cells, mismatching cells) over the 10x10 cells outside the hole.
 
     data_only: count only the 48 code cells, not the black and white rings every tag of
-    the family shares (those only set the threshold).
+    the family shares (those only set the threshold). occluded_unknown: code cells an
+    occluder covers, as the rings show (see _occluded), are unknown rather than wrong.
     """
     vals, inside = _sample(gray, corners, layer)
-    return _agreement(vals, inside, layer.cells(), data_only)
+    return _agreement(vals, inside, layer.cells(), data_only, occluded_unknown)
 
 
-def cell_agreement_any_order(gray: np.ndarray, corners: np.ndarray, layers, data_only: bool = True) -> np.ndarray:
+def cell_agreement_any_order(gray: np.ndarray, corners: np.ndarray, layers, data_only: bool = True,
+                             occluded_unknown: bool = True) -> np.ndarray:
     """(len(layers), 4, 2) int: (known, mismatching) cells of the quad read as each layer with
     the tag's corner i at the quad's corner (i + r) % 4, for r = 0..3 (a model for any pad
     gives corners in the quad's own order). The cells are sampled once: every layer has the
@@ -78,6 +111,9 @@ def cell_agreement_any_order(gray: np.ndarray, corners: np.ndarray, layers, data
     want = np.stack([layer.cells() for layer in layers])[:, None]  # (layers, 1, 10, 10)
     # as _agreement, for every layer and order at once
     known = m & (want != HOLE) & (v < 250) & (v > 5)
+    if occluded_unknown:
+        occ = _occluded(vals > (dark + bright) / 2)
+        known &= ~np.stack([np.rot90(occ, -r) for r in range(4)])[None]
     if data_only:
         known &= ~(_RING | _WHITE)
     mism = known & ((v > (dark + bright) / 2) != (want == 1))

@@ -64,6 +64,9 @@ class DetectorConfig:
     # 623 CNN-accepted clutter quads >= 12; codes of the family differ in >= 12. Occluded layers read
     # 6-10 wrong (bench --hard --severe), but 8 also let through single CNN layers with corners
     # 12-16 px off: on seeds 21, 1234, 4321, 18 more right poses and 2 more wrong (7 vs 5 of 900)
+    code_occluded_unknown: bool = True  # code cells a dark occluder covers, as the tag's white ring
+    # shows, are unknown, not wrong (cells.py); analysis seeds 100/101 of the severe bench: +1 and
+    # +4 poses of 300 on the default pad, +0 and +1 on ids 7/23/101, no more wrong, 0 false
     verifier_confirm_threshold: float = 0.5  # below verifier_threshold, a candidate is accepted
     # only if its cells also read as the layer's code: two independent pieces of evidence
     min_layer_px: float = 8.0
@@ -406,7 +409,8 @@ class Detector:
         if any(quad_overlaps(corners, d.corners) for d in dets):
             return
         rc = refine_corners(gray, corners)
-        reads = cell_agreement_any_order(gray, rc, self.pad.layers)  # (layer, order, (known, mismatching))
+        reads = cell_agreement_any_order(gray, rc, self.pad.layers, occluded_unknown=cfg.code_occluded_unknown)
+        # reads: (layer, order, (known, mismatching))
         have = {d.layer for d in dets}
         best = None
         for k in range(len(self.pad.layers)):
@@ -452,7 +456,8 @@ class Detector:
 
     def _code_reads(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> bool:
         """The quad's code cells read as this layer's code (cells.py)."""
-        known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True)
+        known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True,
+                                     occluded_unknown=self.config.code_occluded_unknown)
         return known >= self.config.code_min_known and mism <= self.config.code_max_mismatch
 
     def _roi(self, t: float | None, shape) -> tuple[int, int, int, int] | None:
