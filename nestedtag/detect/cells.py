@@ -67,19 +67,29 @@ def _occluded(white: np.ndarray) -> np.ndarray:
     return np.isin(lab, hit[hit > 0]) & _DATA
 
 
-def _agreement(vals: np.ndarray, inside: np.ndarray, want: np.ndarray, data_only: bool,
-               occluded_unknown: bool = True) -> tuple[int, int]:
+def _reading(vals: np.ndarray, inside: np.ndarray, occluded_unknown: bool):
+    """(white, usable) (10, 10) bool: each cell read against the midpoint of the tag's own black
+    and white rings, and whether its reading counts (in the frame, not clipped, not under an
+    occluder); None where the rings are too alike (bright - dark < 20) to read anything.
+    Cell for cell, so a grid turned by quarter turns reads as the turned reading (both rings
+    turn onto themselves)."""
     dark, bright = np.median(vals[_RING]), np.median(vals[_WHITE])
     if bright - dark < 20:
-        return 0, 0
-    mid = (dark + bright) / 2
-    known = inside & (want != HOLE) & (vals < 250) & (vals > 5)  # saturated or black-clipped: unknown
+        return None
+    white = vals > (dark + bright) / 2
+    usable = inside & (vals < 250) & (vals > 5)  # saturated or black-clipped: unknown
     if occluded_unknown:
-        known &= ~_occluded(vals > mid)
+        usable &= ~_occluded(white)
+    return white, usable
+
+
+def _compare(white: np.ndarray, usable: np.ndarray, want: np.ndarray, data_only: bool):
+    """(known, mismatching) counts over the last two axes (any leading axes broadcast)."""
+    known = usable & (want != HOLE)
     if data_only:
-        known &= ~(_RING | _WHITE)
-    mism = known & ((vals > mid) != (want == 1))
-    return int(known.sum()), int(mism.sum())
+        known &= _DATA
+    mism = known & (white != (want == 1))
+    return known.sum(axis=(-2, -1)), mism.sum(axis=(-2, -1))
 
 
 def cell_agreement(gray: np.ndarray, corners: np.ndarray, layer: Layer, data_only: bool = False,
@@ -90,8 +100,11 @@ def cell_agreement(gray: np.ndarray, corners: np.ndarray, layer: Layer, data_onl
     the family shares (those only set the threshold). occluded_unknown: code cells an
     occluder covers, as the rings show (see _occluded), are unknown rather than wrong.
     """
-    vals, inside = _sample(gray, corners, layer)
-    return _agreement(vals, inside, layer.cells(), data_only, occluded_unknown)
+    read = _reading(*_sample(gray, corners, layer), occluded_unknown)
+    if read is None:
+        return 0, 0
+    known, mism = _compare(*read, layer.cells(), data_only)
+    return int(known), int(mism)
 
 
 def cell_agreement_any_order(gray: np.ndarray, corners: np.ndarray, layers, data_only: bool = True,
@@ -100,23 +113,12 @@ def cell_agreement_any_order(gray: np.ndarray, corners: np.ndarray, layers, data
     the tag's corner i at the quad's corner (i + r) % 4, for r = 0..3 (a model for any pad
     gives corners in the quad's own order). The cells are sampled once: every layer has the
     same 10x10 grid in its own units, and a cyclic shift of the corners turns it by 90 deg."""
-    vals, inside = _sample(gray, corners, layers[0])
+    read = _reading(*_sample(gray, corners, layers[0]), occluded_unknown)
     out = np.zeros((len(layers), 4, 2), int)
-    dark, bright = np.median(vals[_RING]), np.median(vals[_WHITE])  # both rings turn onto themselves
-    if bright - dark < 20:
+    if read is None:
         return out
-    # the grid read at np.roll(corners, -r) is this grid turned by -r quarter turns: (4, 10, 10)
-    v = np.stack([np.rot90(vals, -r) for r in range(4)])[None]
-    m = np.stack([np.rot90(inside, -r) for r in range(4)])[None]
+    # the grid read at np.roll(corners, -r) is this reading turned by -r quarter turns: (4, 10, 10)
+    white, usable = (np.stack([np.rot90(x, -r) for r in range(4)]) for x in read)
     want = np.stack([layer.cells() for layer in layers])[:, None]  # (layers, 1, 10, 10)
-    # as _agreement, for every layer and order at once
-    known = m & (want != HOLE) & (v < 250) & (v > 5)
-    if occluded_unknown:
-        occ = _occluded(vals > (dark + bright) / 2)
-        known &= ~np.stack([np.rot90(occ, -r) for r in range(4)])[None]
-    if data_only:
-        known &= ~(_RING | _WHITE)
-    mism = known & ((v > (dark + bright) / 2) != (want == 1))
-    out[..., 0] = known.sum(axis=(2, 3))
-    out[..., 1] = mism.sum(axis=(2, 3))
+    out[..., 0], out[..., 1] = _compare(white, usable, want, data_only)
     return out
