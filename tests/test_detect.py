@@ -739,7 +739,7 @@ def test_bundled_any_pad_model_finds_other_pads_under_glare_and_occlusion(cam, i
 def test_bad_up_vector_is_one_clear_error(spec, cam, up):
     from nestedtag.errors import ConfigError
 
-    with pytest.raises(ConfigError, match="up_c must be 3 finite values"):
+    with pytest.raises(ConfigError, match=r"up_c \(.*must be 3 finite values"):
         Detector(spec, cam, verifier=None).detect(np.zeros((cam.height, cam.width), np.uint8), up_c=up)
 
 
@@ -769,3 +769,29 @@ def test_a_dark_bar_across_a_tag_leaves_its_code_readable(cam, outer_id, yaw, al
     assert cells.cell_agreement(img, q, spec.layers[1], data_only=True)[1] > 5  # another code: still refused
     # the test can fail: read with occluded cells counted as wrong
     assert cells.cell_agreement(img, q, spec.layers[0], data_only=True, occluded_unknown=False)[1] > 5
+
+
+@pytest.mark.parametrize("seed", [5, 11])
+def test_the_line_stage_on_its_own_thread_changes_no_result(cam, seed, monkeypatch):
+    """parallel_lines starts the line stage beside the contour stage and the CNN; a frame's
+    result must be the one the stages give in turn (glare and occlusion frames, where the line
+    stage runs and finds layers)."""
+    from dataclasses import replace
+
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import severe_frames
+    from nestedtag.detect import pipeline
+
+    spec = PadSpec.nested()
+    frames = severe_frames(spec, cam, 4, seed, classes=(("glare",), ("occlusion",)))
+    calls = []
+    real = pipeline.line_quads
+    monkeypatch.setattr(pipeline, "line_quads", lambda *a, **k: calls.append(1) or real(*a, **k))
+    out = {}
+    for parallel in (False, True):
+        with Detector(spec, cam, replace(DetectorConfig(), parallel_lines=parallel)) as det:
+            res = [det.detect(img) for _, img, _ in frames]
+        out[parallel] = [(None if r.pose is None else r.pose.t_cp.round(9).tolist(),
+                          [(d.layer, d.corners.round(9).tolist()) for d in r.layers]) for r in res]
+    assert calls  # the line stage ran
+    assert out[True] == out[False]

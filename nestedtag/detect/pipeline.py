@@ -17,7 +17,7 @@ import numpy as np
 from nestedtag.apriltag import DetectorParams, as_gray_u8
 from nestedtag.errors import ConfigError
 from nestedtag.geometry.camera import Camera
-from nestedtag.geometry.pnp import PnPConfig, PnPResult, reprojection_rms, solve_pnp
+from nestedtag.geometry.pnp import PnPConfig, PnPResult, reprojection_rms, solve_pnp, unit_vector
 from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
 from nestedtag.pad import PadSpec
 
@@ -252,11 +252,8 @@ class Detector:
             see docs/detector.md, "Planar twins").
         """
         cfg = self.config
-        if up_c is not None:
-            up_c = np.asarray(up_c, float).reshape(-1)
-            if up_c.shape != (3,) or not np.all(np.isfinite(up_c)) or np.linalg.norm(up_c) < 1e-9:
-                raise ConfigError(f"up_c must be 3 finite values, not all zero (the world's up in the camera "
-                                  f"frame, from the vehicle's attitude), got {up_c.tolist()}")
+        if up_c is not None:  # checked here: the solver's ValueError would only drop the pose
+            up_c = unit_vector(up_c, "up_c (the world's up in the camera frame, from the vehicle's attitude)")
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         gray = as_gray_u8(image)

@@ -46,7 +46,7 @@ from nestedtag.errors import ConfigError
 
 from .so3 import angle_between, left_jacobian, rotvec_from_rotation
 
-__all__ = ["PnPConfig", "PnPResult", "solve_pnp", "refine_pose", "camera_position_in_pad",
+__all__ = ["PnPConfig", "PnPResult", "solve_pnp", "unit_vector", "refine_pose", "camera_position_in_pad",
            "reprojection_rms", "ippe_square_inputs"]
 
 
@@ -313,6 +313,15 @@ def _second_seed(obj, img, K, rvec, tvec, V_seed, V_seed_best, V_best, cfg: PnPC
     return sol[1], sol
 
 
+def unit_vector(v, what: str) -> np.ndarray:
+    """v (3 values) scaled to unit length; ConfigError naming ``what`` when it is not 3 finite
+    values or is zero."""
+    u = np.asarray(v, dtype=np.float64).reshape(-1)
+    if u.shape != (3,) or not np.all(np.isfinite(u)) or np.linalg.norm(u) < 1e-9:
+        raise ConfigError(f"{what} must be 3 finite values, not all zero, got {u.tolist()}")
+    return u / np.linalg.norm(u)
+
+
 def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = PnPConfig(),
               prior_R: np.ndarray | None = None, weights: np.ndarray | None = None,
               prior_up: np.ndarray | None = None) -> PnPResult:
@@ -337,10 +346,7 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
     if np.abs(obj[:, 2]).max() > 1e-9:
         raise ValueError("object points must be planar with z = 0 (pad frame)")
     if prior_up is not None:
-        prior_up = np.asarray(prior_up, dtype=np.float64).reshape(-1)
-        if prior_up.shape != (3,) or not np.all(np.isfinite(prior_up)) or np.linalg.norm(prior_up) < 1e-9:
-            raise ValueError(f"prior_up must be 3 finite values, not all zero, got {prior_up.tolist()}")
-        prior_up = prior_up / np.linalg.norm(prior_up)
+        prior_up = unit_vector(prior_up, "prior_up")
     sw = None
     if weights is not None:
         w = np.asarray(weights, dtype=np.float64).reshape(-1)
