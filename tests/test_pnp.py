@@ -4,6 +4,7 @@ import cv2
 import numpy as np
 import pytest
 
+from nestedtag.bench.detector import _tilted
 from nestedtag.geometry.camera import Camera
 from nestedtag.geometry.pnp import PnPConfig, camera_position_in_pad, refine_pose, reprojection_rms, solve_pnp
 from nestedtag.geometry.so3 import angle_between, rotvec_from_rotation
@@ -157,12 +158,6 @@ def test_far_single_layer_twins_are_reported_and_covered(rng, spec):
     assert wrong > 20  # the case is exercised: about half the views take the wrong twin
     # the same corners through IPPE_SQUARE: p95 rotation error at most 1.17 deg apart (seeds 0-29)
     assert np.percentile(ours, 95) <= np.percentile(ippe, 95) + 2.0
-
-
-def _tilted(n, max_deg, rng):
-    a = np.cross(n, rng.normal(size=3))
-    a /= np.linalg.norm(a)
-    return cv2.Rodrigues(a * np.radians(rng.uniform(0, max_deg)))[0] @ n
 
 
 def test_the_vehicle_attitude_breaks_the_far_single_layer_tie(rng, spec):

@@ -313,8 +313,11 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
     out["layers"] = per_layer
     methods = ["ours"] + [p.name for p in peers]
     out["accuracy"] = {m: _band_stats(rows, m) for m in methods}
-    out["wrong_poses"] = {m: sum(1 for r in rows if r[m] is not None and (r[m][0] > WRONG_RANGE_PCT
-                                                                           or r[m][1] > WRONG_ROT_DEG)) for m in methods}
+
+    def wrong(m):
+        return sum(1 for r in rows if r[m] is not None and (r[m][0] > WRONG_RANGE_PCT or r[m][1] > WRONG_ROT_DEG))
+
+    out["wrong_poses"] = {m: wrong(m) for m in methods}
     out["pose_frames"] = {m: sum(r[m] is not None for r in rows) for m in methods}
     # per band, on the frames where both have a pose (a pose only we find is not held against us)
     out["same_frames"] = {}
@@ -331,8 +334,7 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
     out["worse_than_peer"] = {"peer": peer, "frames": len(w), "which": w[:20]}
     w = worse("ours+up")
     out["with_up"] = {"up_error_deg": cfg.up_error_deg, "accuracy": _band_stats(rows, "ours+up"),
-                      "wrong_poses": sum(1 for r in rows if r["ours+up"] is not None
-                                         and (r["ours+up"][0] > WRONG_RANGE_PCT or r["ours+up"][1] > WRONG_ROT_DEG)),
+                      "wrong_poses": wrong("ours+up"),
                       "worse_than_peer": {"peer": peer, "frames": len(w), "which": w[:20]}}
     out["timing"] = {f"{w}x{h}": _timing(spec, camera, cfg, (w, h), size_frames, py) for w, h in sizes}
     out.update(_time_pnp(spec, camera, frames, cfg.pnp_trials))

@@ -34,8 +34,7 @@ from nestedtag.scene.views import random_view
 
 __all__ = ["CLASSES", "severe_frames", "run_severe_bench", "format_severe", "wilson"]
 
-SINGLE = ADVERSE
-CLASSES = tuple((k,) for k in SINGLE) + tuple(itertools.combinations(SINGLE, 2))
+CLASSES = tuple((k,) for k in ADVERSE) + tuple(itertools.combinations(ADVERSE, 2))
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
