@@ -62,3 +62,25 @@ def test_deterministic(spec):
 def test_background_size_checked(spec):
     with pytest.raises(ValueError, match="background must be 720x1280"):
         render_pad(spec, Camera.default(), np.eye(3), np.array([0, 0, 3.0]), np.zeros((10, 10)))
+
+
+@pytest.mark.parametrize("h", [0.6, 0.9])
+def test_an_occluder_is_sized_by_the_largest_tag_in_view(spec, h, seed):
+    """The severe bench's occluder is up to a third of the outer tag's width: of the outermost
+    tag in view. Close up the pad's outer tag runs out of the frame; sized by it, a bar across
+    the centre covered every cell of the layers in view (no one could see the pad)."""
+    from nestedtag.detect.cells import _sample
+    from nestedtag.scene.degrade import adverse
+
+    cam = Camera.default()
+    r = render_pad(spec, cam, *look_at((0.02, 0.01, h), (0, 0, 0)), 0.5)
+    assert not r.layers[0].in_view and r.layers[1].in_view
+    rng = np.random.default_rng(seed)
+    covered = []
+    for _ in range(40):
+        mask = adverse(np.zeros((cam.height, cam.width), np.float32), "occlusion", r.layers, rng) != 0
+        cells, _ = _sample(mask.astype(np.float32), r.layers[1].corners, spec.layers[1])
+        covered.append(float((cells > 0.5).mean()))
+    # a bar a third of the printed tag wide, blurred or not, at any angle: well under all of it
+    assert max(covered) < 0.75, max(covered)
+    assert max(covered) > 0.1  # the bars do land on the tag

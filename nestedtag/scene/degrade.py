@@ -35,6 +35,9 @@ def degrade(image: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def _target(truth):
+    """The largest layer whole in view (and over 12 px): the tag a glare blob or an occluder is
+    sized by. Not simply the outer layer: when it runs out of the frame (close up, or the partial
+    class) a bar a third of its width across the centre hides every layer in view."""
     visible = [L for L in truth if L.in_view and L.width_px > 12]
     return max(visible, key=lambda L: L.width_px) if visible else max(truth, key=lambda L: L.width_px)
 
@@ -60,7 +63,11 @@ def adverse(img: np.ndarray, kind: str, truth, rng: np.random.Generator) -> np.n
         core = np.where(d2 <= 1, 255.0, 255.0 * np.exp(-(d2 - 1) * 3))  # saturated core, bright halo
         return np.maximum(img, core.astype(np.float32))
     if kind == "occlusion":
-        outer = truth[0]
+        # "a third of the outer tag's width": of the outermost tag in view. Sized by the pad's outer
+        # tag while that was out of the frame (about half of the occlusion frames, all of
+        # occlusion+partial), the bar covered over 90 % of the cells of every layer in view on 15,
+        # 27 and 22 of the 100 occlusion frames of severe seeds 100, 101, 21: no one could see the pad
+        outer = _target(truth)
         width = rng.uniform(0.1, 1 / 3) * outer.width_px * 10 / 6
         c = outer.corners.mean(0)
         if rng.random() < 0.5:  # along the border instead of across the centre
