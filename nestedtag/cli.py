@@ -174,6 +174,9 @@ def _bench_args(p):
     p.add_argument("--severe", action="store_true",
                    help="with --hard: adverse classes at a tester's severities and their pairs (--frames per class, "
                         "default 20), 95 %% intervals")
+    p.add_argument("--video", action="store_true",
+                   help="with --hard --severe: short videos instead (3 clean frames, then 6 with the class; "
+                        "--frames videos per class, default 4): frames alone, video without and with tracking")
 
 
 @command("bench", "measure the detector against raw libapriltag and cv2.solvePnP on the same frames",
@@ -187,6 +190,21 @@ def _bench(a) -> int:
         raise ConfigError("--severe is a set of --hard frames: run `nestedtag bench --hard --severe`")
     if a.ids is not None and not a.severe:
         raise ConfigError("--ids is for `nestedtag bench --hard --severe` (the other benches use the default pad)")
+    if a.video and not a.severe:
+        raise ConfigError("--video is a form of the severe bench: run `nestedtag bench --hard --severe --video`")
+    if a.video:
+        from dataclasses import replace
+
+        from nestedtag.bench.severe import format_severe_video, run_severe_video
+        from nestedtag.detect import DetectorConfig
+        from nestedtag.pad import PadSpec
+
+        spec = PadSpec.nested(ids=a.ids) if a.ids is not None else None
+        configs = {"video, no tracking": replace(DetectorConfig(), track=False), "video": DetectorConfig()}
+        r = run_severe_video(a.frames or 4, spec=spec, progress=not a.json, seed=21 if a.seed is None else a.seed,
+                             configs=configs)
+        print(json_text(r) if a.json else format_severe_video(r))
+        return 0
     if a.severe:
         from nestedtag.bench.severe import format_severe, run_severe_bench
         from nestedtag.pad import PadSpec

@@ -82,6 +82,23 @@ def test_bench_json_is_strict_json(capsys):
     assert r["ids"] == [7, 23, 101] and r["verifier"] == "bundled, for any pad"
 
 
+def test_severe_video_bench_reports_each_way_of_running(capsys):
+    """`bench --hard --severe --video --json`: strict JSON, every class, the adverse frames
+    counted for raw libapriltag, frames alone, and video without and with tracking."""
+    import json
+
+    from nestedtag.bench.severe import CLASSES
+    from nestedtag.cli import main
+
+    assert main(["bench", "--hard", "--severe", "--video", "--frames", "1", "--json"]) == 0
+    r = json.loads(capsys.readouterr().out, parse_constant=lambda t: 1 / 0)
+    assert set(r["by_class"]) == {"+".join(c) for c in CLASSES} and r["adverse_frames"] == 6 * len(CLASSES)
+    assert set(r["rate"]) == {"raw", "frames alone", "video, no tracking", "video"}
+    assert all(0 <= lo <= hi <= 1 for lo, hi in r["ci"].values())
+    assert main(["bench", "--video"]) == 2  # not without --hard --severe: one clear error
+    assert "--hard --severe --video" in capsys.readouterr().err
+
+
 def test_wilson_interval_matches_the_textbook():
     from nestedtag.bench.severe import wilson
 

@@ -795,3 +795,50 @@ def test_the_line_stage_on_its_own_thread_changes_no_result(cam, seed, monkeypat
                           [(d.layer, d.corners.round(9).tolist()) for d in r.layers]) for r in res]
     assert calls  # the line stage ran
     assert out[True] == out[False]
+
+
+def _video_poses(det, seqs, with_times=True):
+    """(right, wrong) good poses on the adverse frames of severe videos; and every frame's pose."""
+    right = wrong = 0
+    poses = []
+    for _, frames in seqs:
+        det.reset()
+        for t, img, r, bad in frames:
+            p = det.detect(img, t if with_times else None).pose
+            poses.append(None if p is None else p.t_cp.round(9).tolist())
+            if bad and p is not None and p.good:
+                ok = np.linalg.norm(p.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
+                right, wrong = right + ok, wrong + (not ok)
+    return right, wrong, poses
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_tracking_follows_the_pad_into_glare_and_occlusion(cam, seed):
+    """Video: the layers of the last decoded pose, followed by optical flow, keep the pad when
+    glare or an occluder arrives (severe videos: 3 clean frames, then 6 with the class; measured
+    seeds 1-5: 7-24 right poses of 36 adverse frames without tracking, 18-32 with, none wrong)."""
+    from dataclasses import replace
+
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import severe_sequences
+
+    spec = PadSpec.nested()
+    seqs = severe_sequences(spec, cam, 3, seed, classes=(("glare",), ("occlusion",)))
+    off = _video_poses(Detector(spec, cam, replace(DetectorConfig(), track=False)), seqs)
+    on = _video_poses(Detector(spec, cam), seqs)
+    assert on[1] == 0, on[:2]
+    assert on[0] >= off[0] + 4, (on[:2], off[:2])
+
+
+def test_tracking_needs_capture_times(cam):
+    """Frames without capture times are independent: tracking changes none of their results."""
+    from dataclasses import replace
+
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import severe_sequences
+
+    spec = PadSpec.nested()
+    seqs = severe_sequences(spec, cam, 1, 3, classes=(("glare",), ("occlusion",)))
+    on = _video_poses(Detector(spec, cam), seqs, with_times=False)[2]
+    off = _video_poses(Detector(spec, cam, replace(DetectorConfig(), track=False)), seqs, with_times=False)[2]
+    assert on == off and any(p is not None for p in on)

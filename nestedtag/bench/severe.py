@@ -32,7 +32,8 @@ from nestedtag.pad import PadSpec
 from nestedtag.scene.degrade import ADVERSE, adverse
 from nestedtag.scene.views import random_view
 
-__all__ = ["CLASSES", "severe_frames", "run_severe_bench", "format_severe", "wilson"]
+__all__ = ["CLASSES", "severe_frames", "run_severe_bench", "format_severe", "wilson", "severe_sequences",
+           "run_severe_video", "format_severe_video"]
 
 CLASSES = tuple((k,) for k in ADVERSE) + tuple(itertools.combinations(ADVERSE, 2))
 
@@ -174,4 +175,100 @@ def format_severe(r: dict) -> str:
              f"{r['clutter_frames']} background-only frames")
     L.append(f"  median {r['ms']:.1f} ms/frame {'with' if r.get('verifier') else 'without'} the CNN = "
              f"{1e3 / r['ms']:.0f} frames/s")
+    return "\n".join(L)
+
+
+def severe_sequences(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21, classes: tuple = CLASSES,
+                     clean: int = 3, bad: int = 6, fps: float = 30.0):
+    """[(class, [(t, image uint8, Rendered, adverse?)])]: ``per_class`` short videos of every class
+    and pair. Each flies a steady motion (up to 1 m/s across, 0.3 m/s down, turning up to
+    15 deg/s) over ``clean`` frames with sensor noise only, then ``bad`` frames with the class
+    applied; the class's draw (blob, bar, blur) is the same on every frame of a video, placed
+    against the pad as it moves, as a sun glint or a landing leg would be."""
+    from nestedtag.geometry.so3 import rotation_from_rotvec
+    from nestedtag.scene.backgrounds import water_background
+    from nestedtag.scene.render import render_pad
+
+    rng = np.random.default_rng([seed, 2])
+    bgs = [water_background(camera.height, camera.width, np.random.default_rng(seed + k)) for k in range(3)]
+    out = []
+    for i in range(per_class):
+        for cls in classes:
+            R0, t0 = _view(spec, camera, rng, "partial" in cls)
+            c0 = -R0.T @ t0  # camera centre, pad frame
+            v = np.append(rng.uniform(-1, 1, 2) / np.sqrt(2), -rng.uniform(0, 0.3))
+            w = rng.normal(0, 1, 3)
+            w *= np.radians(rng.uniform(0, 15)) / np.linalg.norm(w)
+            effect = int(rng.integers(2**31))
+            sigma = rng.uniform(3, 8) if "low_contrast" in cls else 2.5
+            frames = []
+            for k in range(clean + bad):
+                dt = (k - clean) / fps  # the view at the first adverse frame is _view's
+                c = c0 + v * dt
+                R = rotation_from_rotvec(-w * dt) @ R0
+                r = render_pad(spec, camera, R, -R @ c, bgs[i % len(bgs)])
+                img = r.image.astype(np.float32)
+                if k >= clean:
+                    erng = np.random.default_rng(effect)
+                    for kind in cls:
+                        img = adverse(img, kind, r.layers, erng)
+                img = img + rng.normal(0, sigma if k >= clean else 2.5, img.shape)
+                frames.append((k / fps, np.clip(np.round(img), 0, 255).astype(np.uint8), r, k >= clean))
+            out.append(("+".join(cls), frames))
+    return out
+
+
+def run_severe_video(per_class: int = 6, spec: PadSpec | None = None, camera: Camera | None = None,
+                     progress: bool = True, seed: int = 21, configs: dict | None = None) -> dict:
+    """Pose rate on the adverse frames of ``severe_sequences`` per class: raw libapriltag, the
+    detector on each frame alone (no capture times) and as video (capture times: the previous
+    pose, region of interest and tracking apply), for each of ``configs`` (name -> DetectorConfig)."""
+    from nestedtag.detect import Detector, DetectorConfig
+
+    spec = spec or PadSpec.nested()
+    camera = camera or Camera.default()
+    seqs = severe_sequences(spec, camera, per_class, seed)
+    configs = configs or {"video": DetectorConfig()}
+    raw = AprilTagDetector()
+    dets = {"frames alone": Detector(spec, camera)} | {k: Detector(spec, camera, c) for k, c in configs.items()}
+    stats: dict[str, dict] = {}
+    it = seqs
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(seqs, desc="severe videos", unit="video", leave=False)
+    for cls, frames in it:
+        s = stats.setdefault(cls, {"frames": 0, "raw": 0} | {k: 0 for k in dets} | {f"{k} wrong": 0 for k in dets})
+        for d in dets.values():
+            d.reset()
+        for t, img, r, bad in frames:
+            results = {k: d.detect(img, None if k == "frames alone" else t) for k, d in dets.items()}
+            if not bad:
+                continue
+            s["frames"] += 1
+            ids = {d.id for d in raw.detect(img)}
+            s["raw"] += int(any(L.tag_id in ids for L in spec.layers))
+            for k, res in results.items():
+                if res.pose is not None and res.pose.good:
+                    ok = np.linalg.norm(res.pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
+                    s[k] += int(ok)
+                    s[f"{k} wrong"] += int(not ok)
+    for d in dets.values():
+        d.close()
+    n = sum(s["frames"] for s in stats.values())
+    total = {k: sum(s[k] for s in stats.values()) for k in ["raw", *dets]}
+    return {"videos": len(seqs), "per_class": per_class, "seed": seed, "adverse_frames": n, "by_class": stats,
+            "rate": {k: v / n for k, v in total.items()}, "ci": {k: wilson(v, n) for k, v in total.items()},
+            "wrong": {k: sum(s[f"{k} wrong"] for s in stats.values()) for k in dets}}
+
+
+def format_severe_video(r: dict) -> str:
+    names = list(r["rate"])
+    L = [f"severe videos: {r['videos']} ({r['per_class']} per class and pair), 3 clean frames then 6 adverse at "
+         f"30 frames/s, seed {r['seed']}; pose rate on the {r['adverse_frames']} adverse frames (95 % intervals):"]
+    L.append("  " + "   ".join(f"{k} {100 * r['rate'][k]:.1f} % [{100 * r['ci'][k][0]:.0f}, {100 * r['ci'][k][1]:.0f}]"
+                               + (f" ({r['wrong'][k]} wrong)" if k in r["wrong"] else "") for k in names))
+    L.append("    " + " " * 26 + "".join(f"{k[:14]:>16}" for k in names))
+    for cls, s in r["by_class"].items():
+        L.append(f"    {cls:26s}" + "".join(f"{100 * s[k] / s['frames']:15.0f}%" for k in names))
     return "\n".join(L)

@@ -86,6 +86,11 @@ class DetectorConfig:
     # without times get it every time
     parallel_lines: bool = True  # the line stage on a second thread, beside the contour stage and
     # the CNN (a frame with nothing decoded then waits for the longer of the two, not their sum)
+    # video: when nothing decodes, the layers of the last good pose (within prior_timeout_s) are
+    # followed into this frame by optical flow (pyramidal Lucas-Kanade on a grid over the largest
+    # layer, a RANSAC homography) and go to the CNN as predictions; a pose from them still needs
+    # the corroboration of any CNN-only pose (verified_alone_layers). docs/detector.md, Tracking
+    track: bool = True
     roi: bool = True  # video: decode only around where the pad was (capture times within prior_timeout_s)
     roi_margin: float = 1.0  # ... grown by this share of its size on every side (and 48 px)
     roi_full_every: int = 10  # ... and the whole frame every this many frames (a second pad, a jump)
@@ -229,6 +234,7 @@ class Detector:
         self._prior: tuple[float | None, np.ndarray] | None = None
         self._decoded: tuple[float | None, bool] | None = None  # when a decoded layer last made a pose
         self._last_seen: tuple[float | None, np.ndarray] | None = None  # (t, corners) of the last pose
+        self._track_ref: tuple[float, np.ndarray, list] | None = None  # (t, half-size gray, [(layer, corners)])
         self._frames_since_full = 0
         self._frames_since_lines = 0  # frames since the line stage last ran (video: line_every)
 
@@ -292,8 +298,18 @@ class Detector:
         timings["candidates"] = (t2 - t1) * 1e3
 
         refined: dict[int, np.ndarray] = {}  # mid-score verdicts: corners refined for their code read
+        fixed: dict[int, np.ndarray] = {}  # tracked layers the CNN accepted: corners as tracked
         if self.verifier is not None and quads:
             self._verify(gray, quads[:cfg.max_verify], dets, refined, layers_of=[k for k, _ in predicted])
+        if not dets and self.verifier is not None and cfg.candidates.enabled:
+            # video, nothing decoded or accepted: the last decoded pose's layers, followed here
+            tracked = self._tracked_quads(gray, t)
+            if tracked:
+                # the cells must read too: the flow under glare and blur was 10 % off at times, and the
+                # CNN, shown the quad, agreed with it (its corners follow the quad it is given)
+                self._verify(gray, [q for _, q in tracked], dets, refined, layers_of=[k for k, _ in tracked],
+                             tracked=True, fixed=fixed, code_always=True)
+                quads += [q for _, q in tracked]
         if lines_due and not dets:
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
             # glare blob or an occluder breaks (lines.py; on these frames only)
@@ -312,8 +328,9 @@ class Detector:
 
         code_read = set(refined) if cfg.refine_corners else set()  # read on the corners PnP will use
         if cfg.refine_corners:
-            dets = [LayerDetection(d.tag_id, d.layer, refined[i] if i in refined else refine_corners(gray, d.corners),
-                                   d.decoded, d.score, d.hamming) for i, d in enumerate(dets)]
+            dets = [LayerDetection(d.tag_id, d.layer, refined[i] if i in refined else fixed[i] if i in fixed
+                                   else refine_corners(gray, d.corners), d.decoded, d.score, d.hamming)
+                    for i, d in enumerate(dets)]
         und = [cam.undistort_pixels(d.corners) for d in dets]
         kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol)
         # integrity: a layer the CNN accepted whose printed tag is cut by the frame edge has corners
@@ -352,6 +369,8 @@ class Detector:
                             res.twin_prob, res.R_twin)
                 if pose.good:  # a flagged pose never becomes the next frame's prior
                     self._prior = (t, res.R_cp)
+                    if cfg.track and t is not None and any(dets[i].decoded for i in use):
+                        self._track_ref = (t, _half(gray), [(dets[i].layer, dets[i].corners) for i in kept])
                     if any(dets[i].decoded for i in use):
                         self._decoded = (t, True)
         timings["pnp"] = (time.perf_counter() - t4) * 1e3
@@ -361,7 +380,8 @@ class Detector:
                            tuple(dets[i] for i in rejected), timings)
 
     def _verify(self, gray: np.ndarray, quads: list[np.ndarray], dets: list[LayerDetection],
-                refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = ()) -> None:
+                refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = (),
+                tracked: bool = False, fixed: dict[int, np.ndarray] | None = None) -> None:
         """The CNN's verdicts on candidate quads: a layer is appended to ``dets`` on a high score
         alone, or on a mid score when its cells, read on the edge-refined corners (kept in
         ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
@@ -373,12 +393,21 @@ class Detector:
         tag's corner 0: the cell read does, over the pad's layers and the four corner orders
         (code_min_known and code_max_mismatch as for any read; the family's codes differ in
         >= 12 cells under every rotation). A prediction keeps its layer and order: there the
-        CNN's score alone may accept it, as an oriented verdict's."""
+        CNN's score alone may accept it, as an oriented verdict's.
+
+        tracked: the quads are layers followed from a decoded frame (``_tracked_quads``); the
+        verdict judges them (an oriented one must name the same layer) but their corners stay,
+        unrefined (in ``refined`` after a code read, else in ``fixed``): on glare videos they were within 0.2 px of the truth where the CNN's corners
+        and the edge refinement's were 2-4 px off."""
         cfg = self.config
         for q, verdict in enumerate(self.verifier(gray, quads)):
             if verdict.corners is None or verdict.score < cfg.verifier_confirm_threshold:
                 continue
-            if not verdict.oriented:
+            if tracked:
+                if verdict.oriented and verdict.layer != layers_of[q]:
+                    continue
+                verdict = replace(verdict, layer=layers_of[q], oriented=True, corners=quads[q])
+            elif not verdict.oriented:
                 if q >= len(layers_of):
                     self._verify_unoriented(gray, verdict, dets, refined)
                     continue
@@ -390,9 +419,11 @@ class Detector:
             d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
                                np.asarray(verdict.corners, float), False, verdict.score)
             if verdict.score >= cfg.verifier_threshold and not code_always:
+                if tracked:
+                    fixed[len(dets)] = d.corners
                 dets.append(d)
                 continue
-            rc = refine_corners(gray, d.corners)
+            rc = d.corners if tracked else refine_corners(gray, d.corners)
             if self._code_reads(gray, rc, d.layer):
                 refined[len(dets)] = rc
                 dets.append(d)
@@ -442,6 +473,51 @@ class Detector:
             if not _inside(corners, gray.shape) or mean_side(corners) < self.config.candidates.min_side_px:
                 continue  # the border square must be in view (a layer cut by the frame is reported, not used)
             out.append((k, refine_corners(gray, corners)))
+        return out
+
+    def _tracked_quads(self, gray: np.ndarray, t: float | None) -> list[tuple[int, np.ndarray]]:
+        """(layer, corners) of the layers of the last pose with a decoded layer, followed into this
+        frame: Lucas-Kanade flow (half size, locally normalised) of a 9 x 9 grid over the largest
+        layer's printed tag, checked forward and back, a RANSAC homography of the points that
+        followed, each layer's corners through it (not edge-refined: see ``_verify``, tracked).
+        [] without such a pose within prior_timeout_s (video only), when the pad's region has
+        blurred since (_TRACK_MIN_SHARPNESS), when too few points follow, or for a layer that
+        would leave the frame."""
+        import cv2
+
+        ref = self._track_ref
+        if not self.config.track or ref is None or t is None or not 0 < t - ref[0] <= self.config.prior_timeout_s:
+            return []
+        t_ref, prev, layers = ref
+        small = _half(gray)
+        if small.shape != prev.shape:
+            return []
+        # locally normalised, both: a frame of fog or dusk then looks like the clear one before it
+        small, prev = normalise_contrast(small, 1.0), normalise_contrast(prev, 1.0)
+        k0, c0 = min(layers, key=lambda lc: lc[0])
+        L = self.pad.layers[k0]
+        H = homography_from_quads(L.corners_m[:, :2], (np.asarray(c0, float) + 0.5) / 2 - 0.5)
+        lo, hi = L.outline_m[:, :2].min(axis=0), L.outline_m[:, :2].max(axis=0)
+        u = np.linspace(0, 1, 9)
+        grid = lo + (hi - lo) * np.stack(np.meshgrid(u, u), axis=-1).reshape(-1, 2)
+        pts = apply_homography(H, grid).astype(np.float32)
+        side = mean_side(np.asarray(c0, float)) / 2
+        win = int(np.clip(side / 4, 7, 31)) | 1
+        if _sharpness(small, pts) < _TRACK_MIN_SHARPNESS * _sharpness(prev, pts):
+            return []  # blurred since: the flow drifts (10-17 % off on 15-45 px motion blur)
+        nxt, st, _ = cv2.calcOpticalFlowPyrLK(prev, small, pts, None, winSize=(win, win), maxLevel=3)
+        back, st2, _ = cv2.calcOpticalFlowPyrLK(small, prev, nxt, None, winSize=(win, win), maxLevel=3)
+        good = (st[:, 0] == 1) & (st2[:, 0] == 1) & (np.linalg.norm(back - pts, axis=1) < 1.0)
+        if good.sum() < _TRACK_MIN_POINTS:
+            return []
+        G, inl = cv2.findHomography(pts[good], nxt[good], cv2.RANSAC, 1.5)
+        if G is None or inl.sum() < _TRACK_MIN_POINTS:
+            return []
+        out = []
+        for k, c in layers:
+            q = apply_homography(G, (np.asarray(c, float) + 0.5) / 2 - 0.5) * 2 + 0.5
+            if _inside(q, gray.shape) and mean_side(q) >= self.config.candidates.min_side_px:
+                out.append((k, q))
         return out
 
     def _whole_tag_in_view(self, und_corners: np.ndarray, layer: int, cam: Camera, shape) -> bool:
@@ -559,6 +635,7 @@ class Detector:
         self._prior = None
         self._decoded = None
         self._last_seen = None
+        self._track_ref = None
         self._frames_since_full = 0
         self._frames_since_lines = 0
 
@@ -592,6 +669,31 @@ def _same_corners(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
     if float(np.abs(a.sum(axis=0) - b.sum(axis=0)).max()) > 4 * tol:  # centres apart: not the same
         return False
     return min(float(np.abs(np.roll(a, k, axis=0) - b).max()) for k in range(4)) < tol
+
+
+# tracking (Detector._tracked_quads), chosen on severe videos of seeds 100 and 101
+# (docs/detector.md, Tracking): the pad's region must keep this share of its sharpness
+# (without the gate 3-4 wrong poses per 360 adverse frames under motion blur + glare) ...
+_TRACK_MIN_SHARPNESS = 0.75
+_TRACK_MIN_POINTS = 12  # ... and this many of the 81 grid points follow, forward and back, and fit
+
+
+def _half(gray: np.ndarray) -> np.ndarray:
+    """The frame at half size (area average), as tracking keeps it (0.04 ms at 720p; the local
+    normalisation, 1.6 ms, waits until a frame needs tracking)."""
+    import cv2
+
+    return cv2.resize(gray, (gray.shape[1] // 2, gray.shape[0] // 2), interpolation=cv2.INTER_AREA)
+
+
+def _sharpness(img: np.ndarray, pts: np.ndarray) -> float:
+    """Mean absolute difference of neighbouring pixels over the box around ``pts``."""
+    x0, y0 = np.maximum(np.floor(pts.min(axis=0)).astype(int), 0)
+    x1, y1 = np.ceil(pts.max(axis=0)).astype(int) + 1
+    a = img[y0:y1, x0:x1].astype(np.float32)
+    if min(a.shape) < 2:
+        return 0.0
+    return float(np.abs(np.diff(a, axis=0)).mean() + np.abs(np.diff(a, axis=1)).mean())
 
 
 def _span(gray: np.ndarray) -> float:
