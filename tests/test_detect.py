@@ -825,9 +825,20 @@ def test_tracking_follows_the_pad_into_glare_and_occlusion(cam, seed):
     spec = PadSpec.nested()
     seqs = severe_sequences(spec, cam, 3, seed, classes=(("glare",), ("occlusion",)))
     off = _video_poses(Detector(spec, cam, replace(DetectorConfig(), track=False)), seqs)
-    on = _video_poses(Detector(spec, cam), seqs)
+    det = Detector(spec, cam)
+    on = _video_poses(det, seqs)
     assert on[1] == 0, on[:2]
     assert on[0] >= off[0] + 4, (on[:2], off[:2])
+    # a tracked layer says so (JSONL too), and its corners are the flow's, within a pixel of the truth
+    found = []
+    for _, frames in seqs:
+        det.reset()
+        for t, img, r, bad in frames:
+            for d in det.detect(img, t).layers:
+                if d.tracked:
+                    assert not d.decoded and d.to_json()["tracked"] is True
+                    found.append(float(np.abs(d.corners - r.layers[d.layer].corners).max()))
+    assert found and max(found) < 1.0, found  # measured: at most 0.17 and 0.51 px
 
 
 def test_tracking_needs_capture_times(cam):

@@ -21,6 +21,8 @@ class LayerDetection:
     decoded : read by libapriltag; otherwise accepted by the verifier CNN.
     score : libapriltag's decision margin for decoded layers, the verifier's
         probability for verified ones.
+    tracked : (video) not decoded: followed from an earlier frame by optical flow, then
+        accepted by the verifier and the cell read (corners as tracked).
     """
 
     tag_id: int
@@ -29,10 +31,14 @@ class LayerDetection:
     decoded: bool
     score: float
     hamming: int = 0
+    tracked: bool = False
 
     def to_json(self) -> dict:
-        return {"id": self.tag_id, "layer": self.layer, "corners": np.round(self.corners, 3).tolist(),
-                "decoded": self.decoded, "score": round(float(self.score), 4)}
+        out = {"id": self.tag_id, "layer": self.layer, "corners": np.round(self.corners, 3).tolist(),
+               "decoded": self.decoded, "score": round(float(self.score), 4)}
+        if self.tracked:
+            out["tracked"] = True
+        return out
 
 
 class Decoder:

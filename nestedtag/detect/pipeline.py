@@ -328,9 +328,8 @@ class Detector:
 
         code_read = set(refined) if cfg.refine_corners else set()  # read on the corners PnP will use
         if cfg.refine_corners:
-            dets = [LayerDetection(d.tag_id, d.layer, refined[i] if i in refined else fixed[i] if i in fixed
-                                   else refine_corners(gray, d.corners), d.decoded, d.score, d.hamming)
-                    for i, d in enumerate(dets)]
+            dets = [replace(d, corners=refined[i] if i in refined else fixed[i] if i in fixed
+                            else refine_corners(gray, d.corners)) for i, d in enumerate(dets)]
         und = [cam.undistort_pixels(d.corners) for d in dets]
         kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol)
         # integrity: a layer the CNN accepted whose printed tag is cut by the frame edge has corners
@@ -417,7 +416,7 @@ class Detector:
                     or any(quad_overlaps(verdict.corners, d.corners) for d in dets)):
                 continue
             d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
-                               np.asarray(verdict.corners, float), False, verdict.score)
+                               np.asarray(verdict.corners, float), False, verdict.score, tracked=tracked)
             if verdict.score >= cfg.verifier_threshold and not code_always:
                 if tracked:
                     fixed[len(dets)] = d.corners
