@@ -86,10 +86,11 @@ class DetectorConfig:
     # without times get it every time
     parallel_lines: bool = True  # the line stage on a second thread, beside the contour stage and
     # the CNN (a frame with nothing decoded then waits for the longer of the two, not their sum)
-    # video: when nothing decodes, the layers of the last good pose (within prior_timeout_s) are
-    # followed into this frame by optical flow (pyramidal Lucas-Kanade on a grid over the largest
-    # layer, a RANSAC homography) and go to the CNN as predictions; a pose from them still needs
-    # the corroboration of any CNN-only pose (verified_alone_layers). docs/detector.md, Tracking
+    # video: when nothing decodes, the layers of the last pose with a decoded layer (within
+    # prior_timeout_s) are followed into this frame by optical flow (Lucas-Kanade on a grid over
+    # the largest layer, a RANSAC homography); one enters only when the CNN accepts it and its cells
+    # read as its code, and a pose from them obeys every rule for CNN-only poses. Severe videos,
+    # fresh seed 21: 28.9 -> 42.8 % of adverse frames, 0 wrong (docs/detector.md, Video: tracking)
     track: bool = True
     roi: bool = True  # video: decode only around where the pad was (capture times within prior_timeout_s)
     roi_margin: float = 1.0  # ... grown by this share of its size on every side (and 48 px)
@@ -298,17 +299,14 @@ class Detector:
         timings["candidates"] = (t2 - t1) * 1e3
 
         refined: dict[int, np.ndarray] = {}  # mid-score verdicts: corners refined for their code read
-        fixed: dict[int, np.ndarray] = {}  # tracked layers the CNN accepted: corners as tracked
         if self.verifier is not None and quads:
             self._verify(gray, quads[:cfg.max_verify], dets, refined, layers_of=[k for k, _ in predicted])
         if not dets and self.verifier is not None and cfg.candidates.enabled:
             # video, nothing decoded or accepted: the last decoded pose's layers, followed here
             tracked = self._tracked_quads(gray, t)
             if tracked:
-                # the cells must read too: the flow under glare and blur was 10 % off at times, and the
-                # CNN, shown the quad, agreed with it (its corners follow the quad it is given)
                 self._verify(gray, [q for _, q in tracked], dets, refined, layers_of=[k for k, _ in tracked],
-                             tracked=True, fixed=fixed, code_always=True)
+                             tracked=True)
                 quads += [q for _, q in tracked]
         if lines_due and not dets:
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
@@ -328,8 +326,8 @@ class Detector:
 
         code_read = set(refined) if cfg.refine_corners else set()  # read on the corners PnP will use
         if cfg.refine_corners:
-            dets = [replace(d, corners=refined[i] if i in refined else fixed[i] if i in fixed
-                            else refine_corners(gray, d.corners)) for i, d in enumerate(dets)]
+            dets = [replace(d, corners=refined[i] if i in refined else refine_corners(gray, d.corners))
+                    for i, d in enumerate(dets)]
         und = [cam.undistort_pixels(d.corners) for d in dets]
         kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol)
         # integrity: a layer the CNN accepted whose printed tag is cut by the frame edge has corners
@@ -380,7 +378,7 @@ class Detector:
 
     def _verify(self, gray: np.ndarray, quads: list[np.ndarray], dets: list[LayerDetection],
                 refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = (),
-                tracked: bool = False, fixed: dict[int, np.ndarray] | None = None) -> None:
+                tracked: bool = False) -> None:
         """The CNN's verdicts on candidate quads: a layer is appended to ``dets`` on a high score
         alone, or on a mid score when its cells, read on the edge-refined corners (kept in
         ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
@@ -395,9 +393,12 @@ class Detector:
         CNN's score alone may accept it, as an oriented verdict's.
 
         tracked: the quads are layers followed from a decoded frame (``_tracked_quads``); the
-        verdict judges them (an oriented one must name the same layer) but their corners stay,
-        unrefined (in ``refined`` after a code read, else in ``fixed``): on glare videos they were within 0.2 px of the truth where the CNN's corners
-        and the edge refinement's were 2-4 px off."""
+        verdict judges them (an oriented one must name the same layer) and the cells must read at
+        any score (the flow under glare and blur was 10 % off at times, and the CNN, shown the
+        quad, agreed: its corners follow the quad it is given), but their corners stay,
+        unrefined (in ``refined``): on glare videos they were within 0.2 px of the truth where
+        the CNN's corners and the edge refinement's were 2-4 px off."""
+        code_always = code_always or tracked
         cfg = self.config
         for q, verdict in enumerate(self.verifier(gray, quads)):
             if verdict.corners is None or verdict.score < cfg.verifier_confirm_threshold:
@@ -418,8 +419,6 @@ class Detector:
             d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
                                np.asarray(verdict.corners, float), False, verdict.score, tracked=tracked)
             if verdict.score >= cfg.verifier_threshold and not code_always:
-                if tracked:
-                    fixed[len(dets)] = d.corners
                 dets.append(d)
                 continue
             rc = d.corners if tracked else refine_corners(gray, d.corners)
