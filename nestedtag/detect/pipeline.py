@@ -90,7 +90,7 @@ class DetectorConfig:
     # prior_timeout_s) are followed into this frame by optical flow (Lucas-Kanade on a grid over
     # the largest layer, a RANSAC homography); one enters only when the CNN accepts it and its cells
     # read as its code, and a pose from them obeys every rule for CNN-only poses. Severe videos,
-    # fresh seed 21: 28.9 -> 42.8 % of adverse frames, 0 wrong (docs/detector.md, Video: tracking)
+    # fresh seed 21: 28.9 -> 42.8 % of adverse frames, 0 wrong (docs/detector.md, "Video: tracking")
     track: bool = True
     roi: bool = True  # video: decode only around where the pad was (capture times within prior_timeout_s)
     roi_margin: float = 1.0  # ... grown by this share of its size on every side (and 48 px)
@@ -486,7 +486,7 @@ class Detector:
         ref = self._track_ref
         if not self.config.track or ref is None or t is None or not 0 < t - ref[0] <= self.config.prior_timeout_s:
             return []
-        t_ref, prev, layers = ref
+        _, prev, layers = ref
         small = _half(gray)
         if small.shape != prev.shape:
             return []
@@ -670,7 +670,7 @@ def _same_corners(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
 
 
 # tracking (Detector._tracked_quads), chosen on severe videos of seeds 100 and 101
-# (docs/detector.md, Tracking): the pad's region must keep this share of its sharpness
+# (docs/detector.md, "Video: tracking"): the pad's region must keep this share of its sharpness
 # (without the gate 3-4 wrong poses per 360 adverse frames under motion blur + glare) ...
 _TRACK_MIN_SHARPNESS = 0.75
 _TRACK_MIN_POINTS = 12  # ... and this many of the 81 grid points follow, forward and back, and fit
