@@ -853,3 +853,34 @@ def test_tracking_needs_capture_times(cam):
     on = _video_poses(Detector(spec, cam), seqs, with_times=False)[2]
     off = _video_poses(Detector(spec, cam, replace(DetectorConfig(), track=False)), seqs, with_times=False)[2]
     assert on == off and any(p is not None for p in on)
+
+
+@pytest.mark.parametrize("seed, ids", [(2, (0, 1, 2)), (4, (0, 1, 2)), (2, (7, 23, 101))])
+def test_tracking_keeps_no_pad_that_is_not_there(cam, seed, ids):
+    """Video: the pad decoded on three frames, then in the same place another pad (ids 3, 4, 5:
+    the same look, other codes) or water alone. The flow follows the look-alike (it ran: its
+    quads are among the candidates), but it must not become the pad; nor may anything be kept
+    on water where the pad was. For ids 7, 23, 101 the any-pad model judges (it knows no codes):
+    there only the cell read refuses the look-alike."""
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import severe_sequences
+    from nestedtag.scene.backgrounds import water_background
+    from nestedtag.scene.render import render_pad
+
+    spec, other = PadSpec.nested(ids=ids), PadSpec.nested(ids=(3, 4, 5))
+    det = Detector(spec, cam)
+    followed = 0
+    for _, frames in severe_sequences(spec, cam, 2, seed, classes=(("glare",),)):
+        water = water_background(cam.height, cam.width, np.random.default_rng(seed))
+        for after in ("other pad", "water"):
+            det.reset()
+            for t, img, r, bad in frames[:3]:
+                assert det.detect(img, t).pose is not None  # decoded: tracking has a reference
+            for t, img, r, bad in frames[3:]:
+                fake = render_pad(other, cam, r.R_cp, r.t_cp, water).image if after == "other pad" else water
+                noisy = np.clip(fake + np.random.default_rng(seed).normal(0, 2.5, fake.shape), 0, 255).astype(np.uint8)
+                res = det.detect(noisy, t)
+                assert res.pose is None and not res.layers, (after, t)
+                followed += after == "other pad" and any(
+                    float(np.abs(q - r.layers[0].corners).max()) < 3 for q in res.candidates)
+    assert followed  # the tracker did follow the look-alike: the check above was exercised
