@@ -884,3 +884,36 @@ def test_tracking_keeps_no_pad_that_is_not_there(cam, seed, ids):
                 followed += after == "other pad" and any(
                     float(np.abs(q - r.layers[0].corners).max()) < 3 for q in res.candidates)
     assert followed  # the tracker did follow the look-alike: the check above was exercised
+
+
+def test_an_unsure_refusal_is_judged_again_on_refined_corners(spec, cam):
+    """The CNN is sensitive to corners a few pixels off (severe glare frame: a quad 2 % off
+    refused at 0.88, the true corners accepted at 0.98). A candidate it refuses less surely
+    than verifier_retry_below is edge-refined and judged once more; a sure refusal is not."""
+    from dataclasses import replace
+
+    r = render_pad(spec, cam, *look_at((0.05, 0.02, 3.0), (0, 0, 0)), 0.5)
+    truth = r.layers[0].corners
+    calls = []
+
+    class Picky:  # accepts only corners within 0.5 px of the truth; unsure refusal within 10 px
+        def __call__(self, gray, quads):
+            calls.append(len(quads))
+            out = []
+            for q in quads:
+                e = min(float(np.abs(np.roll(q, k, axis=0) - truth).max()) for k in range(4))
+                out.append(Verdict(0, 0.99, truth) if e < 0.5 else Verdict(None, 0.88 if e < 10 else 0.999))
+            return out
+
+    def judged(quad, config=DetectorConfig()):
+        calls.clear()
+        dets = []
+        Detector(spec, cam, config, verifier=Picky())._verify(r.image, [quad], dets, {})
+        return [d.layer for d in dets], list(calls)
+
+    off = truth + [2.0, -1.5]  # 2 px off: refused unsurely, refined onto the edges, accepted
+    assert judged(off) == ([0], [1, 1])
+    assert judged(off, replace(DetectorConfig(), verifier_retry_below=0.0)) == ([], [1])  # off: refused
+    assert judged(truth + 30.0) == ([], [1])  # a sure refusal is not judged again
+    with pytest.raises(ConfigError):
+        DetectorConfig(verifier_retry_below=1.5)

@@ -67,6 +67,12 @@ class DetectorConfig:
     code_occluded_unknown: bool = True  # code cells a dark occluder covers, as the tag's white ring
     # shows, are unknown, not wrong (cells.py); analysis seeds 100/101 of the severe bench: +1 and
     # +4 poses of 300 on the default pad, +0 and +1 on ids 7/23/101, no more wrong, 0 false
+    # a candidate the CNN calls "not the pad" less surely than this is refined on its edges and
+    # shown to it again (once): the CNN is sensitive to corners 2 % off under glare (a quad it
+    # refused at 0.88 it accepted at 0.98 on the true corners). Analysis seeds 100 / 101 of the
+    # severe bench: +3 and +0 poses of 300, no wrong ones (the default pad's model only; see
+    # _verify); 0 turns it off
+    verifier_retry_below: float = 0.95
     verifier_confirm_threshold: float = 0.5  # below verifier_threshold, a candidate is accepted
     # only if its cells also read as the layer's code: two independent pieces of evidence
     min_layer_px: float = 8.0
@@ -128,6 +134,8 @@ class DetectorConfig:
                 raise ConfigError(f"large_frame_decimate / large_frame_threads: {e}") from None
         if not 0 <= self.layer_weight_power <= 8:
             raise ConfigError(f"layer_weight_power must be in [0, 8], got {self.layer_weight_power}")
+        if not 0 <= self.verifier_retry_below <= 1:
+            raise ConfigError(f"verifier_retry_below must be in [0, 1] (0: off), got {self.verifier_retry_below}")
         if not 0 <= self.verifier_confirm_threshold <= self.verifier_threshold:
             raise ConfigError(f"verifier_confirm_threshold must be in [0, verifier_threshold], got "
                              f"{self.verifier_confirm_threshold}")
@@ -378,7 +386,7 @@ class Detector:
 
     def _verify(self, gray: np.ndarray, quads: list[np.ndarray], dets: list[LayerDetection],
                 refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = (),
-                tracked: bool = False) -> None:
+                tracked: bool = False, retry: bool = True) -> None:
         """The CNN's verdicts on candidate quads: a layer is appended to ``dets`` on a high score
         alone, or on a mid score when its cells, read on the edge-refined corners (kept in
         ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
@@ -397,10 +405,19 @@ class Detector:
         any score (the flow under glare and blur was 10 % off at times, and the CNN, shown the
         quad, agreed: its corners follow the quad it is given), but their corners stay,
         unrefined (in ``refined``): on glare videos they were within 0.2 px of the truth where
-        the CNN's corners and the edge refinement's were 2-4 px off."""
+        the CNN's corners and the edge refinement's were 2-4 px off.
+
+        retry: a candidate the CNN refuses with a score under verifier_retry_below is refined on
+        its edges and judged again, once (see DetectorConfig)."""
         code_always = code_always or tracked
         cfg = self.config
+        unsure = []  # candidates refused without much conviction: tried again on refined corners
         for q, verdict in enumerate(self.verifier(gray, quads)):
+            # only the oriented model's refusals: with the any-pad model (seed 100, ids 7, 23, 101)
+            # the retry added one wrong pose and no right one
+            if retry and not tracked and q >= len(layers_of) and verdict.corners is None and verdict.oriented \
+                    and verdict.score < cfg.verifier_retry_below:
+                unsure.append(q)
             if verdict.corners is None or verdict.score < cfg.verifier_confirm_threshold:
                 continue
             if tracked:
@@ -425,6 +442,9 @@ class Detector:
             if self._code_reads(gray, rc, d.layer):
                 refined[len(dets)] = rc
                 dets.append(d)
+        if unsure:
+            self._verify(gray, [refine_corners(gray, quads[q]) for q in unsure], dets, refined, code_always,
+                         retry=False)
 
     def _verify_unoriented(self, gray, verdict, dets, refined) -> None:
         """An any-pad verdict on a quad nothing predicted: the cell read, on the edge-refined
