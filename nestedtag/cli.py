@@ -192,6 +192,9 @@ def _bench(a) -> int:
         raise ConfigError("--ids is for `nestedtag bench --hard --severe` (the other benches use the default pad)")
     if a.video and not a.severe:
         raise ConfigError("--video is a form of the severe bench: run `nestedtag bench --hard --severe --video`")
+    if a.video and (a.model is not None or a.clutter is not None):
+        raise ConfigError("--video measures the bundled model on videos only: drop --model / --clutter "
+                          "(they are for `nestedtag bench --hard [--severe]`)")
     if a.video:
         from dataclasses import replace
 

@@ -97,6 +97,8 @@ def test_severe_video_bench_reports_each_way_of_running(capsys):
     assert all(0 <= lo <= hi <= 1 for lo, hi in r["ci"].values())
     assert main(["bench", "--video"]) == 2  # not without --hard --severe: one clear error
     assert "--hard --severe --video" in capsys.readouterr().err
+    assert main(["bench", "--hard", "--severe", "--video", "--model", "m.onnx"]) == 2  # not silently ignored
+    assert "drop --model" in capsys.readouterr().err
 
 
 def test_wilson_interval_matches_the_textbook():

@@ -49,6 +49,13 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     return float(max(0.0, c - h)), float(min(1.0, c + h))
 
 
+def _judged(pose, r) -> bool | None:
+    """None without a good pose, else whether it is right: its range within 5 % of the truth's."""
+    if pose is None or not pose.good:
+        return None
+    return bool(np.linalg.norm(pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp))
+
+
 def _view(spec: PadSpec, camera: Camera, rng: np.random.Generator, partial: bool):
     """(R, t): a random view; for ``partial`` one where the outer layer runs out of the frame
     while an inner layer is whole in view (rejection sampling on the projected truth)."""
@@ -131,8 +138,8 @@ def run_severe_bench(per_class: int = 20, n_clutter: int = 2000, spec: PadSpec |
         t0 = time.perf_counter()
         res = det.detect(img)
         times.append(time.perf_counter() - t0)
-        if res.pose is not None and res.pose.good:
-            ok = np.linalg.norm(res.pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
+        ok = _judged(res.pose, r)
+        if ok is not None:
             s["pose"] += int(ok)
             s["wrong_pose"] += int(not ok)
     for s in stats.values():
@@ -249,8 +256,8 @@ def run_severe_video(per_class: int = 6, spec: PadSpec | None = None, camera: Ca
             ids = {d.id for d in raw.detect(img)}
             s["raw"] += int(any(L.tag_id in ids for L in spec.layers))
             for k, res in results.items():
-                if res.pose is not None and res.pose.good:
-                    ok = np.linalg.norm(res.pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
+                ok = _judged(res.pose, r)
+                if ok is not None:
                     s[k] += int(ok)
                     s[f"{k} wrong"] += int(not ok)
     for d in dets.values():

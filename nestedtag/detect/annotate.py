@@ -30,8 +30,7 @@ def annotate(frame: np.ndarray, result: FrameResult, pad: PadSpec, camera: Camer
         pts = np.round(d.corners).astype(np.int32)
         cv2.polylines(img, [pts], True, col, 2 if d.decoded else 1, cv2.LINE_AA)
         cv2.circle(img, tuple(pts[0]), 4, col, -1, cv2.LINE_AA)  # corner 0 marks orientation
-        label = f"L{d.layer} id{d.tag_id}" + ("" if d.decoded else f" {'tracked' if d.tracked else 'cnn'} {d.score:.2f}")
-        cv2.putText(img, label, tuple(pts[3] + [0, -6]), cv2.FONT_HERSHEY_SIMPLEX, 0.5, col, 1, cv2.LINE_AA)
+        cv2.putText(img, d.label(), tuple(pts[3] + [0, -6]), cv2.FONT_HERSHEY_SIMPLEX, 0.5, col, 1, cv2.LINE_AA)
     if result.pose is not None:
         p = result.pose
         L = pad.layers[min(p.layers)].tag_size_m / 2

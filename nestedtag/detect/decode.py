@@ -33,6 +33,11 @@ class LayerDetection:
     hamming: int = 0
     tracked: bool = False
 
+    def label(self) -> str:
+        """How annotations name it: layer, id, and for an undecoded layer how it was found."""
+        return f"L{self.layer} id{self.tag_id}" + (
+            "" if self.decoded else f" {'tracked' if self.tracked else 'cnn'} {self.score:.2f}")
+
     def to_json(self) -> dict:
         out = {"id": self.tag_id, "layer": self.layer, "corners": np.round(self.corners, 3).tolist(),
                "decoded": self.decoded, "score": round(float(self.score), 4)}

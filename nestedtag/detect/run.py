@@ -160,9 +160,7 @@ def _mcap_frame(fw, frame, res, record, pad: PadSpec, cam: Camera, t: float, i: 
     fw.image("/camera/image", t, frame)
     fw.camera("/camera/calibration", t, cam)
     fw.annotations("/pad/annotations", t, [
-        (d.corners, _COLOURS_RGB[d.layer % len(_COLOURS_RGB)],
-         f"L{d.layer} id{d.tag_id}" + ("" if d.decoded else f" {'tracked' if d.tracked else 'cnn'} {d.score:.2f}"))
-        for d in res.layers])
+        (d.corners, _COLOURS_RGB[d.layer % len(_COLOURS_RGB)], d.label()) for d in res.layers])
     fw.json("/detections", t, record, "nestedtag.FrameResult")
     p = res.pose
     if p is not None:
