@@ -691,7 +691,7 @@ def test_without_times_the_rotation_prior_is_never_used(spec, cam):
     det = Detector(spec, cam, verifier=None)
     R, t = look_at((0.5, 0.2, 2.0), (0, 0, 0))
     det.detect(render_pad(spec, cam, R, t, 0.4).image)
-    assert det._prior_R(None) is None and not det._recently_decoded(None)
+    assert det._prior_R(None) is None
     det.detect(render_pad(spec, cam, R, t, 0.4).image, t=1.0)
     assert det._prior_R(1.2) is not None and det._prior_R(2.0) is None  # within / past prior_timeout_s
 
@@ -856,13 +856,14 @@ def test_tracking_needs_capture_times(cam):
     assert on == off and any(p is not None for p in on)
 
 
-@pytest.mark.parametrize("seed, ids", [(2, (0, 1, 2)), (4, (0, 1, 2)), (2, (7, 23, 101))])
+@pytest.mark.parametrize("seed, ids", [(2, (0, 1, 2)), (5, (0, 1, 2)), (2, (7, 23, 101))])
 def test_tracking_keeps_no_pad_that_is_not_there(cam, seed, ids):
     """Video: the pad decoded on three frames, then in the same place another pad (ids 3, 4, 5:
     the same look, other codes) or water alone. The flow follows the look-alike (it ran: its
-    quads are among the candidates), but no tracked layer may come of it; nor may anything be
-    kept on water where the pad was. For ids 7, 23, 101 the any-pad model judges (it knows no codes):
-    there only the cell read refuses the look-alike."""
+    quads are among the candidates), but no tracked layer and no pose may come of it (a CNN
+    layer alone used to be taken within prior_timeout_s of a decoded pose: seeds 5 and 6 made
+    good poses of the look-alike that way); nor may anything be kept on water. For ids 7, 23,
+    101 the any-pad model judges (it knows no codes): there only the cell read refuses it."""
     from nestedtag import PadSpec
     from nestedtag.bench.severe import severe_sequences
     from nestedtag.scene.backgrounds import water_background
@@ -881,10 +882,8 @@ def test_tracking_keeps_no_pad_that_is_not_there(cam, seed, ids):
                 fake = render_pad(other, cam, r.R_cp, r.t_cp, water).image if after == "other pad" else water
                 noisy = np.clip(fake + np.random.default_rng(seed).normal(0, 2.5, fake.shape), 0, 255).astype(np.uint8)
                 res = det.detect(noisy, t)
-                # no tracked layer on the look-alike (a CNN-only layer within prior_timeout_s of a
-                # decoded pose may still be taken, an older rule: see the issue note); none on water
-                assert not any(d.tracked for d in res.layers), (after, t)
-                assert after == "other pad" or (res.pose is None and not res.layers), (after, t)
+                assert res.pose is None and not any(d.tracked for d in res.layers), (after, t)
+                assert after == "other pad" or not res.layers, (after, t)
                 followed += after == "other pad" and any(
                     float(np.abs(q - r.layers[0].corners).max()) < 3 for q in res.candidates)
     assert followed  # the tracker did follow the look-alike: the check above was exercised

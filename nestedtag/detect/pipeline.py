@@ -58,7 +58,9 @@ class DetectorConfig:
     layer_tol: float = 0.2
     prior_timeout_s: float = 0.5
     verified_alone_layers: int = 2  # a pose from CNN-verified layers only needs this many that agree,
-    # or a decoded fix within prior_timeout_s, or its cells read as the layer's code (cells.py)
+    # or their cells read as the layer's code (cells.py). A decoded fix within prior_timeout_s no
+    # longer stands in for that: in video it let a look-alike tag's layer, and one 59 px off, make
+    # good poses; without it the severe videos lost 0 (seed 21) and 7 (seed 101) of 360 poses
     code_min_known: int = 24  # of the 48 code cells (rings excluded: every tag shares them)
     code_max_mismatch: int = 5  # measured (bench --hard): the pad's layers <= 5 with good corners;
     # 623 CNN-accepted clutter quads >= 12; codes of the family differ in >= 12. Occluded layers read
@@ -241,7 +243,6 @@ class Detector:
         self._lines = None  # the line stage's thread (_line_worker)
         self._cams: dict[tuple[int, int], Camera] = {}
         self._prior: tuple[float | None, np.ndarray] | None = None
-        self._decoded: tuple[float | None, bool] | None = None  # when a decoded layer last made a pose
         self._last_seen: tuple[float | None, np.ndarray] | None = None  # (t, corners) of the last pose
         self._track_ref: tuple[float, np.ndarray, list] | None = None  # (t, half-size gray, [(layer, corners)])
         self._frames_since_full = 0
@@ -349,7 +350,6 @@ class Detector:
         use = [i for i in kept if mean_side(und[i]) >= cfg.min_layer_px and i not in partial]
         # CNN-verified layers alone make a pose only with corroboration (see verified_alone_layers)
         if use and not any(dets[i].decoded for i in use) and len(use) < cfg.verified_alone_layers \
-                and not self._recently_decoded(t) \
                 and not all(i in code_read or self._code_reads(gray, dets[i].corners, dets[i].layer) for i in use):
             rejected += use
             kept = [i for i in kept if i not in use]
@@ -376,8 +376,6 @@ class Detector:
                     self._prior = (t, res.R_cp)
                     if cfg.track and t is not None and any(dets[i].decoded for i in use):
                         self._track_ref = (t, _half(gray), [(dets[i].layer, dets[i].corners) for i in kept])
-                    if any(dets[i].decoded for i in use):
-                        self._decoded = (t, True)
         timings["pnp"] = (time.perf_counter() - t4) * 1e3
         timings["total"] = (time.perf_counter() - t0) * 1e3
         kept_sorted = sorted(kept, key=lambda i: dets[i].layer)
@@ -632,13 +630,6 @@ class Detector:
         limit = self.config.max_reproj_px + self.config.max_reproj_frac * smallest
         return (f"reprojection {res.reproj_px:.2f} px > {limit:.2f} px",) if res.reproj_px > limit else ()
 
-    def _recently_decoded(self, t: float | None) -> bool:
-        """A decoded pose within prior_timeout_s of capture time t; never without times (frames
-        without times are independent)."""
-        if self._decoded is None or t is None or self._decoded[0] is None:
-            return False
-        return 0 <= t - self._decoded[0] <= self.config.prior_timeout_s
-
     def _prior_R(self, t: float | None) -> np.ndarray | None:
         """The previous rotation, to break a planar ambiguity, only when both frames have capture
         times within prior_timeout_s: without times, frames are independent (their order must not
@@ -651,7 +642,6 @@ class Detector:
     def reset(self) -> None:
         """Forget the previous pose (a new video, a cut)."""
         self._prior = None
-        self._decoded = None
         self._last_seen = None
         self._track_ref = None
         self._frames_since_full = 0
