@@ -920,3 +920,55 @@ def test_an_unsure_refusal_is_judged_again_on_refined_corners(spec, cam):
     assert judged(truth + 30.0) == ([], [1])  # a sure refusal is not judged again
     with pytest.raises(ConfigError):
         DetectorConfig(verifier_retry_below=1.5)
+
+
+def test_an_accepted_layer_predicts_the_others(spec, cam, seed):
+    """Nothing decodes (an occluder over the code, the outer tag cut by the frame edge): the CNN
+    accepts one layer, and the nesting says where the others are, as it does from a decoded
+    layer. Without that, one CNN layer never makes a pose (the inner tags are too small for the
+    edge stage). Severe frames, seeds 1-5 and 12345 (40 each): 10-20 poses without, 22-30 with
+    (+10 to +14), none wrong."""
+    from nestedtag.bench import severe
+
+    frames = severe.severe_frames(spec, cam, 20, seed, classes=(("occlusion",), ("occlusion", "partial")))
+    counts = {}
+    for on in (False, True):
+        det = Detector(spec, cam, DetectorConfig(nest_from_verified=on))
+        judged = [severe._judged(det.detect(img).pose, r) for _, img, r in frames]
+        counts[on] = (judged.count(True), judged.count(False))
+    assert counts[True][1] == 0, counts
+    assert counts[True][0] >= counts[False][0] + 5, counts
+
+
+@pytest.mark.parametrize("seed", [1, 3])
+def test_a_look_alike_pad_makes_no_pose(cam, seed):
+    """Another pad of the family (ids 3, 4, 5, nested like ours) in plain view, low contrast or
+    cut by the frame edge: the CNN takes some of its layers for ours, but no pose may come of
+    it. Seed 3 frame 21: two of its layers, found apart, made a good pose (their cells read as
+    ids 3 and 4: 0 and 5 mismatches, 15 and 12 against ours); seed 1 made five when a layer
+    found by nesting counted as a second witness."""
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import severe_frames
+
+    det = Detector(PadSpec.nested(), cam)
+    frames = severe_frames(PadSpec.nested(ids=(3, 4, 5)), cam, 10, seed,
+                           classes=(("partial",), ("low_contrast",), ("low_contrast", "partial")))
+    assert [i for i, (_, img, _) in enumerate(frames) if det.detect(img).pose is not None] == []
+
+
+def test_cells_name_the_tag_they_show(spec, cam):
+    """best_other_code: our layer's cells read as its own code (0 mismatches, every other code of
+    the family >= 12 away, its minimum distance); a look-alike's read as another code; our tag
+    seen with its corners a quarter turn round reads as its own code turned."""
+    from nestedtag import PadSpec
+    from nestedtag.detect.cells import best_other_code
+
+    pose = look_at((0.05, 0.02, 2.0), (0, 0, 0))
+    ours = render_pad(spec, cam, *pose, 0.5)
+    other = render_pad(PadSpec.nested(ids=(3, 4, 5)), cam, *pose, 0.5)
+    for k, layer in enumerate(spec.layers):
+        known, own, best = best_other_code(ours.image, ours.layers[k].corners, layer)
+        assert (known, own) == (48, 0) and best >= 12
+        known, own, best = best_other_code(other.image, other.layers[k].corners, layer)
+        assert known == 48 and own >= 12 and best == 0
+        assert best_other_code(ours.image, np.roll(ours.layers[k].corners, 1, axis=0), layer)[2] == 0

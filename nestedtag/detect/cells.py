@@ -17,7 +17,7 @@ import numpy as np
 from nestedtag.geometry.quad import apply_homography, homography_from_quads
 from nestedtag.pad import HOLE, Layer
 
-__all__ = ["cell_agreement"]
+__all__ = ["cell_agreement", "cell_agreement_any_order", "best_other_code"]
 
 
 _RING = np.zeros((10, 10), bool)
@@ -122,3 +122,47 @@ def cell_agreement_any_order(gray: np.ndarray, corners: np.ndarray, layers, data
     want = np.stack([layer.cells() for layer in layers])[:, None]  # (layers, 1, 10, 10)
     out[..., 0], out[..., 1] = _compare(white, usable, want, data_only)
     return out
+
+
+_CODE_BOOK = None
+
+
+def _code_book():
+    """(codes (n,) uint64, cell rows (nbits,), cell columns (nbits,), bit weights (nbits,) uint64):
+    the family's codes and where each code bit sits in the 10x10 grid (as in ``tag_cells``)."""
+    global _CODE_BOOK
+    if _CODE_BOOK is None:
+        from nestedtag.apriltag import load_family
+
+        fam = load_family()
+        start = (fam.total_width - fam.width_at_border) // 2
+        _CODE_BOOK = (np.array(fam.codes, np.uint64), np.array(fam.bit_y) + start, np.array(fam.bit_x) + start,
+                      np.uint64(1) << np.arange(fam.nbits - 1, -1, -1).astype(np.uint64))
+    return _CODE_BOOK
+
+
+def best_other_code(gray: np.ndarray, corners: np.ndarray, layer: Layer,
+                    occluded_unknown: bool = True) -> tuple[int, int, int]:
+    """(known code cells, mismatches against the layer's own code as placed, fewest mismatches
+    against any other code of the family in any quarter turn, or this code turned).
+
+    A decoder's view of the quad, for refusing a look-alike: the CNN takes other tags of the
+    family, nested like ours, for our layers, and their cells then read as their own code
+    (0-5 mismatches) and not ours (12-17). (0, 0, 0) where nothing reads."""
+    read = _reading(*_sample(gray, corners, layer), occluded_unknown)
+    if read is None:
+        return 0, 0, 0
+    codes, rows, cols, weights = _code_book()
+    own = layer.tag_id
+    best = None
+    for r in range(4):
+        white, usable = (np.rot90(x, -r)[rows, cols] for x in read)
+        value = np.bitwise_or.reduce(weights * white.astype(np.uint64))
+        mask = np.bitwise_or.reduce(weights * usable.astype(np.uint64))
+        mism = np.bitwise_count((codes ^ value) & mask)
+        if r == 0:
+            known, ours = int(usable.sum()), int(mism[own])
+            mism[own] = 255
+        b = int(mism.min())
+        best = b if best is None else min(best, b)
+    return known, ours, best

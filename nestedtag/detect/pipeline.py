@@ -22,7 +22,7 @@ from nestedtag.geometry.quad import apply_homography, homography_from_quads, mea
 from nestedtag.pad import PadSpec
 
 from .candidates import CandidateConfig, find_candidates, quad_overlaps
-from .cells import cell_agreement, cell_agreement_any_order
+from .cells import best_other_code, cell_agreement, cell_agreement_any_order
 from .decode import Decoder, LayerDetection
 from .layers import consistent_layers
 from .lines import line_quads
@@ -66,6 +66,11 @@ class DetectorConfig:
     # 623 CNN-accepted clutter quads >= 12; codes of the family differ in >= 12. Occluded layers read
     # 6-10 wrong (bench --hard --severe), but 8 also let through single CNN layers with corners
     # 12-16 px off: on seeds 21, 1234, 4321, 18 more right poses and 2 more wrong (7 vs 5 of 900)
+    # a CNN layer of a pose without a decoded one is refused when at least code_other_known of its
+    # code cells read within code_other_max cells of another code of the family (any turn) and not
+    # as its own: the CNN takes a look-alike pad (other ids, nested alike) for ours; -1 turns it off
+    code_other_known: int = 40
+    code_other_max: int = 3
     code_occluded_unknown: bool = True  # code cells a dark occluder covers, as the tag's white ring
     # shows, are unknown, not wrong (cells.py); analysis seeds 100/101 of the severe bench: +1 and
     # +4 poses of 300 on the default pad, +0 and +1 on ids 7/23/101, no more wrong, 0 false
@@ -84,6 +89,10 @@ class DetectorConfig:
     # edge-refined: on bench --hard --severe (seeds 100, 21) the Mahalanobis distance of their
     # position error had median 2.3 / p99 12.4 against 0.7 / 6.3 for poses with a decoded layer
     cnn_cov_scale: float = 9.0
+    nest_from_verified: bool = True  # a CNN-accepted layer predicts the others, like a decoded one
+    nest_agree: float = 0.03  # ... and its predictions keep their corners unless the edge refinement
+    # moves none by more than this share of the side (glare pulls it 4-5 px off where the prediction
+    # from a large layer is within 1 px); 0: the refinement always stands
     max_verify: int = 16  # candidates per frame the CNN sees (nested predictions first, then the largest)
     edge_candidates_when_decoded: bool = False  # True: also search edges when a layer decoded (slower)
     # nothing decoded or verified: quads from straight edge segments (lines.py), for borders a glare
@@ -308,6 +317,8 @@ class Detector:
         timings["candidates"] = (t2 - t1) * 1e3
 
         refined: dict[int, np.ndarray] = {}  # mid-score verdicts: corners refined for their code read
+        keep: set[int] = set()  # layers whose corners are final as found (not refined again)
+        from_nesting: set[int] = set()  # layers found where an undecoded layer's nesting put them
         if self.verifier is not None and quads:
             self._verify(gray, quads[:cfg.max_verify], dets, refined, layers_of=[k for k, _ in predicted])
         if not dets and self.verifier is not None and cfg.candidates.enabled:
@@ -330,13 +341,26 @@ class Detector:
                 self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True)
         else:
             self._frames_since_lines += 1
+        if cfg.nest_from_verified and self.verifier is not None and cfg.candidates.enabled and dets \
+                and not any(d.decoded for d in dets) and len({d.layer for d in dets}) < len(self.pad.layers):
+            # nothing decoded, a layer accepted: the nesting says where the others are, as it does
+            # from a decoded layer (occluded or blurred pads: the inner tags are too small for the
+            # edge stage, and the CNN alone never makes a pose from one layer)
+            nested = self._predicted_quads(gray, [replace(d, corners=refined.get(i, d.corners))
+                                                  for i, d in enumerate(dets)], cam, agree=cfg.nest_agree)
+            if nested:
+                n = len(dets)
+                self._verify(gray, [q for _, q in nested], dets, refined, layers_of=[k for k, _ in nested],
+                             keep=keep)
+                quads += [q for _, q in nested]
+                from_nesting.update(range(n, len(dets)))
         t3 = time.perf_counter()
         timings["verify"] = (t3 - t2) * 1e3
 
         code_read = set(refined) if cfg.refine_corners else set()  # read on the corners PnP will use
         if cfg.refine_corners:
-            dets = [replace(d, corners=refined[i] if i in refined else refine_corners(gray, d.corners))
-                    for i, d in enumerate(dets)]
+            dets = [replace(d, corners=refined[i] if i in refined else d.corners if i in keep
+                            else refine_corners(gray, d.corners)) for i, d in enumerate(dets)]
         und = [cam.undistort_pixels(d.corners) for d in dets]
         kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol)
         # integrity: a layer the CNN accepted whose printed tag is cut by the frame edge has corners
@@ -348,9 +372,22 @@ class Detector:
 
         pose = None
         use = [i for i in kept if mean_side(und[i]) >= cfg.min_layer_px and i not in partial]
-        # CNN-verified layers alone make a pose only with corroboration (see verified_alone_layers)
-        if use and not any(dets[i].decoded for i in use) and len(use) < cfg.verified_alone_layers \
-                and not all(i in code_read or self._code_reads(gray, dets[i].corners, dets[i].layer) for i in use):
+        # CNN-verified layers alone make a pose only with corroboration (see verified_alone_layers).
+        # A layer found where another CNN layer's nesting put it is not a second witness: the CNN
+        # takes a look-alike pad's layers (other ids of the family) for ours, nested as ours are
+        # (seed 100: 3 good poses of 150 look-alike frames counted that way; its cells name the
+        # other tag, 15 mismatches against our code, 0 against its own). Without two witnesses, one
+        # layer whose cells read as its code names the pad for all of them (a nested layer too
+        # blurred to read does not undo the outer one's read)
+        if use and not any(dets[i].decoded for i in use) and cfg.code_other_max >= 0:
+            # integrity: a CNN layer whose cells read as another tag of the family is that tag
+            other = [i for i in use if self._names_other_tag(gray, dets[i].corners, dets[i].layer)]
+            rejected += other
+            kept = [i for i in kept if i not in other]
+            use = [i for i in use if i not in other]
+        if use and not any(dets[i].decoded for i in use) \
+                and len([i for i in use if i not in from_nesting]) < cfg.verified_alone_layers \
+                and not any(i in code_read or self._code_reads(gray, dets[i].corners, dets[i].layer) for i in use):
             rejected += use
             kept = [i for i in kept if i not in use]
             use = []
@@ -384,7 +421,7 @@ class Detector:
 
     def _verify(self, gray: np.ndarray, quads: list[np.ndarray], dets: list[LayerDetection],
                 refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = (),
-                tracked: bool = False, retry: bool = True) -> None:
+                tracked: bool = False, retry: bool = True, keep: set[int] | None = None) -> None:
         """The CNN's verdicts on candidate quads: a layer is appended to ``dets`` on a high score
         alone, or on a mid score when its cells, read on the edge-refined corners (kept in
         ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
@@ -406,7 +443,11 @@ class Detector:
         the CNN's corners and the edge refinement's were 2-4 px off.
 
         retry: a candidate the CNN refuses with a score under verifier_retry_below is refined on
-        its edges and judged again, once (see DetectorConfig)."""
+        its edges and judged again, once (see DetectorConfig).
+
+        keep: the quads are predictions whose corners are final (``nest_agree``): a verdict must
+        name their layer, and an accepted one keeps the quad's corners (its index goes in
+        ``keep``, or in ``refined`` when its cells were read on them)."""
         code_always = code_always or tracked
         cfg = self.config
         unsure = []  # candidates refused without much conviction: tried again on refined corners
@@ -418,7 +459,7 @@ class Detector:
                 unsure.append(q)
             if verdict.corners is None or verdict.score < cfg.verifier_confirm_threshold:
                 continue
-            if tracked:
+            if tracked or keep is not None:
                 if verdict.oriented and verdict.layer != layers_of[q]:
                     continue
                 verdict = replace(verdict, layer=layers_of[q], oriented=True, corners=quads[q])
@@ -434,9 +475,11 @@ class Detector:
             d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
                                np.asarray(verdict.corners, float), False, verdict.score, tracked=tracked)
             if verdict.score >= cfg.verifier_threshold and not code_always:
+                if keep is not None:
+                    keep.add(len(dets))
                 dets.append(d)
                 continue
-            rc = d.corners if tracked else refine_corners(gray, d.corners)
+            rc = d.corners if tracked or keep is not None else refine_corners(gray, d.corners)
             if self._code_reads(gray, rc, d.layer):
                 refined[len(dets)] = rc
                 dets.append(d)
@@ -469,12 +512,16 @@ class Detector:
         refined[len(dets)] = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
         dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, verdict.score))
 
-    def _predicted_quads(self, gray: np.ndarray, dets: list[LayerDetection], cam: Camera) -> list[tuple[int, np.ndarray]]:
+    def _predicted_quads(self, gray: np.ndarray, dets: list[LayerDetection], cam: Camera,
+                         agree: float = 0.0) -> list[tuple[int, np.ndarray]]:
         """(layer, corners) where the nesting says the undecoded layers are: the largest decoded
         layer's homography maps their corners into the image (then refined on the edges).
 
         Small tags at the edge of their range, blurred or glared, are exactly the ones the
         edge stage at half resolution misses; these candidates go to the verifier too.
+
+        agree > 0: the edge refinement stands only where it moves no corner by more than this
+        share of the layer's side, else the predicted corners are returned (see nest_agree).
         """
         if not dets:
             return []
@@ -488,7 +535,10 @@ class Detector:
             corners = _distorted(cam, apply_homography(H, layer.corners_m[:, :2]))
             if not _inside(corners, gray.shape) or mean_side(corners) < self.config.candidates.min_side_px:
                 continue  # the border square must be in view (a layer cut by the frame is reported, not used)
-            out.append((k, refine_corners(gray, corners)))
+            rc = refine_corners(gray, corners)
+            if agree > 0 and np.linalg.norm(rc - corners, axis=1).max() > agree * mean_side(corners):
+                rc = corners
+            out.append((k, rc))
         return out
 
     def _tracked_quads(self, gray: np.ndarray, t: float | None) -> list[tuple[int, np.ndarray]]:
@@ -548,6 +598,12 @@ class Detector:
         known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True,
                                      occluded_unknown=self.config.code_occluded_unknown)
         return known >= self.config.code_min_known and mism <= self.config.code_max_mismatch
+
+    def _names_other_tag(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> bool:
+        """The quad's code cells read as another code of the family, not this layer's (cells.py)."""
+        cfg = self.config
+        known, ours, other = best_other_code(gray, corners, self.pad.layers[layer], cfg.code_occluded_unknown)
+        return known >= cfg.code_other_known and other <= cfg.code_other_max and ours > cfg.code_max_mismatch
 
     def _roi(self, t: float | None, shape) -> tuple[int, int, int, int] | None:
         """Video (capture times given): the region around where the pad was a moment ago, grown
