@@ -972,3 +972,20 @@ def test_cells_name_the_tag_they_show(spec, cam):
         known, own, best = best_other_code(other.image, other.layers[k].corners, layer)
         assert known == 48 and own >= 12 and best == 0
         assert best_other_code(ours.image, np.roll(ours.layers[k].corners, 1, axis=0), layer)[2] == 0
+
+
+def test_a_layer_cut_by_the_frame_names_the_pad(spec, cam, seed):
+    """The outer layer runs out of the frame (its corners are guesses: it never enters the pose)
+    and the inner one is too blurred or occluded to read: the outer's cells in view read as its
+    code and so name the pad for the inner one (motion blur / occlusion + partial view, seeds
+    1-3 and 12345, 20 frames each: 7-9 poses without, 11-15 with, one wrong on seed 1)."""
+    from nestedtag.bench import severe
+
+    frames = severe.severe_frames(spec, cam, 10, seed, classes=(("motion_blur", "partial"), ("occlusion", "partial")))
+    counts = {}
+    for on in (False, True):
+        det = Detector(spec, cam, DetectorConfig(cut_layers_name_the_pad=on))
+        judged = [severe._judged(det.detect(img).pose, r) for _, img, r in frames]
+        counts[on] = (judged.count(True), judged.count(False))
+    assert counts[True][1] <= 1, counts
+    assert counts[True][0] >= counts[False][0] + 3, counts

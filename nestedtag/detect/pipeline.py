@@ -57,10 +57,12 @@ class DetectorConfig:
     refine_corners: bool = True
     layer_tol: float = 0.2
     prior_timeout_s: float = 0.5
-    verified_alone_layers: int = 2  # a pose from CNN-verified layers only needs this many that agree,
-    # or their cells read as the layer's code (cells.py). A decoded fix within prior_timeout_s no
+    verified_alone_layers: int = 2  # a pose from CNN-verified layers only needs this many that agree
+    # (found apart, not one where another's nesting put it), or one of its layers, or a layer cut by
+    # the frame edge, whose cells read as its code (cells.py). A decoded fix within prior_timeout_s no
     # longer stands in for that: in video it let a look-alike tag's layer, and one 59 px off, make
     # good poses; without it the severe videos lost 0 (seed 21) and 7 (seed 101) of 360 poses
+    cut_layers_name_the_pad: bool = True  # ... a layer cut by the frame edge may be that one
     code_min_known: int = 24  # of the 48 code cells (rings excluded: every tag shares them)
     code_max_mismatch: int = 5  # measured (bench --hard): the pad's layers <= 5 with good corners;
     # 623 CNN-accepted clutter quads >= 12; codes of the family differ in >= 12. Occluded layers read
@@ -378,7 +380,9 @@ class Detector:
         # (seed 100: 3 good poses of 150 look-alike frames counted that way; its cells name the
         # other tag, 15 mismatches against our code, 0 against its own). Without two witnesses, one
         # layer whose cells read as its code names the pad for all of them (a nested layer too
-        # blurred to read does not undo the outer one's read)
+        # blurred to read does not undo the outer one's read), and so may a layer cut by the
+        # frame edge: it stays out of the pose (its corners are guesses) but its cells in view
+        # still say whose pad it is (severe seeds 100 / 101: +28 / +24 poses of 300, +0 / +1 wrong)
         if use and not any(dets[i].decoded for i in use) and cfg.code_other_max >= 0:
             # integrity: a CNN layer whose cells read as another tag of the family is that tag
             other = [i for i in use if self._names_other_tag(gray, dets[i].corners, dets[i].layer)]
@@ -387,7 +391,8 @@ class Detector:
             use = [i for i in use if i not in other]
         if use and not any(dets[i].decoded for i in use) \
                 and len([i for i in use if i not in from_nesting]) < cfg.verified_alone_layers \
-                and not any(i in code_read or self._code_reads(gray, dets[i].corners, dets[i].layer) for i in use):
+                and not any(i in code_read or self._code_reads(gray, dets[i].corners, dets[i].layer)
+                            for i in use + (sorted(partial) if cfg.cut_layers_name_the_pad else [])):
             rejected += use
             kept = [i for i in kept if i not in use]
             use = []
