@@ -989,3 +989,16 @@ def test_a_layer_cut_by_the_frame_names_the_pad(spec, cam, seed):
         counts[on] = (judged.count(True), judged.count(False))
     assert counts[True][1] <= 1, counts
     assert counts[True][0] >= counts[False][0] + 3, counts
+
+
+def test_a_faint_pad_beside_a_glare_blob_is_found(spec, cam, seed):
+    """Low contrast (3-10 %) with a saturating glare blob on the pad: the blob used to set the
+    frame's contrast (no enhanced copy: 118-141 grey levels of span) and, once enhanced, the
+    local deviation around it. Clipped pixels are now left out of both. Seeds 1-5 and 12345,
+    10 frames each: 0-1 poses before, 2-6 after, none wrong."""
+    from nestedtag.bench import severe
+
+    frames = severe.severe_frames(spec, cam, 10, seed, classes=(("low_contrast", "glare"),))
+    det = Detector(spec, cam)
+    judged = [severe._judged(det.detect(img).pose, r) for _, img, r in frames]
+    assert judged.count(False) == 0 and judged.count(True) >= 2, judged

@@ -766,8 +766,12 @@ def _sharpness(img: np.ndarray, pts: np.ndarray) -> float:
 
 
 def _span(gray: np.ndarray) -> float:
-    """1st-99th percentile range of the grey levels (on every 4th pixel: cheap)."""
-    lo, hi = np.percentile(gray[::4, ::4], (1, 99))
+    """1st-99th percentile range of the grey levels (on every 4th pixel: cheap), clipped ones
+    (>= 250) left out while most are not: a glare blob over a foggy frame would otherwise be its
+    contrast (severe seed 100: 118-141 grey levels on low contrast + glare frames, all missed)."""
+    g = gray[::4, ::4]
+    lit = g[g < 250]
+    lo, hi = np.percentile(lit if lit.size > g.size // 2 else g, (1, 99))
     return float(hi - lo)
 
 
@@ -778,8 +782,17 @@ def normalise_contrast(gray: np.ndarray, sigma: float = 1.5) -> np.ndarray:
     in it (measured in docs/detector.md)."""
     import cv2
 
-    f = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sigma)
+    f = gray.astype(np.float32)
     win = max(15, gray.shape[1] // 20) | 1
+    clipped = gray >= 250
+    if clipped.any():
+        # glare: clipped pixels and their halo take the local mean of the rest, or the blob's edge
+        # would set the local deviation and hide a faint pad beside it
+        clipped = cv2.dilate(clipped.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+        lit = (~clipped).astype(np.float32)
+        fill = cv2.blur(f * lit, (win, win)) / np.maximum(cv2.blur(lit, (win, win)), 1e-3)
+        f = np.where(clipped, fill, f)
+    f = cv2.GaussianBlur(f, (0, 0), sigma)
     m = cv2.blur(f, (win, win))
     v = cv2.blur(f * f, (win, win)) - m * m
     return np.clip(128 + (f - m) * (48 / np.sqrt(np.maximum(v, 1.0))), 0, 255).astype(np.uint8)
