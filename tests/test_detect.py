@@ -406,14 +406,14 @@ def test_line_quads_complete_a_border_with_one_side_hidden():
 
 def test_line_stage_runs_on_every_third_video_frame(spec, cam, monkeypatch):
     """With capture times, a run of frames with nothing found gets the line stage on every
-    line_every-th frame (3); frames without times get it every time."""
+    line_every-th frame (here 3; the default is 1); frames without times get it every time."""
     import nestedtag.detect.pipeline as pipeline
 
     calls = []
     real = pipeline.line_quads
     monkeypatch.setattr(pipeline, "line_quads", lambda *a, **k: calls.append(1) or real(*a, **k))
     water = np.clip(water_background(cam.height, cam.width, np.random.default_rng(3)), 0, 255).astype(np.uint8)
-    det = Detector(spec, cam)
+    det = Detector(spec, cam, DetectorConfig(line_every=3))
     for i in range(9):
         det.detect(water, t=i / 30)
     assert len(calls) == 3
@@ -815,9 +815,11 @@ def _video_poses(det, seqs, with_times=True):
 @pytest.mark.parametrize("seed", [1, 3])
 def test_tracking_follows_the_pad_into_glare_and_occlusion(cam, seed):
     """Video: the layers of the last decoded pose, followed by optical flow, keep the pad when
-    glare or an occluder arrives (severe videos: 3 clean frames, then 6 with the class; measured
-    seeds 1-8: 7-24 right poses of 36 adverse frames without tracking, 15-32 with, 3-19 more on
-    every seed, none wrong)."""
+    glare or an occluder arrives (severe videos: 3 clean frames, then 6 with the class). The
+    stages added since (nesting from a CNN layer, cut layers naming the pad, the line stage on
+    every frame) find nearly all of these frames without tracking (seed 1: 36 of 36), so they
+    are off here, as when tracking was measured: seeds 1-8, 7-24 right poses of 36 adverse
+    frames without tracking, 18-32 with, 6-19 more on every seed, none wrong."""
     from dataclasses import replace
 
     from nestedtag import PadSpec
@@ -825,11 +827,12 @@ def test_tracking_follows_the_pad_into_glare_and_occlusion(cam, seed):
 
     spec = PadSpec.nested()
     seqs = severe_sequences(spec, cam, 3, seed, classes=(("glare",), ("occlusion",)))
-    off = _video_poses(Detector(spec, cam, replace(DetectorConfig(), track=False)), seqs)
-    det = Detector(spec, cam)
+    base = DetectorConfig(nest_from_verified=False, cut_layers_name_the_pad=False, line_every=3)
+    off = _video_poses(Detector(spec, cam, replace(base, track=False)), seqs)
+    det = Detector(spec, cam, base)
     on = _video_poses(det, seqs)
     assert on[1] == 0, on[:2]
-    assert on[0] >= off[0] + 3, (on[:2], off[:2])
+    assert on[0] >= off[0] + 5, (on[:2], off[:2])
     # a tracked layer says so (JSONL too), and its corners are the flow's, within a pixel of the truth
     found = []
     for _, frames in seqs:

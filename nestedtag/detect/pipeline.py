@@ -62,7 +62,10 @@ class DetectorConfig:
     # the frame edge, whose cells read as its code (cells.py). A decoded fix within prior_timeout_s no
     # longer stands in for that: in video it let a look-alike tag's layer, and one 59 px off, make
     # good poses; without it the severe videos lost 0 (seed 21) and 7 (seed 101) of 360 poses
-    cut_layers_name_the_pad: bool = True  # ... a layer cut by the frame edge may be that one
+    cut_layers_name_the_pad: bool = True  # ... a layer cut by the frame edge may be that one, read
+    cut_layer_max_mismatch: int = 1  # ... with at most this many wrong cells: few of its cells are in
+    # view, and a clutter quad the any-pad model accepted, cut by the edge, read 27 known, 5 wrong
+    # (seed 1235 frame 1545: a false pose at 5); the true pad's cut layers read 0-1 wrong
     code_min_known: int = 24  # of the 48 code cells (rings excluded: every tag shares them)
     code_max_mismatch: int = 5  # measured (bench --hard): the pad's layers <= 5 with good corners;
     # 623 CNN-accepted clutter quads >= 12; codes of the family differ in >= 12. Occluded layers read
@@ -100,9 +103,10 @@ class DetectorConfig:
     # nothing decoded or verified: quads from straight edge segments (lines.py), for borders a glare
     # blob or an occluder breaks (about 10 ms at any frame size, only on those frames)
     line_candidates: bool = True
-    line_every: int = 3  # video (capture times given): on a run of frames with nothing found, the
-    # line stage runs on every this-many-th (it costs about 10 ms a frame, at any size); frames
-    # without times get it every time
+    line_every: int = 1  # video (capture times given): on a run of frames with nothing found, the
+    # line stage runs on every this-many-th (it costs about 10 ms a frame, at any size, on its own
+    # thread); frames without times get it every time. It was 3: once a layer found predicts the
+    # others, line quads feed more poses (severe videos seed 100: 65.0 -> 73.1 % at 1)
     parallel_lines: bool = True  # the line stage on a second thread, beside the contour stage and
     # the CNN (a frame with nothing decoded then waits for the longer of the two, not their sum)
     # video: when nothing decodes, the layers of the last pose with a decoded layer (within
@@ -290,7 +294,7 @@ class Detector:
         if roi is not None and not self._pad_inside(dets, roi, cam, gray.shape):
             roi = None  # the pad left the region (or part of it did): the whole frame
             dets = self._decoder(gray)
-        if not dets and cfg.low_contrast_retry and _span(gray) < cfg.low_contrast_span:
+        if not dets and cfg.low_contrast_retry and _low_contrast(gray, cfg.low_contrast_span):
             # the later stages (candidates, CNN, cell read, refinement) use the enhanced copy too:
             # at 3-10 % contrast no edge in the frame itself clears their thresholds
             gray = normalise_contrast(gray)
@@ -391,8 +395,10 @@ class Detector:
             use = [i for i in use if i not in other]
         if use and not any(dets[i].decoded for i in use) \
                 and len([i for i in use if i not in from_nesting]) < cfg.verified_alone_layers \
-                and not any(i in code_read or self._code_reads(gray, dets[i].corners, dets[i].layer)
-                            for i in use + (sorted(partial) if cfg.cut_layers_name_the_pad else [])):
+                and not any(i in code_read or self._code_reads(gray, dets[i].corners, dets[i].layer) for i in use) \
+                and not (cfg.cut_layers_name_the_pad and any(
+                    self._code_reads(gray, dets[i].corners, dets[i].layer, cfg.cut_layer_max_mismatch)
+                    for i in sorted(partial))):
             rejected += use
             kept = [i for i in kept if i not in use]
             use = []
@@ -598,11 +604,13 @@ class Detector:
         H = homography_from_quads(L.corners_m[:, :2], und_corners)
         return _inside(_distorted(cam, apply_homography(H, L.outline_m[:, :2])), shape)
 
-    def _code_reads(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> bool:
-        """The quad's code cells read as this layer's code (cells.py)."""
+    def _code_reads(self, gray: np.ndarray, corners: np.ndarray, layer: int, max_mismatch: int | None = None) -> bool:
+        """The quad's code cells read as this layer's code (cells.py): at least code_min_known
+        known, at most max_mismatch (default code_max_mismatch) wrong."""
         known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True,
                                      occluded_unknown=self.config.code_occluded_unknown)
-        return known >= self.config.code_min_known and mism <= self.config.code_max_mismatch
+        limit = self.config.code_max_mismatch if max_mismatch is None else max_mismatch
+        return known >= self.config.code_min_known and mism <= limit
 
     def _names_other_tag(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> bool:
         """The quad's code cells read as another code of the family, not this layer's (cells.py)."""
@@ -765,14 +773,31 @@ def _sharpness(img: np.ndarray, pts: np.ndarray) -> float:
     return float(np.abs(np.diff(a, axis=0)).mean() + np.abs(np.diff(a, axis=1)).mean())
 
 
-def _span(gray: np.ndarray) -> float:
-    """1st-99th percentile range of the grey levels (on every 4th pixel: cheap), clipped ones
-    (>= 250) left out while most are not: a glare blob over a foggy frame would otherwise be its
-    contrast (severe seed 100: 118-141 grey levels on low contrast + glare frames, all missed)."""
+def _low_contrast(gray: np.ndarray, limit: float) -> bool:
+    """Whether the frame has less contrast than ``limit`` grey levels (on every 4th pixel: cheap):
+    its 1st-99th percentile range is less, or, glare aside, both that range and every step
+    between neighbouring samples (4 px apart) are. Clipped pixels (>= 250) and a halo around them
+    are the glare: a saturated blob over a foggy frame used to be its contrast (severe seed 100:
+    118-141 grey levels on low contrast + glare frames, all missed). The step keeps a small clear
+    pad on calm water beside glare out: its edges step 211-218 where fog steps at most 50, and
+    the enhanced copy hurt it (classic bench --hard glare: 97.5 -> 85 % without the step)."""
+    import cv2
+
     g = gray[::4, ::4]
-    lit = g[g < 250]
-    lo, hi = np.percentile(lit if lit.size > g.size // 2 else g, (1, 99))
-    return float(hi - lo)
+    lo, hi = np.percentile(g, (1, 99))
+    if hi - lo < limit:
+        return True
+    lit = g < 250
+    if lit.sum() <= g.size // 2:
+        return False
+    llo, lhi = np.percentile(g[lit], (1, 99))
+    if lhi - llo >= limit:
+        return False
+    away = cv2.erode((lit & (g > 5)).astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    f = g.astype(np.int16)
+    dx = np.abs(np.diff(f, axis=1))[away[:, 1:] & away[:, :-1]]
+    dy = np.abs(np.diff(f, axis=0))[away[1:] & away[:-1]]
+    return max(int(dx.max(initial=0)), int(dy.max(initial=0))) < limit
 
 
 def normalise_contrast(gray: np.ndarray, sigma: float = 1.5) -> np.ndarray:
