@@ -981,7 +981,7 @@ def test_a_layer_cut_by_the_frame_names_the_pad(spec, cam, seed):
     """The outer layer runs out of the frame (its corners are guesses: it never enters the pose)
     and the inner one is too blurred or occluded to read: the outer's cells in view read as its
     code and so name the pad for the inner one (motion blur / occlusion + partial view, seeds
-    1-3 and 12345, 20 frames each: 7-9 poses without, 11-15 with, one wrong on seed 1)."""
+    1-3 and 12345, 20 frames each: 7-9 poses without, 11-14 with, one wrong on seed 1)."""
     from nestedtag.bench import severe
 
     frames = severe.severe_frames(spec, cam, 10, seed, classes=(("motion_blur", "partial"), ("occlusion", "partial")))
