@@ -501,6 +501,12 @@ def test_cnn_only_pose_covariance_is_widened(spec, cam, seed):
 def test_config_validation():
     with pytest.raises(ValueError, match="layer_tol must be in"):
         DetectorConfig(layer_tol=2)
+    with pytest.raises(ConfigError, match="nest_agree"):
+        DetectorConfig(nest_agree=1.5)
+    with pytest.raises(ConfigError, match="cut_layer_max_mismatch"):
+        DetectorConfig(cut_layer_max_mismatch=-1)
+    with pytest.raises(ConfigError, match="code_other_max"):
+        DetectorConfig(code_other_max=2.5)
 
 
 def test_cell_read_separates_the_right_code(spec, cam):

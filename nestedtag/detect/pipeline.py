@@ -160,6 +160,12 @@ class DetectorConfig:
             raise ConfigError(f"line_every must be a whole number >= 1, got {self.line_every!r}")
         if not (np.isfinite(self.cnn_cov_scale) and self.cnn_cov_scale >= 1):
             raise ConfigError(f"cnn_cov_scale must be >= 1, got {self.cnn_cov_scale}")
+        if not 0 <= self.nest_agree < 1:
+            raise ConfigError(f"nest_agree must be in [0, 1) (a share of the side; 0: always refine), got {self.nest_agree}")
+        for name, lo, hi in (("cut_layer_max_mismatch", 0, 48), ("code_other_known", 0, 48), ("code_other_max", -1, 48)):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and lo <= v <= hi):
+                raise ConfigError(f"{name} must be a whole number of code cells in [{lo}, {hi}], got {v!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -386,7 +392,9 @@ class Detector:
         # layer whose cells read as its code names the pad for all of them (a nested layer too
         # blurred to read does not undo the outer one's read), and so may a layer cut by the
         # frame edge: it stays out of the pose (its corners are guesses) but its cells in view
-        # still say whose pad it is (severe seeds 100 / 101: +28 / +24 poses of 300, +0 / +1 wrong)
+        # still say whose pad it is (severe seeds 100 / 101: +28 / +24 poses of 300, +0 / +1 wrong,
+        # on the usual read of at most 5 wrong cells; 3 / 2 fewer on the near-perfect read
+        # cut_layer_max_mismatch asks for)
         if use and not any(dets[i].decoded for i in use) and cfg.code_other_max >= 0:
             # integrity: a CNN layer whose cells read as another tag of the family is that tag
             other = [i for i in use if self._names_other_tag(gray, dets[i].corners, dets[i].layer)]
