@@ -65,7 +65,7 @@ class DetectorConfig:
     cut_layers_name_the_pad: bool = True  # ... a layer cut by the frame edge may be that one, read
     cut_layer_max_mismatch: int = 1  # ... with at most this many wrong cells: few of its cells are in
     # view, and a clutter quad the any-pad model accepted, cut by the edge, read 27 known, 5 wrong
-    # (seed 1235 frame 1545: a false pose at 5); the true pad's cut layers read 0-1 wrong
+    # (seed 1235 frame 1545: a false pose at 5); most of the true pad's cut layers read 0-1 wrong
     code_min_known: int = 24  # of the 48 code cells (rings excluded: every tag shares them)
     code_max_mismatch: int = 5  # measured (bench --hard): the pad's layers <= 5 with good corners;
     # 623 CNN-accepted clutter quads >= 12; codes of the family differ in >= 12. Occluded layers read
