@@ -16,6 +16,7 @@ import numpy as np
 
 from nestedtag.geometry.quad import apply_homography, homography_from_quads
 from nestedtag.pad import HOLE, Layer
+from nestedtag.pad.spec import code_bit_cells
 
 __all__ = ["cell_agreement", "cell_agreement_any_order", "best_other_code"]
 
@@ -129,14 +130,14 @@ _CODE_BOOK = None
 
 def _code_book():
     """(codes (n,) uint64, cell rows (nbits,), cell columns (nbits,), bit weights (nbits,) uint64):
-    the family's codes and where each code bit sits in the 10x10 grid (as in ``tag_cells``)."""
+    the family's codes and where each code bit sits in the 10x10 grid (``code_bit_cells``)."""
     global _CODE_BOOK
     if _CODE_BOOK is None:
         from nestedtag.apriltag import load_family
 
         fam = load_family()
-        start = (fam.total_width - fam.width_at_border) // 2
-        _CODE_BOOK = (np.array(fam.codes, np.uint64), np.array(fam.bit_y) + start, np.array(fam.bit_x) + start,
+        rows, cols = code_bit_cells()
+        _CODE_BOOK = (np.array(fam.codes, np.uint64), rows, cols,
                       np.uint64(1) << np.arange(fam.nbits - 1, -1, -1).astype(np.uint64))
     return _CODE_BOOK
 

@@ -24,7 +24,7 @@ from nestedtag.apriltag import load_family
 from nestedtag.errors import NestedtagError
 from nestedtag.io import atomic_write_text, load_yaml
 
-__all__ = ["Layer", "PadSpec", "PadSpecError", "tag_cells", "HOLE"]
+__all__ = ["Layer", "PadSpec", "PadSpecError", "tag_cells", "code_bit_cells", "HOLE"]
 
 TOTAL_CELLS = 10  # tagCustom48h12 total_width
 BORDER_CELLS = 6  # tagCustom48h12 width_at_border
@@ -50,6 +50,15 @@ def _tag_id(value, what: str) -> int:
     return int(value)
 
 
+def code_bit_cells() -> tuple[np.ndarray, np.ndarray]:
+    """(rows, columns), (nbits,) int each: the cell of the 10x10 grid (row 0 at the top) that
+    carries each code bit, bit i being the code's (nbits - 1 - i)-th binary digit, as in
+    libapriltag's ``apriltag_to_image``."""
+    fam = load_family()
+    start = (fam.total_width - fam.width_at_border) // 2
+    return np.array(fam.bit_y) + start, np.array(fam.bit_x) + start
+
+
 def tag_cells(tag_id: int) -> np.ndarray:
     """Cells of one tagCustom48h12 tag as printed, row 0 at the top.
 
@@ -67,9 +76,10 @@ def tag_cells(tag_id: int) -> np.ndarray:
     cells[start, start:end + 1] = cells[end, start:end + 1] = 1
     cells[start:end + 1, start] = cells[start:end + 1, end] = 1
     code = fam.codes[tag_id]
+    rows, cols = code_bit_cells()
     for i in range(fam.nbits):
         if code >> (fam.nbits - 1 - i) & 1:
-            cells[fam.bit_y[i] + start, fam.bit_x[i] + start] = 1
+            cells[rows[i], cols[i]] = 1
     h0 = (fam.total_width - HOLE_CELLS) // 2
     cells[h0:h0 + HOLE_CELLS, h0:h0 + HOLE_CELLS] = HOLE
     return cells
