@@ -996,9 +996,9 @@ def test_a_faint_pad_beside_a_glare_blob_is_found(spec, cam, seed):
     """Low contrast (3-10 %) with a saturating glare blob on the pad: the blob used to set the
     frame's contrast on a quarter of these frames (no enhanced copy: 118-141 grey levels of
     span) and, once enhanced, the local deviation around it (the larger loss). Clipped pixels
-    are now left out of both, but only where nothing else in the frame has contrast: a clear pad beside glare keeps the plain frame (the classic
-    bench's glare frames). Seeds 1, 2, 3, 7, 11, 21, 12345, 20 frames each: 0-2 poses before,
-    3-10 after, none wrong."""
+    are now left out of both, but only where nothing else in the frame has contrast: a clear
+    pad beside glare keeps the plain frame (the classic bench's glare frames). Seeds 1, 2, 3,
+    7, 11, 21, 12345, 20 frames each: 0-2 poses before, 3-10 after, none wrong."""
     from nestedtag.bench import severe
     from nestedtag.bench.hard import hard_frames
     from nestedtag.detect.pipeline import _low_contrast
