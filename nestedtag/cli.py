@@ -482,6 +482,43 @@ def _train(a) -> int:
     return 0
 
 
+def _train_corners_args(p):
+    p.add_argument("--data", required=True, help="folder of corner frames (corners-*.npz); made there first "
+                   "when it has fewer than --frames (resumable)")
+    p.add_argument("--frames", type=_number(int, 1), default=3000, help="frames to make per seed (default 3000)")
+    p.add_argument("--seeds", type=_number(int, 0), nargs="+", default=[50001, 50002],
+                   help="seeds of the frames (default 50001 50002: the bundled model's)")
+    p.add_argument("--out", required=True, help="run folder: corners.pt (the best epoch)")
+    p.add_argument("--epochs", type=_number(int, 1), default=10)
+    p.add_argument("--lr", type=_number(float, 0, open_low=True), default=2e-3, help="peak learning rate")
+    p.add_argument("--init", help="a corners.pt to start from (fine-tuning)")
+    p.add_argument("--export", help="also write this ONNX file (what flies: nestedtag/data/corners.onnx)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+@command("train-corners", "make frames for the dense corner model and train it (Adam); the detector's "
+         "candidates under blur, glare, occluders and fog",
+         "nestedtag train-corners --data data/corners --out runs/c1 --export runs/c1/corners.onnx",
+         _train_corners_args)
+def _train_corners(a) -> int:
+    from pathlib import Path
+
+    from nestedtag.datasets.corners import build_corner_set, load_corner_set
+    from nestedtag.training.corners import export_corners, train_corners
+
+    check_output_dir(a.out, "--out")
+    check_output_file(a.export, "--export")
+    for seed in a.seeds:
+        build_corner_set(a.data, a.frames, seed, progress=not a.quiet)
+    images, corners, seen = load_corner_set(a.data)
+    r = train_corners(images, corners, seen, a.out, a.epochs, lr=a.lr, progress=not a.quiet, init=a.init)
+    print(f"best validation loss {r['best_val_loss']:.4f} ({len(images)} frames)")
+    if a.export:
+        export_corners(Path(a.out) / "corners.pt", a.export)
+        print(f"wrote {a.export}")
+    return 0
+
+
 def _eval_args(p):
     p.add_argument("--model", required=True, help="ONNX model (what flies)")
     p.add_argument("--data", required=True)

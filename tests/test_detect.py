@@ -1011,3 +1011,99 @@ def test_a_faint_pad_beside_a_glare_blob_is_found(spec, cam, seed):
     assert sum(_low_contrast(img, 80) for img in clear) <= 0.2 * len(clear)
     right, wrong = _severe_counts(spec, cam, frames)
     assert wrong == 0 and right >= 3, (right, wrong)
+
+
+def test_a_faint_pad_behind_a_bar_is_found(spec, cam, seed):
+    """Low contrast (3-10 %) with a dark or bright bar across the pad: the bar used to be the
+    frame's contrast (about half of these frames kept the plain frame, where nothing of the pad
+    clears any threshold), and, once enhanced, its edges set the local deviation and its pixels
+    read as wrong cells. Outliers of one sign are now left out of the gate, filled with the local
+    mean in the enhanced copy, and read as unknown cells. Seeds 1, 2, 3, 7, 12345, 20 frames
+    each: 9-11 frames enhanced and 2-4 poses before, 20 and 3-10 after; one wrong pose (seed
+    7: a 42 px outer layer at 11 m, its CNN corners 2.8 px off, 6 % in range: the 5 % line is
+    finer than one such layer's corners); clear frames with a bar keep the plain frame (0-1 of
+    10)."""
+    from nestedtag.bench import severe
+    from nestedtag.detect.cells import cell_agreement
+    from nestedtag.detect.pipeline import _low_contrast, normalise_contrast, unknown_pixels
+
+    frames = severe.severe_frames(spec, cam, 20, seed, classes=(("low_contrast", "occlusion"),))
+    assert sum(_low_contrast(img, 80) for _, img, _ in frames) >= 0.8 * len(frames)
+    clear = severe.severe_frames(spec, cam, 10, seed, classes=(("occlusion",),))
+    assert sum(_low_contrast(img, 80) for _, img, _ in clear) <= 0.2 * len(clear)
+    # the bar's pixels read as unknown, not as wrong cells
+    plain = marked = 0
+    for _, img, r in frames[:6]:
+        unknown = unknown_pixels(img, 40)
+        enhanced = normalise_contrast(img, unknown=unknown)
+        cells = enhanced.copy()
+        cells[unknown] = 0
+        for k, L in enumerate(r.layers):
+            if L.in_view and L.width_px > 40:
+                plain += cell_agreement(enhanced, L.corners, spec.layers[k], data_only=True)[1]
+                marked += cell_agreement(cells, L.corners, spec.layers[k], data_only=True)[1]
+    assert marked < 0.8 * plain, (marked, plain)
+    right, wrong = _severe_counts(spec, cam, frames)
+    assert wrong <= 1 and right >= 3, (right, wrong)
+
+
+def test_unknown_pixels_are_the_occluder_not_the_pad():
+    """On a foggy frame, the bar (dark or bright) and a clipped blob are unknown; the faint
+    pattern beside them is not."""
+    from nestedtag.detect.pipeline import unknown_pixels
+
+    rng = np.random.default_rng(0)
+    img = np.full((360, 640), 120.0)
+    img[100:260, 100:260] += np.where((np.arange(160) // 20) % 2 == 0, 12.0, -12.0)[None, :]  # a faint pattern
+    img[:, 400:430] = 30.0  # a dark bar
+    img[:, 480:500] = 235.0  # a bright one
+    img[200:240, 560:600] = 255.0  # glare
+    img = np.clip(img + rng.normal(0, 6, img.shape), 0, 255).astype(np.uint8)
+    unknown = unknown_pixels(img, 40)
+    assert unknown[:, 405:425].all() and unknown[:, 485:495].all() and unknown[205:235, 565:595].all()
+    assert not unknown[100:260, 100:260].any()
+    assert unknown.mean() < 0.2
+
+
+def test_corner_groups_make_quads_in_libapriltags_sense():
+    """proposals._group: corners whose pad centres agree make one quad, in libapriltag's sense
+    (negative oriented area); three corners complete the parallelogram; corners of another
+    pad (centres elsewhere) stay out."""
+    from nestedtag.detect.proposals import _group
+
+    sq = np.array([[100.0, 50], [50, 50], [50, 100], [100, 100]])
+    centre = sq.mean(axis=0)
+    other = np.array([[300.0, 300], [260, 300]])
+    pos = np.vstack([sq, other])
+    cen = np.vstack([np.repeat(centre[None], 4, 0) + [[1, 0], [0, 1], [-1, 0], [0, -1]],
+                     [[280, 330], [280, 330]]])
+    score = np.array([0.9, 0.8, 0.7, 0.6, 0.9, 0.9])
+    quads = list(_group(pos, cen, score))
+    assert len(quads) == 1
+    q = quads[0][0]
+    assert cv2.contourArea(q.astype(np.float32), oriented=True) < 0
+    assert min(np.abs(np.roll(q, k, axis=0) - sq).max() for k in range(4)) < 1e-9 or \
+        min(np.abs(np.roll(q[::-1], k, axis=0) - sq).max() for k in range(4)) < 1e-9
+    three = list(_group(sq[[0, 1, 3]], np.repeat(centre[None], 3, 0), score[:3]))
+    assert len(three) == 1
+    q3 = three[0][0]
+    assert min(np.linalg.norm(q3 - [50, 100], axis=1)) < 1e-9  # the missing corner, completed
+
+
+def test_corner_proposals_find_pads_the_other_stages_miss(spec, cam, seed):
+    """The dense corner model (proposals.py, the bundled corners.onnx) runs when no other stage
+    found anything: on blurred and glared frames its quads add poses and no wrong one, and on
+    clutter frames they make no pose."""
+    from nestedtag.bench import severe
+    from nestedtag.bench.hard import clutter_frames
+    from nestedtag.detect.proposals import CORNER_MODEL
+
+    assert CORNER_MODEL.exists(), "the bundled corner model is missing"
+    frames = severe.severe_frames(spec, cam, 15, seed, classes=(("low_contrast", "motion_blur"),
+                                                                 ("motion_blur", "glare")))
+    counts = {on: _severe_counts(spec, cam, frames, corner_proposals=on) for on in (False, True)}
+    assert counts[True][0] >= counts[False][0] + 2, counts
+    assert counts[True][1] <= counts[False][1], counts
+    det = Detector(spec, cam, DetectorConfig())
+    assert det._proposer is not None
+    assert not any(det.detect(img).pose for img in clutter_frames(cam, 60, seed))

@@ -454,3 +454,61 @@ def test_synth_resume_cleans_temporaries_redraws_truncated_labels_and_refuses_ot
     assert build_synthetic(d, SynthConfig(count=6, seed=3, effects=False), progress=False) == 2  # more frames: fine
     with pytest.raises(ConfigError, match=r"built with other settings \(seed 3 -> 4\)"):
         build_synthetic(d, SynthConfig(count=6, seed=4, effects=False), progress=False)
+
+
+def test_corner_frames_label_the_corners_they_show(tmp_path):
+    """The corner set: frames at a quarter of 1280x720, each layer's corners where the frame shows
+    them (checked against the full-size truth), background frames without any; shards resume."""
+    from nestedtag.datasets.corners import build_corner_set, corner_frames, load_corner_set
+
+    frames = list(corner_frames(12, seed=5))
+    assert all(img.shape == (180, 320) and img.dtype == np.uint8 for img, _, _ in frames)
+    assert any(seen.any() for _, _, seen in frames) and any(not seen.any() for _, _, seen in frames)
+    for img, corners, seen in frames:
+        inside = (corners >= -0.5) & (corners <= np.array([319.5, 179.5]))
+        assert np.all(inside.all(axis=-1)[seen])  # a corner labelled in view lies in the frame
+    build_corner_set(tmp_path, 6, seed=2, shard_size=4, progress=False)
+    first = (tmp_path / "corners-2-000.npz").stat().st_mtime_ns
+    build_corner_set(tmp_path, 6, seed=2, shard_size=4, progress=False)  # kept, not redrawn
+    assert (tmp_path / "corners-2-000.npz").stat().st_mtime_ns == first
+    images, corners, seen = load_corner_set(tmp_path)
+    assert images.shape == (6, 180, 320) and corners.shape == (6, 3, 4, 2) and seen.shape == (6, 3, 4)
+
+
+def test_corner_targets_and_a_few_steps(tmp_path):
+    """corner_targets: a heat peak of 1 at each true corner's cell, the offset inside it, the
+    vector to the pad's centre; a few Adam steps lower the loss, and the ONNX export matches
+    torch."""
+    from nestedtag.datasets.corners import corner_frames
+    from nestedtag.training.corners import STRIDE, VEC_SCALE, CornerNet, corner_targets, export_corners, train_corners
+
+    c = np.zeros((3, 4, 2), np.float32)
+    c[0] = [[100, 40], [60, 40], [60, 80], [100, 80]]
+    seen = np.zeros((3, 4), bool)
+    seen[0] = True
+    heat, rows = corner_targets(c, seen, (45, 80))
+    assert len(rows) == 4 and heat[0].max() == pytest.approx(1.0) and heat[1:].max() == 0
+    for k, row, col, ox, oy, vx, vy in rows:
+        assert heat[int(k), int(row), int(col)] > 0.6
+        corner = (np.array([col, row]) + [ox, oy]) * STRIDE
+        assert np.allclose(corner + np.array([vx, vy]) * VEC_SCALE, [80, 60], atol=1e-3)
+
+    frames = list(corner_frames(16, seed=9, background=0.1))
+    images = np.stack([f[0] for f in frames])
+    corners = np.stack([f[1] for f in frames])
+    seen = np.stack([f[2] for f in frames])
+    r = train_corners(images, corners, seen, tmp_path, epochs=3, batch=4, lr=3e-3, val_share=0.25, progress=False)
+    losses = [h["train_loss"] for h in r["history"]]
+    assert losses[-1] < losses[0]
+    onnx = export_corners(tmp_path / "corners.pt", tmp_path / "corners.onnx")
+    ort = pytest.importorskip("onnxruntime")
+    from nestedtag.training.corners import normalise
+
+    ck = torch.load(tmp_path / "corners.pt", map_location="cpu")
+    model = CornerNet(ck["width"], ck["fpn"])
+    model.load_state_dict(ck["state"])
+    model.eval()
+    x = normalise(images[:1])[:, None]
+    want = model(torch.from_numpy(x)).detach().numpy()
+    got = ort.InferenceSession(str(onnx), providers=["CPUExecutionProvider"]).run(None, {"frame": x})[0]
+    assert np.abs(got - want).max() < 1e-3

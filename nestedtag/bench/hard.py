@@ -16,6 +16,7 @@ import numpy as np
 from nestedtag.apriltag import AprilTagDetector
 from nestedtag.geometry.camera import Camera
 from nestedtag.pad import PadSpec
+from nestedtag.scene.backgrounds import clutter_frames
 from nestedtag.scene.degrade import motion_blur_kernel
 from nestedtag.scene.views import random_view
 
@@ -67,18 +68,6 @@ def hard_frames(spec: PadSpec, camera: Camera, n: int, seed: int = 11):
         kind = KINDS[i % len(KINDS)]
         out.append((kind, _degrade_hard(r.image, kind, r.layers, rng), r))
     return out
-
-
-def clutter_frames(camera: Camera, n: int, seed: int = 12):
-    """Background-only frames full of quads: boxes, tiles, nested squares, on water or flat."""
-    from nestedtag.scene.backgrounds import draw_clutter, water_background
-
-    rng = np.random.default_rng(seed)
-    base = (water_background(camera.height, camera.width, rng) * 255).astype(np.uint8)
-    for i in range(n):
-        img = base.copy() if i % 2 else np.full_like(base, int(rng.integers(60, 200)))
-        draw_clutter(img, rng, int(rng.integers(20, 60)))
-        yield np.clip(img.astype(np.float32) + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)
 
 
 def count_false_poses(det, camera: Camera, n: int, seed: int, progress: bool) -> tuple[int, int, list[float]]:

@@ -21,7 +21,6 @@ These are harder than the classic ``bench --hard`` set; docs/detector.md has the
 
 from __future__ import annotations
 
-import itertools
 import time
 
 import numpy as np
@@ -29,13 +28,13 @@ import numpy as np
 from nestedtag.apriltag import AprilTagDetector
 from nestedtag.geometry.camera import Camera
 from nestedtag.pad import PadSpec
-from nestedtag.scene.degrade import ADVERSE, adverse
-from nestedtag.scene.views import random_view
+from nestedtag.scene.degrade import ADVERSE_CLASSES, adverse
+from nestedtag.scene.views import adverse_view as _view
 
 __all__ = ["CLASSES", "severe_frames", "run_severe_bench", "format_severe", "wilson", "severe_sequences",
            "run_severe_video", "format_severe_video"]
 
-CLASSES = tuple((k,) for k in ADVERSE) + tuple(itertools.combinations(ADVERSE, 2))
+CLASSES = ADVERSE_CLASSES
 
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
@@ -54,26 +53,6 @@ def _judged(pose, r) -> bool | None:
     if pose is None or not pose.good:
         return None
     return bool(np.linalg.norm(pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp))
-
-
-def _view(spec: PadSpec, camera: Camera, rng: np.random.Generator, partial: bool):
-    """(R, t): a random view; for ``partial`` one where the outer layer runs out of the frame
-    while an inner layer is whole in view (rejection sampling on the projected truth)."""
-    from nestedtag.scene.render import layer_truth
-
-    if not partial:
-        return random_view(rng, float(np.exp(rng.uniform(np.log(0.5), np.log(12)))), rng.uniform(0, 30), camera)
-    while True:
-        h = float(rng.uniform(0.8, 6.0))
-        R, t = random_view(rng, h, rng.uniform(0, 30), camera)
-        # push the pad towards an edge: a wider aim offset than random_view's
-        shift = rng.uniform(-0.45, 0.45, 2) * np.array([camera.width, camera.height]) / camera.fx * t[2]
-        t = t + np.array([shift[0], shift[1], 0.0])
-        truth = layer_truth(spec, camera, R, t)
-        corners = truth[0].corners
-        cut = not truth[0].in_view and np.any((corners < 0) | (corners > [camera.width - 1, camera.height - 1]))
-        if cut and any(L.in_view and L.width_px > 15 for L in truth[1:]):
-            return R, t
 
 
 def severe_frames(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21, classes: tuple = CLASSES):

@@ -107,6 +107,9 @@ class DetectorConfig:
     # line stage runs on every this-many-th (it costs about 10 ms a frame, at any size, on its own
     # thread); frames without times get it every time. It was 3: once a layer found predicts the
     # others, line quads feed more poses (severe videos seed 100: 65.0 -> 73.1 % at 1)
+    # nothing decoded: quads from the dense corner model (proposals.py; the whole frame at 320x180,
+    # about 6 ms), before the contour stage's; the CNN judges them as any candidate
+    corner_proposals: bool = True
     parallel_lines: bool = True  # the line stage on a second thread, beside the contour stage and
     # the CNN (a frame with nothing decoded then waits for the longer of the two, not their sum)
     # video: when nothing decodes, the layers of the last pose with a decoded layer (within
@@ -258,6 +261,11 @@ class Detector:
                               "is missing): decoding only (reinstall, or train one with `nestedtag train`)",
                               stacklevel=2)
         self.verifier = verifier
+        self._proposer = None
+        if verifier is not None and config.corner_proposals:
+            from .proposals import load_default_proposer
+
+            self._proposer = load_default_proposer()
         self._decoder = Decoder(pad, config.apriltag, (config.large_frame_px, config.apriltag_for(config.large_frame_px))
                                 if config.large_frame_px else None)
         self._retry: Decoder | None = None
@@ -295,15 +303,25 @@ class Detector:
         t0 = time.perf_counter()
         gray = as_gray_u8(image)
         cam = self.camera_for(gray.shape[1], gray.shape[0])
+        cells = gray  # the frame the tags' cells are read on (cells.py)
         roi = self._roi(t, gray.shape)
         dets = self._decoder(gray, roi)
         if roi is not None and not self._pad_inside(dets, roi, cam, gray.shape):
             roi = None  # the pad left the region (or part of it did): the whole frame
             dets = self._decoder(gray)
+        raw = gray  # the frame as captured (the corner model was trained on such frames)
         if not dets and cfg.low_contrast_retry and _low_contrast(gray, cfg.low_contrast_span):
             # the later stages (candidates, CNN, cell read, refinement) use the enhanced copy too:
             # at 3-10 % contrast no edge in the frame itself clears their thresholds
-            gray = normalise_contrast(gray)
+            unknown = unknown_pixels(gray, cfg.low_contrast_span / 2)
+            # the cells are read where the frame shows the pad: an occluder's pixels, filled with
+            # the local mean below, read as unknown (0), not as wrong. Not a glare blob's (the parts
+            # with clipped pixels): there a layer whose cells then read made poses 5-6 % off in
+            # range, its corners beside the blob 7-9 px off (seed 12345: 2 of 20 foggy glare frames)
+            enhanced = normalise_contrast(gray, unknown=unknown)
+            cells = enhanced.copy()
+            cells[_occluders(unknown, gray)] = 0
+            gray = enhanced
             dets = self._retry_decoder(gray)
             roi = None
         self._frames_since_full = 0 if roi is None else self._frames_since_full + 1
@@ -332,13 +350,14 @@ class Detector:
         keep: set[int] = set()  # layers whose corners are final as found (not refined again)
         from_nesting: set[int] = set()  # layers found where an undecoded layer's nesting put them
         if self.verifier is not None and quads:
-            self._verify(gray, quads[:cfg.max_verify], dets, refined, layers_of=[k for k, _ in predicted])
+            self._verify(gray, quads[:cfg.max_verify], dets, refined, layers_of=[k for k, _ in predicted],
+                         cells=cells)
         if not dets and self.verifier is not None and cfg.candidates.enabled:
             # video, nothing decoded or accepted: the last decoded pose's layers, followed here
             tracked = self._tracked_quads(gray, t)
             if tracked:
                 self._verify(gray, [q for _, q in tracked], dets, refined, layers_of=[k for k, _ in tracked],
-                             tracked=True)
+                             tracked=True, cells=cells)
                 quads += [q for _, q in tracked]
         if lines_due and not dets:
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
@@ -350,9 +369,17 @@ class Detector:
             more = [q for q in found if not any(_same_corners(q, o) for o in quads)]
             quads += more
             if more:
-                self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True)
+                self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True, cells=cells)
         else:
             self._frames_since_lines += 1
+        if not dets and self._proposer is not None and cfg.candidates.enabled:
+            # still nothing: the corner model's quads, but not one another stage found as well
+            more = [q for _, q in self._proposer(raw)
+                    if _inside(q, gray.shape) and mean_side(q) >= cfg.candidates.min_side_px
+                    and not any(_same_corners(q, o) for o in quads)]
+            if more:
+                quads += more
+                self._verify(gray, more[:cfg.max_verify], dets, refined, cells=cells)
         if cfg.nest_from_verified and self.verifier is not None and cfg.candidates.enabled and dets \
                 and not any(d.decoded for d in dets) and len({d.layer for d in dets}) < len(self.pad.layers):
             # nothing decoded, a layer accepted: the nesting says where the others are, as it does
@@ -363,7 +390,7 @@ class Detector:
             if nested:
                 n = len(dets)
                 self._verify(gray, [q for _, q in nested], dets, refined, layers_of=[k for k, _ in nested],
-                             keep=keep)
+                             keep=keep, cells=cells)
                 quads += [q for _, q in nested]
                 from_nesting.update(range(n, len(dets)))
         t3 = time.perf_counter()
@@ -397,15 +424,15 @@ class Detector:
         # cut_layer_max_mismatch asks for)
         if use and not any(dets[i].decoded for i in use) and cfg.code_other_max >= 0:
             # integrity: a CNN layer whose cells read as another tag of the family is that tag
-            other = [i for i in use if self._names_other_tag(gray, dets[i].corners, dets[i].layer)]
+            other = [i for i in use if self._names_other_tag(cells, dets[i].corners, dets[i].layer)]
             rejected += other
             kept = [i for i in kept if i not in other]
             use = [i for i in use if i not in other]
         if use and not any(dets[i].decoded for i in use) \
                 and len([i for i in use if i not in from_nesting]) < cfg.verified_alone_layers \
-                and not any(i in code_read or self._code_reads(gray, dets[i].corners, dets[i].layer) for i in use) \
+                and not any(i in code_read or self._code_reads(cells, dets[i].corners, dets[i].layer) for i in use) \
                 and not (cfg.cut_layers_name_the_pad and any(
-                    self._code_reads(gray, dets[i].corners, dets[i].layer, cfg.cut_layer_max_mismatch)
+                    self._code_reads(cells, dets[i].corners, dets[i].layer, cfg.cut_layer_max_mismatch)
                     for i in sorted(partial))):
             rejected += use
             kept = [i for i in kept if i not in use]
@@ -440,7 +467,8 @@ class Detector:
 
     def _verify(self, gray: np.ndarray, quads: list[np.ndarray], dets: list[LayerDetection],
                 refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = (),
-                tracked: bool = False, retry: bool = True, keep: set[int] | None = None) -> None:
+                tracked: bool = False, retry: bool = True, keep: set[int] | None = None,
+                cells: np.ndarray | None = None) -> None:
         """The CNN's verdicts on candidate quads: a layer is appended to ``dets`` on a high score
         alone, or on a mid score when its cells, read on the edge-refined corners (kept in
         ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
@@ -466,7 +494,11 @@ class Detector:
 
         keep: the quads are predictions whose corners are final (``nest_agree``): a verdict must
         name their layer, and an accepted one keeps the quad's corners (its index goes in
-        ``keep``, or in ``refined`` when its cells were read on them)."""
+        ``keep``, or in ``refined`` when its cells were read on them).
+
+        cells: the frame the cells are read on (default ``gray``; on the enhanced copy of a foggy
+        frame, that copy with an occluder's pixels at 0: unknown)."""
+        cells = gray if cells is None else cells
         code_always = code_always or tracked
         cfg = self.config
         unsure = []  # candidates refused without much conviction: tried again on refined corners
@@ -484,7 +516,7 @@ class Detector:
                 verdict = replace(verdict, layer=layers_of[q], oriented=True, corners=quads[q])
             elif not verdict.oriented:
                 if q >= len(layers_of):
-                    self._verify_unoriented(gray, verdict, dets, refined)
+                    self._verify_unoriented(gray, verdict, dets, refined, cells)
                     continue
                 # a prediction: its layer and corner order are known, the rest is an oriented verdict's
                 verdict = replace(verdict, layer=layers_of[q], oriented=True)
@@ -499,14 +531,14 @@ class Detector:
                 dets.append(d)
                 continue
             rc = d.corners if tracked or keep is not None else refine_corners(gray, d.corners)
-            if self._code_reads(gray, rc, d.layer):
+            if self._code_reads(cells, rc, d.layer):
                 refined[len(dets)] = rc
                 dets.append(d)
         if unsure:
-            self._verify(gray, [refine_corners(gray, quads[q]) for q in unsure], dets, refined, code_always,
+            self._verify(gray, [refine_corners(gray, quads[q]) for q in unsure], dets, refined, code_always, cells=cells,
                          retry=False)
 
-    def _verify_unoriented(self, gray, verdict, dets, refined) -> None:
+    def _verify_unoriented(self, gray, verdict, dets, refined, cells) -> None:
         """An any-pad verdict on a quad nothing predicted: the cell read, on the edge-refined
         corners, names the layer and the tag's corner 0 (the best reading of the layers not yet
         found, in the four corner orders), or the quad is dropped."""
@@ -515,7 +547,7 @@ class Detector:
         if any(quad_overlaps(corners, d.corners) for d in dets):
             return
         rc = refine_corners(gray, corners)
-        reads = cell_agreement_any_order(gray, rc, self.pad.layers, occluded_unknown=cfg.code_occluded_unknown)
+        reads = cell_agreement_any_order(cells, rc, self.pad.layers, occluded_unknown=cfg.code_occluded_unknown)
         # reads: (layer, order, (known, mismatching))
         have = {d.layer for d in dets}
         best = None
@@ -783,48 +815,85 @@ def _sharpness(img: np.ndarray, pts: np.ndarray) -> float:
 
 def _low_contrast(gray: np.ndarray, limit: float) -> bool:
     """Whether the frame has less contrast than ``limit`` grey levels (on every 4th pixel: cheap):
-    its 1st-99th percentile range is less, or, glare aside, both that range and every step
-    between neighbouring samples (4 px apart) are. Clipped pixels (>= 250) and a halo around them
-    are the glare: a saturated blob over a foggy frame used to be its contrast (severe seed 100:
-    118-141 grey levels on low contrast + glare frames, all missed). The step keeps a small clear
-    pad on calm water beside glare out: its edges step 211-218 where fog steps at most 50, and
-    the enhanced copy hurt it (classic bench --hard glare: 97.5 -> 85 % without the step)."""
+    its 1st-99th percentile range is less, or, outliers of one sign aside, every step between
+    neighbouring samples (4 px apart) is.
+
+    The outliers (more than limit / 2 from the frame's median, on a 3x3 mean of the samples
+    against noise) are a glare blob (bright, clipped) or an occluder (a dark or bright bar) over
+    a foggy frame: they used to be its contrast (severe seed 100: 118-141 grey levels on low
+    contrast + glare frames, all missed; 15 of 20 low contrast + occlusion frames not sent to the
+    enhanced copy). Outliers of both signs are a clear object (a pad's black and white cells
+    against water): not low contrast. The step keeps a small clear pad on calm water beside glare
+    out: its edges step 211-218 where fog steps at most 50, and the enhanced copy hurt it (classic
+    bench --hard glare: 97.5 -> 85 % without the step)."""
     import cv2
 
     g = gray[::4, ::4]
     lo, hi = np.percentile(g, (1, 99))
     if hi - lo < limit:
         return True
-    lit = g < 250
-    if lit.sum() <= g.size // 2:
+    s = cv2.blur(g, (3, 3)).astype(np.int16)
+    m = float(np.median(s))
+    dark, bright = s < m - limit / 2, (s > m + limit / 2) | (g >= 250)
+    few = max(4, g.size // 1000)  # samples of noise, not an object
+    far = dark | bright
+    if (dark.sum() > few and bright.sum() > few) or far.sum() > g.size // 2:
         return False
-    llo, lhi = np.percentile(g[lit], (1, 99))
-    if lhi - llo >= limit:
-        return False
-    away = cv2.erode((lit & (g > 5)).astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
+    away = cv2.erode((~far & (g > 5)).astype(np.uint8), np.ones((7, 7), np.uint8)).astype(bool)
     f = g.astype(np.int16)
     dx = np.abs(np.diff(f, axis=1))[away[:, 1:] & away[:, :-1]]
     dy = np.abs(np.diff(f, axis=0))[away[1:] & away[:-1]]
     return max(int(dx.max(initial=0)), int(dy.max(initial=0))) < limit
 
 
-def normalise_contrast(gray: np.ndarray, sigma: float = 1.5) -> np.ndarray:
+def unknown_pixels(gray: np.ndarray, outlier: float, sigma: float = 1.5) -> np.ndarray:
+    """(h, w) bool: pixels of a foggy frame that show something else than the scene behind the
+    fog: clipped (>= 250: glare) or, smoothed (Gaussian, sigma px), more than ``outlier`` grey
+    levels from the fog's level (a dark or bright occluder), with a 9 px margin (the halo, a
+    blurred edge). The fog's level is a median over 31 x 31 cells of 16 px (the frame at 1/16
+    size), so a bar up to about 250 px wide does not move it, and a slow gradient does."""
+    import cv2
+
+    h, w = gray.shape
+    small = cv2.resize(gray, (max(1, w // 16), max(1, h // 16)), interpolation=cv2.INTER_AREA)
+    k = max(3, min(31, (min(small.shape) - 1) | 1))
+    level = cv2.resize(cv2.medianBlur(small, k), (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
+    f = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sigma)
+    bad = (gray >= 250) | (np.abs(f - level) > outlier)
+    return cv2.dilate(bad.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+
+
+def _occluders(unknown: np.ndarray, gray: np.ndarray) -> np.ndarray:
+    """The parts of ``unknown`` (unknown_pixels) without a clipped pixel (>= 250): occluders, not
+    glare."""
+    import cv2
+
+    _, lab = cv2.connectedComponents(unknown.astype(np.uint8), connectivity=8)
+    glare = np.unique(lab[gray >= 250])
+    return unknown & ~np.isin(lab, glare[glare > 0])
+
+
+def normalise_contrast(gray: np.ndarray, sigma: float = 1.5, unknown: np.ndarray | None = None) -> np.ndarray:
     """Denoised (Gaussian, sigma px) and locally normalised (zero mean, unit deviation over a
     window of 1/20 of the frame width) copy of a frame, as uint8 around 128. A symmetric blur
     and a smooth normalisation move no step edge; a 3 % contrast pad in sigma-8 noise decodes
-    in it (measured in docs/detector.md)."""
+    in it (measured in docs/detector.md).
+
+    unknown: (h, w) bool, pixels that take the local mean of the rest first (``unknown_pixels``);
+    default: the clipped ones (>= 250) and a 9 px margin. A glare blob's or an occluder's edge
+    would otherwise set the local deviation and hide a faint pad beside it."""
     import cv2
 
     f = gray.astype(np.float32)
     win = max(15, gray.shape[1] // 20) | 1
-    clipped = gray >= 250
-    if clipped.any():
-        # glare: clipped pixels and their halo take the local mean of the rest, or the blob's edge
-        # would set the local deviation and hide a faint pad beside it
-        clipped = cv2.dilate(clipped.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
-        lit = (~clipped).astype(np.float32)
+    if unknown is None:
+        unknown = gray >= 250
+        if unknown.any():
+            unknown = cv2.dilate(unknown.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    if unknown.any():
+        lit = (~unknown).astype(np.float32)
         fill = cv2.blur(f * lit, (win, win)) / np.maximum(cv2.blur(lit, (win, win)), 1e-3)
-        f = np.where(clipped, fill, f)
+        f = np.where(unknown, fill, f)
     f = cv2.GaussianBlur(f, (0, 0), sigma)
     m = cv2.blur(f, (win, win))
     v = cv2.blur(f * f, (win, win)) - m * m

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["water_background", "draw_clutter"]
+__all__ = ["water_background", "draw_clutter", "clutter_frames"]
 
 
 def water_background(height: int, width: int, rng: np.random.Generator, level: float = 0.35) -> np.ndarray:
@@ -42,3 +42,13 @@ def draw_clutter(img: np.ndarray, rng: np.random.Generator, count: int) -> np.nd
             inner = c + (box - c) * rng.uniform(0.3, 0.7)
             cv2.fillPoly(img, [np.round(inner).astype(np.int32)], float(rng.uniform(0, 1)) * scale)
     return img
+
+
+def clutter_frames(camera, n: int, seed: int = 12):
+    """Background-only frames full of quads: boxes, tiles, nested squares, on water or flat."""
+    rng = np.random.default_rng(seed)
+    base = (water_background(camera.height, camera.width, rng) * 255).astype(np.uint8)
+    for i in range(n):
+        img = base.copy() if i % 2 else np.full_like(base, int(rng.integers(60, 200)))
+        draw_clutter(img, rng, int(rng.integers(20, 60)))
+        yield np.clip(img.astype(np.float32) + rng.normal(0, 3, img.shape), 0, 255).astype(np.uint8)

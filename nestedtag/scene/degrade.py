@@ -3,11 +3,15 @@ and the adverse classes at a tester's severities (the severe bench and `dataset 
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 
-__all__ = ["motion_blur_kernel", "degrade", "adverse", "ADVERSE"]
+__all__ = ["motion_blur_kernel", "degrade", "adverse", "ADVERSE", "ADVERSE_CLASSES"]
 
 ADVERSE = ("low_contrast", "motion_blur", "glare", "occlusion", "partial")  # "partial" is a view, not an effect
+# every class alone, then every pair: what the severe bench reports and the corner model trains on
+ADVERSE_CLASSES = tuple((k,) for k in ADVERSE) + tuple(itertools.combinations(ADVERSE, 2))
 
 
 def motion_blur_kernel(n: int, angle_deg: float) -> np.ndarray:
