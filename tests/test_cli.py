@@ -4,6 +4,7 @@ import subprocess
 import sys
 
 import numpy as np
+import pytest
 
 from nestedtag.cli import main
 
@@ -108,3 +109,19 @@ def test_wilson_interval_matches_the_textbook():
     np.testing.assert_allclose(wilson(10, 20), (0.2993, 0.7007), atol=1e-4)
     np.testing.assert_allclose(wilson(0, 20), (0.0, 0.1611), atol=1e-4)
     np.testing.assert_allclose(wilson(20, 20), (0.8389, 1.0), atol=1e-4)
+
+
+def test_train_corners_makes_frames_trains_and_exports(tmp_path, capsys):
+    """`nestedtag train-corners`: frames made where missing, a model trained and exported; a
+    folder without frames to load is one clear line."""
+    pytest.importorskip("torch")
+    out = tmp_path / "run"
+    assert main(["train-corners", "--data", str(tmp_path / "data"), "--frames", "3", "--seeds", "4",
+                 "--out", str(out), "--epochs", "1", "--export", str(out / "c.onnx"), "--quiet"]) == 0
+    assert (tmp_path / "data" / "corners-4-000.npz").exists() and (out / "c.onnx").exists()
+    assert "best validation loss" in capsys.readouterr().out
+    from nestedtag.datasets.corners import load_corner_set
+    from nestedtag.errors import NestedtagError
+
+    with pytest.raises(NestedtagError, match="no corner shards"):
+        load_corner_set(tmp_path / "empty")

@@ -135,6 +135,10 @@ def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out
     order = rng.permutation(n)
     n_val = max(1, int(n * val_share))
     val, tr = order[:n_val], order[n_val:]
+    if len(tr) == 0:
+        from nestedtag.errors import ConfigError
+
+        raise ConfigError(f"{n} frame(s) leave none to train on after the validation share: make more frames")
     if init is not None:
         ck = torch.load(init, map_location="cpu")
         width, fpn = ck["width"], ck["fpn"]
