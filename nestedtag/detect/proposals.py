@@ -75,8 +75,8 @@ class CornerProposer:
 def _group(pos: np.ndarray, centre: np.ndarray, score: np.ndarray):
     """Yields (quad (4, 2), score) from corner positions whose pad centres agree (within half the
     corner's distance to its centre, 2 px at least: the centre vectors of a 50-250 px tag are
-    2-20 px off), strongest corners first, at most one corner per quarter turn around the
-    group's centre."""
+    2-20 px off), strongest corners first, each at least 60 deg from the others around the
+    group's centre (one per corner of the quad)."""
     free = np.ones(len(pos), bool)
     reach = np.linalg.norm(centre - pos, axis=1)
     for i in np.argsort(-score):
@@ -88,9 +88,11 @@ def _group(pos: np.ndarray, centre: np.ndarray, score: np.ndarray):
         c = centre[members].mean(axis=0)
         ang = np.arctan2(pos[members, 1] - c[1], pos[members, 0] - c[0])
         chosen: list[int] = []
-        for m, a in zip(members, ang):  # a corner per side of the centre: 60 deg apart at least
-            if all(abs((a - ang[list(members).index(o)] + np.pi) % (2 * np.pi) - np.pi) > np.pi / 3 for o in chosen):
+        taken: list[float] = []  # the chosen corners' angles
+        for m, a in zip(members, ang):
+            if all(abs((a - b + np.pi) % (2 * np.pi) - np.pi) > np.pi / 3 for b in taken):
                 chosen.append(int(m))
+                taken.append(float(a))
             if len(chosen) == 4:
                 break
         if len(chosen) < 3:
