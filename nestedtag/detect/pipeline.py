@@ -108,7 +108,7 @@ class DetectorConfig:
     # thread); frames without times get it every time. It was 3: once a layer found predicts the
     # others, line quads feed more poses (severe videos seed 100: 65.0 -> 73.1 % at 1)
     # nothing decoded, and no other stage's quad accepted: quads from the dense corner model
-    # (proposals.py, the whole frame at 320x180, about 6 ms), judged by the CNN as any candidate.
+    # (proposals.py, the whole frame at 320x180, 5-6 ms), judged by the CNN as any candidate.
     # Last, not first: ahead of the contour quads they took the CNN's budget and skipped the line
     # stage (severe seed 100: 63.7 -> 61.7 % first, 66.0 % last)
     corner_proposals: bool = True
