@@ -13,17 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
+from nestedtag.detect.proposals import INPUT_WH
 from nestedtag.errors import ConfigError
 
-__all__ = ["SCALE", "INPUT_HW", "corner_frames", "build_corner_set", "load_corner_set"]
-
-SCALE = 4  # full-resolution pixels per model-input pixel
-INPUT_HW = (180, 320)  # the model's input: a 1280x720 frame at a quarter
-
-
-def _to_input(px: np.ndarray) -> np.ndarray:
-    """Full-resolution pixel coordinates -> model-input pixel coordinates (area downscaling)."""
-    return (np.asarray(px, np.float32) + 0.5) / SCALE - 0.5
+__all__ = ["corner_frames", "build_corner_set", "load_corner_set"]
 
 
 def corner_frames(n: int, seed: int, background: float = 0.15, plain: float = 0.25):
@@ -43,7 +36,7 @@ def corner_frames(n: int, seed: int, background: float = 0.15, plain: float = 0.
     rng = np.random.default_rng(seed)
     bgs = [water_background(cam.height, cam.width, np.random.default_rng(seed * 7 + k)) for k in range(4)]
     clutter = clutter_frames(cam, n, seed * 7 + 5)
-    size = (INPUT_HW[1], INPUT_HW[0])
+    scale = cam.width / INPUT_WH[0]  # full-resolution pixels per model-input pixel (area downscaling)
     for i in range(n):
         u = rng.random()
         corners = np.zeros((3, 4, 2), np.float32)
@@ -51,7 +44,7 @@ def corner_frames(n: int, seed: int, background: float = 0.15, plain: float = 0.
         if u < background:
             img = next(clutter) if rng.random() < 0.6 else np.clip(
                 bgs[i % len(bgs)] * 255 + rng.normal(0, rng.uniform(2, 8), bgs[0].shape), 0, 255).astype(np.uint8)
-            yield cv2.resize(img, size, interpolation=cv2.INTER_AREA), corners, seen
+            yield cv2.resize(img, INPUT_WH, interpolation=cv2.INTER_AREA), corners, seen
             continue
         cls = () if u < background + plain else ADVERSE_CLASSES[int(rng.integers(len(ADVERSE_CLASSES)))]
         ids = rng.choice(200, 3, replace=False)
@@ -65,9 +58,9 @@ def corner_frames(n: int, seed: int, background: float = 0.15, plain: float = 0.
         img = np.clip(np.round(img + rng.normal(0, sigma, img.shape)), 0, 255).astype(np.uint8)
         for k, L in enumerate(r.layers[:3]):
             c = np.asarray(L.corners, np.float32)
-            corners[k] = _to_input(c)
+            corners[k] = (c + 0.5) / scale - 0.5
             seen[k] = (c[:, 0] >= 0) & (c[:, 0] <= cam.width - 1) & (c[:, 1] >= 0) & (c[:, 1] <= cam.height - 1)
-        yield cv2.resize(img, size, interpolation=cv2.INTER_AREA), corners, seen
+        yield cv2.resize(img, INPUT_WH, interpolation=cv2.INTER_AREA), corners, seen
 
 
 def build_corner_set(out_dir: str | Path, n: int, seed: int, shard_size: int = 250, progress: bool = True) -> Path:

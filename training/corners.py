@@ -19,12 +19,13 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-__all__ = ["CornerNet", "corner_targets", "train_corners", "export_corners", "STRIDE", "VEC_SCALE", "MIN_SIDE"]
+from nestedtag.detect.proposals import INPUT_WH, LAYERS, STRIDE, VEC_SCALE, normalise
 
-STRIDE = 4  # model-input pixels per output cell
-VEC_SCALE = 64.0  # the centre vector is predicted in units of this many input pixels
+__all__ = ["CornerNet", "corner_targets", "train_corners", "export_corners", "STRIDE", "VEC_SCALE", "MIN_SIDE",
+           "normalise"]
+
 MIN_SIDE = 4.0  # a layer smaller than this (input px, 16 full-resolution px) is not a target
-N_LAYERS = 3
+N_LAYERS = LAYERS
 
 
 def _conv(cin, cout, stride=1):
@@ -59,15 +60,6 @@ class CornerNet(nn.Module):
         for lat, c in ((self.lat[2], c4), (self.lat[1], c3), (self.lat[0], c2)):
             p = lat(c) + F.interpolate(p, size=c.shape[-2:], mode="bilinear", align_corners=False)
         return self.head(self.smooth(p))
-
-
-def normalise(images: np.ndarray) -> np.ndarray:
-    """uint8 frames (..., H, W) -> float32, zero mean and unit deviation per frame (fog and dusk
-    look like daylight to the model)."""
-    x = images.astype(np.float32)
-    m = x.mean(axis=(-2, -1), keepdims=True)
-    s = x.std(axis=(-2, -1), keepdims=True)
-    return (x - m) / np.maximum(s, 1.0)
 
 
 def corner_targets(corners: np.ndarray, seen: np.ndarray, hw: tuple[int, int], sigma: float = 1.0):
@@ -106,11 +98,11 @@ def _focal(logits: torch.Tensor, heat: torch.Tensor) -> torch.Tensor:
     return loss / pos.sum().clamp(min=1)
 
 
-def _batch_loss(model, x, heats, rows):
+def _batch_loss(model, x, heats, rows) -> torch.Tensor:
     out = model(x)
     loss_h = _focal(out[:, :N_LAYERS], heats)
     if len(rows) == 0:
-        return loss_h, loss_h.detach(), torch.zeros(())
+        return loss_h
     b, k, r, c = rows[:, 0].long(), rows[:, 1].long(), rows[:, 2].long(), rows[:, 3].long()
     off = torch.stack([out[b, N_LAYERS + 2 * k, r, c], out[b, N_LAYERS + 2 * k + 1, r, c]], 1)
     vec = torch.stack([out[b, 3 * N_LAYERS + 2 * k, r, c], out[b, 3 * N_LAYERS + 2 * k + 1, r, c]], 1)
@@ -118,7 +110,7 @@ def _batch_loss(model, x, heats, rows):
     # the centre vector, relative to its length: a small tag's vector matters as much as a large one's
     norm = rows[:, 6:8].norm(dim=1, keepdim=True) + 0.05
     loss_v = (torch.abs(vec - rows[:, 6:8]) / norm).mean()
-    return loss_h + loss_o + loss_v, loss_h.detach(), loss_v.detach()
+    return loss_h + loss_o + loss_v
 
 
 def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out: str | Path, epochs: int = 12,
@@ -177,7 +169,7 @@ def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out
 
             it = tqdm(it, total=(len(tr) + batch - 1) // batch, desc=f"epoch {epoch + 1}/{epochs}", leave=False)
         for x, heats, rows in it:
-            loss, _, _ = _batch_loss(model, x, heats, rows)
+            loss = _batch_loss(model, x, heats, rows)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -185,11 +177,13 @@ def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out
             tl.append(loss.item())
         model.eval()
         with torch.no_grad():
-            vl = [float(_batch_loss(model, x, h, r)[0]) for x, h, r in batches(val, False)]
+            vl = [float(_batch_loss(model, x, h, r)) for x, h, r in batches(val, False)]
         rec = {"epoch": epoch + 1, "train_loss": float(np.mean(tl)), "val_loss": float(np.mean(vl)),
                "seconds": time.time() - t0}
         history.append(rec)
-        print(rec, flush=True)
+        if progress:
+            print(f"epoch {rec['epoch']}: train loss {rec['train_loss']:.4f}, validation {rec['val_loss']:.4f} "
+                  f"({rec['seconds']:.0f} s)", flush=True)
         if rec["val_loss"] < best:
             best = rec["val_loss"]
             tmp = out / "corners.pt.tmp"
@@ -199,14 +193,14 @@ def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out
 
 
 def export_corners(checkpoint: str | Path, onnx_path: str | Path) -> Path:
-    """The checkpoint's CornerNet as ONNX (input ``frame`` (1, 1, 180, 320)), written atomically."""
+    """The checkpoint's CornerNet as ONNX (input ``frame`` (1, 1, 180, 320): INPUT_WH), written atomically."""
     ck = torch.load(checkpoint, map_location="cpu")
     model = CornerNet(ck["width"], ck["fpn"])
     model.load_state_dict(ck["state"])
     model.eval()
     onnx_path = Path(onnx_path)
     tmp = onnx_path.with_suffix(".tmp.onnx")
-    torch.onnx.export(model, torch.zeros(1, 1, 180, 320), tmp, input_names=["frame"], output_names=["maps"],
+    torch.onnx.export(model, torch.zeros(1, 1, INPUT_WH[1], INPUT_WH[0]), tmp, input_names=["frame"], output_names=["maps"],
                       opset_version=17, dynamo=False)
     tmp.replace(onnx_path)
     return onnx_path

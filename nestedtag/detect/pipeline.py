@@ -265,9 +265,13 @@ class Detector:
         self.verifier = verifier
         self._proposer = None
         if verifier is not None and config.corner_proposals:
-            from .proposals import load_default_proposer
+            from .proposals import CORNER_MODEL, load_default_proposer
 
             self._proposer = load_default_proposer()
+            if self._proposer is None:
+                warnings.warn(f"this install has no corner model ({CORNER_MODEL} is missing): the detector runs "
+                              "without its last candidate stage (reinstall, or train one with "
+                              "`nestedtag train-corners`)", stacklevel=2)
         self._decoder = Decoder(pad, config.apriltag, (config.large_frame_px, config.apriltag_for(config.large_frame_px))
                                 if config.large_frame_px else None)
         self._retry: Decoder | None = None
@@ -861,8 +865,14 @@ def unknown_pixels(gray: np.ndarray, outlier: float, sigma: float = 1.5) -> np.n
     k = max(3, min(31, (min(small.shape) - 1) | 1))
     level = cv2.resize(cv2.medianBlur(small, k), (w, h), interpolation=cv2.INTER_LINEAR).astype(np.float32)
     f = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), sigma)
-    bad = (gray >= 250) | (np.abs(f - level) > outlier)
-    return cv2.dilate(bad.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+    return _with_margin((gray >= 250) | (np.abs(f - level) > outlier))
+
+
+def _with_margin(mask: np.ndarray) -> np.ndarray:
+    """The mask grown by 4 px on every side (a 9 x 9 square): a blob's halo, a blurred edge."""
+    import cv2
+
+    return cv2.dilate(mask.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
 
 
 def _occluders(unknown: np.ndarray, gray: np.ndarray) -> np.ndarray:
@@ -891,7 +901,7 @@ def normalise_contrast(gray: np.ndarray, sigma: float = 1.5, unknown: np.ndarray
     if unknown is None:
         unknown = gray >= 250
         if unknown.any():
-            unknown = cv2.dilate(unknown.astype(np.uint8), np.ones((9, 9), np.uint8)).astype(bool)
+            unknown = _with_margin(unknown)
     if unknown.any():
         lit = (~unknown).astype(np.float32)
         fill = cv2.blur(f * lit, (win, win)) / np.maximum(cv2.blur(lit, (win, win)), 1e-3)

@@ -15,13 +15,24 @@ import numpy as np
 
 from nestedtag.io import DATA_DIR
 
-__all__ = ["CornerProposer", "CORNER_MODEL", "load_default_proposer"]
+__all__ = ["CornerProposer", "CORNER_MODEL", "load_default_proposer", "INPUT_WH", "STRIDE", "VEC_SCALE",
+           "LAYERS", "normalise"]
 
 CORNER_MODEL = DATA_DIR / "corners.onnx"
-_INPUT_WH = (320, 180)
-_STRIDE = 4  # training/corners.py: STRIDE, VEC_SCALE, three layers
-_VEC_SCALE = 64.0
-_LAYERS = 3
+# the model's contract, shared with its frames (datasets/corners.py) and training (training/corners.py)
+INPUT_WH = (320, 180)  # the frame at this size (1280x720 at a quarter)
+STRIDE = 4  # input pixels per output cell
+VEC_SCALE = 64.0  # the centre vector is predicted in units of this many input pixels
+LAYERS = 3  # heatmap, offset and vector channels per layer, outermost first
+
+
+def normalise(images: np.ndarray) -> np.ndarray:
+    """uint8 frames (..., H, W) -> float32, zero mean and unit deviation per frame (fog and dusk
+    look like daylight to the model)."""
+    x = images.astype(np.float32)
+    m = x.mean(axis=(-2, -1), keepdims=True)
+    sd = x.std(axis=(-2, -1), keepdims=True)
+    return (x - m) / np.maximum(sd, 1.0)
 
 
 class CornerProposer:
@@ -43,17 +54,16 @@ class CornerProposer:
         """(15, 45, 80) raw outputs for a uint8 frame (resized to 320x180)."""
         import cv2
 
-        small = cv2.resize(gray, _INPUT_WH, interpolation=cv2.INTER_AREA).astype(np.float32)
-        x = (small - small.mean()) / max(float(small.std()), 1.0)
+        x = normalise(cv2.resize(gray, INPUT_WH, interpolation=cv2.INTER_AREA))
         return self.session.run(None, {"frame": x[None, None]})[0][0]
 
     def __call__(self, gray: np.ndarray) -> list[tuple[int, np.ndarray]]:
         import cv2
 
         out = self.maps(gray)
-        sx, sy = gray.shape[1] / _INPUT_WH[0], gray.shape[0] / _INPUT_WH[1]
+        sx, sy = gray.shape[1] / INPUT_WH[0], gray.shape[0] / INPUT_WH[1]
         found = []
-        for k in range(_LAYERS):
+        for k in range(LAYERS):
             heat = 1 / (1 + np.exp(-out[k]))
             peak = (heat >= cv2.dilate(heat, np.ones((3, 3), np.uint8))) & (heat > self.threshold)
             rows, cols = np.nonzero(peak)
@@ -61,10 +71,10 @@ class CornerProposer:
                 continue
             top = np.argsort(-heat[rows, cols])[:self.per_layer]
             rows, cols = rows[top], cols[top]
-            pos = np.column_stack([cols + out[_LAYERS + 2 * k, rows, cols],
-                                   rows + out[_LAYERS + 2 * k + 1, rows, cols]]) * _STRIDE
-            vec = np.column_stack([out[3 * _LAYERS + 2 * k, rows, cols],
-                                   out[3 * _LAYERS + 2 * k + 1, rows, cols]]) * _VEC_SCALE
+            pos = np.column_stack([cols + out[LAYERS + 2 * k, rows, cols],
+                                   rows + out[LAYERS + 2 * k + 1, rows, cols]]) * STRIDE
+            vec = np.column_stack([out[3 * LAYERS + 2 * k, rows, cols],
+                                   out[3 * LAYERS + 2 * k + 1, rows, cols]]) * VEC_SCALE
             for quad, score in _group(pos, pos + vec, heat[rows, cols]):
                 full = np.column_stack([(quad[:, 0] + 0.5) * sx - 0.5, (quad[:, 1] + 0.5) * sy - 0.5])
                 found.append((score, k, full))
