@@ -1091,6 +1091,45 @@ def test_corner_groups_make_quads_in_libapriltags_sense():
     assert min(np.linalg.norm(q3 - [50, 100], axis=1)) < 1e-9  # the missing corner, completed
 
 
+def test_zoom_crop_maps_its_pixels_to_the_frames():
+    """proposals.zoom_crop: a blob's centroid in the crop, mapped by the returned affine, lands
+    where the blob is in the frame, for crops smaller than, as large as and larger than the
+    model's input (the last shrinks the frame first), and for a crop past the frame's edge."""
+    from nestedtag.detect.proposals import INPUT_WH, zoom_crop
+
+    g = np.zeros((720, 1280), np.uint8)
+    cv2.circle(g, (700, 333), 6, 255, -1)
+    for centre, width in [((690.0, 340.0), 100), ((690.0, 340.0), 320), ((690.0, 340.0), 900),
+                          ((720.0, 330.0), 160.0), ((1000.0, 340.0), 640)]:
+        crop, M = zoom_crop(g, centre, width)
+        assert crop.shape == INPUT_WH[::-1]
+        m = cv2.moments(crop.astype(np.float32))
+        u = np.array([m["m10"], m["m01"]]) / m["m00"]
+        assert np.allclose(M @ np.r_[u, 1.0], (700, 333), atol=0.05), (centre, width, M @ np.r_[u, 1.0])
+
+
+def test_a_zoomed_look_places_the_corners_of_small_tags(spec, cam, seed):
+    """The corner model's second, zoomed look (CornerProposer.zoom) at the pad centres its first
+    look predicts: more glared and occluded frames get a quad within 10 % of a layer's width of
+    the truth (seeds 1, 2, 7, 11, 12345, 45 frames each: 20-27 without it, 24-34 with it)."""
+    from nestedtag.bench import severe
+    from nestedtag.detect.proposals import CornerProposer
+
+    frames = severe.severe_frames(spec, cam, 15, seed, classes=(("glare",), ("low_contrast", "glare"),
+                                                                 ("glare", "occlusion")))
+
+    def near(proposer) -> int:
+        hits = 0
+        for _, img, r in frames:
+            errs = [min(np.linalg.norm(np.roll(q, s, axis=0) - r.layers[k].corners, axis=1).max()
+                        for s in range(4)) / r.layers[k].width_px for k, q in proposer(img)]
+            hits += bool(errs) and min(errs) < 0.1
+        return hits
+
+    plain, zoomed = near(CornerProposer(zoom=0)), near(CornerProposer(zoom=2))
+    assert zoomed >= plain + 2, (plain, zoomed)
+
+
 def test_corner_proposals_find_pads_the_other_stages_miss(spec, cam, seed):
     """The dense corner model (proposals.py, the bundled corners.onnx) runs when no other stage
     found anything: on blurred and glared frames its quads add poses, and on clutter frames they
