@@ -488,10 +488,11 @@ def _train_corners_args(p):
     p.add_argument("--frames", type=_number(int, 1), default=3000, help="frames to make per seed (default 3000)")
     p.add_argument("--seeds", type=_number(int, 0), nargs="+", default=[50001, 50002],
                    help="seeds of the frames (default 50001 50002: the bundled model's)")
-    p.add_argument("--out", required=True, help="run folder: corners.pt (the best epoch)")
+    p.add_argument("--out", required=True, help="run folder: corners.pt (the best epoch) and checkpoint.pt (the "
+                   "last whole epoch: run the same command again to resume a stopped run)")
     p.add_argument("--epochs", type=_number(int, 1), default=10)
     p.add_argument("--lr", type=_number(float, 0, open_low=True), default=2e-3, help="peak learning rate")
-    p.add_argument("--init", help="a corners.pt to start from (fine-tuning)")
+    p.add_argument("--init", help="a corners.pt to start from (fine-tuning; ignored when --out holds a run to resume)")
     p.add_argument("--export", help="also write this ONNX file (what flies: nestedtag/data/corners.onnx)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
 

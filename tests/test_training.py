@@ -475,6 +475,35 @@ def test_corner_frames_label_the_corners_they_show(tmp_path):
     assert images.shape == (6, 180, 320) and corners.shape == (6, 3, 4, 2) and seen.shape == (6, 3, 4)
 
 
+def test_corner_training_resumes_where_it_stopped(tmp_path):
+    """train_corners: a run stopped after one epoch and called again goes on from its checkpoint
+    to the same weights as a run never stopped; a resume with other settings, and an --init that
+    is not a corner-model checkpoint, are each one clear error."""
+    from nestedtag.datasets.corners import corner_frames
+    from nestedtag.errors import ConfigError
+    from nestedtag.training.corners import train_corners
+
+    frames = list(corner_frames(12, seed=3, background=0.1))
+    data = [np.stack([f[i] for f in frames]) for i in range(3)]
+    kw = dict(epochs=3, batch=4, lr=3e-3, val_share=0.25, progress=False, width=4, fpn=8)
+    whole = train_corners(*data, tmp_path / "whole", **kw)
+    first = train_corners(*data, tmp_path / "cut", stop_after=1, **kw)
+    assert len(first["history"]) == 1
+    rest = train_corners(*data, tmp_path / "cut", **kw)
+    assert [h["epoch"] for h in rest["history"]] == [1, 2, 3]
+    a = torch.load(tmp_path / "whole" / "checkpoint.pt", weights_only=True)["model"]
+    b = torch.load(tmp_path / "cut" / "checkpoint.pt", weights_only=True)["model"]
+    assert all(torch.allclose(a[k].float(), b[k].float(), atol=1e-5) for k in a)
+    assert rest["history"][-1]["val_loss"] == pytest.approx(whole["history"][-1]["val_loss"], rel=1e-4)
+    with pytest.raises(ConfigError, match="other settings.*lr"):
+        train_corners(*data, tmp_path / "cut", **{**kw, "lr": 1e-3})
+    torch.save({"model": {}, "config": {"n_layers": 3}}, tmp_path / "verifier.pt")
+    with pytest.raises(ConfigError, match="not a corner-model checkpoint"):
+        train_corners(*data, tmp_path / "new", init=tmp_path / "verifier.pt", **kw)
+    with pytest.raises(ConfigError, match="no such checkpoint"):
+        train_corners(*data, tmp_path / "new2", init=tmp_path / "missing.pt", **kw)
+
+
 def test_corner_targets_and_a_few_steps(tmp_path):
     """corner_targets: a heat peak of 1 at each true corner's cell, the offset inside it, the
     vector to the pad's centre; a few Adam steps lower the loss, and the ONNX export matches
@@ -504,9 +533,9 @@ def test_corner_targets_and_a_few_steps(tmp_path):
     ort = pytest.importorskip("onnxruntime")
     from nestedtag.training.corners import normalise
 
-    ck = torch.load(tmp_path / "corners.pt", map_location="cpu")
-    model = CornerNet(ck["width"], ck["fpn"])
-    model.load_state_dict(ck["state"])
+    ck = torch.load(tmp_path / "corners.pt", map_location="cpu", weights_only=True)
+    model = CornerNet(ck["config"]["width"], ck["config"]["fpn"])
+    model.load_state_dict(ck["model"])
     model.eval()
     x = normalise(images[:1])[:, None]
     want = model(torch.from_numpy(x)).detach().numpy()

@@ -21,6 +21,8 @@ from torch.nn import functional as F
 
 from nestedtag.detect.proposals import INPUT_WH, LAYERS, STRIDE, VEC_SCALE, normalise
 
+from .checkpoint import load_checkpoint, load_weights
+
 __all__ = ["CornerNet", "corner_targets", "train_corners", "export_corners", "STRIDE", "VEC_SCALE", "MIN_SIDE",
            "normalise"]
 
@@ -39,6 +41,7 @@ class CornerNet(nn.Module):
 
     def __init__(self, width: int = 12, fpn: int = 24) -> None:
         super().__init__()
+        self.width, self.fpn = width, fpn
         w = width
         self.stem = nn.Sequential(_conv(1, w, 2), _conv(w, w))  # stride 2
         self.c2 = nn.Sequential(_conv(w, 2 * w, 2), _conv(2 * w, 2 * w))  # stride 4
@@ -113,31 +116,60 @@ def _batch_loss(model, x, heats, rows) -> torch.Tensor:
     return loss_h + loss_o + loss_v
 
 
+RESUMABLE_CHANGES = ("init",)  # a resume may change this (it is ignored then), nothing else
+
+
+def _corner_model(ck: dict, what: str) -> CornerNet:
+    """The CornerNet of a checkpoint read with ``load_checkpoint`` (its widths from its config)."""
+    from nestedtag.errors import ConfigError
+
+    cfg = ck["config"]
+    if not isinstance(cfg, dict) or "width" not in cfg or "fpn" not in cfg:
+        raise ConfigError(f"{what} is not a corner-model checkpoint (a verifier's? its config has no widths); "
+                          "give a train-corners run's corners.pt")
+    model = CornerNet(int(cfg["width"]), int(cfg["fpn"]))
+    load_weights(model, ck, what)
+    return model
+
+
 def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out: str | Path, epochs: int = 12,
                   batch: int = 32, lr: float = 2e-3, val_share: float = 0.1, seed: int = 0,
-                  progress: bool = True, width: int = 12, fpn: int = 24, init: str | Path | None = None) -> dict:
+                  progress: bool = True, width: int = 12, fpn: int = 24, init: str | Path | None = None,
+                  stop_after: int | None = None) -> dict:
     """Trains a CornerNet with Adam (one-cycle learning rate), keeps the best validation loss in
-    ``out/corners.pt`` (written atomically), and returns the history. init: a checkpoint to
-    start from (fine-tuning; its widths are kept)."""
+    ``out/corners.pt``, and returns the history. init: a corners.pt to start from (fine-tuning;
+    its widths are kept).
+
+    Resumable: every whole epoch goes to ``out/checkpoint.pt`` (model, optimiser, schedule, the
+    shuffling generator), and a call with the same folder and settings goes on from there (one
+    with other settings is refused, naming them). stop_after: leave after this many epochs of
+    this call (an interruption, for tests). Both files are written atomically and read with
+    ``weights_only=True``."""
+    from nestedtag.errors import ConfigError
+    from nestedtag.io import atomic_path, remove_temp_files
+
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
+    remove_temp_files(out)  # what a killed run left
     n = len(images)
     order = rng.permutation(n)
     n_val = max(1, int(n * val_share))
     val, tr = order[:n_val], order[n_val:]
     if len(tr) == 0:
-        from nestedtag.errors import ConfigError
-
         raise ConfigError(f"{n} frame(s) leave none to train on after the validation share: make more frames")
-    if init is not None:
-        ck = torch.load(init, map_location="cpu")
-        width, fpn = ck["width"], ck["fpn"]
-        model = CornerNet(width, fpn)
-        model.load_state_dict(ck["state"])
+    ckpt_path = out / "checkpoint.pt"
+    resume = load_checkpoint(ckpt_path, f"{out}: the run's") if ckpt_path.exists() else None
+    if resume is None and init is not None:
+        model = _corner_model(load_checkpoint(init, "--init"), f"--init {init}")
+        width, fpn = model.width, model.fpn
     else:
+        if resume is not None:  # the run's own widths (checked below with the rest)
+            width, fpn = int(resume["config"]["width"]), int(resume["config"]["fpn"])
         model = CornerNet(width, fpn)
+    config = {"width": width, "fpn": fpn, "epochs": epochs, "batch": batch, "lr": lr, "val_share": val_share,
+              "seed": seed, "frames": n}
     with torch.no_grad():
         hw = tuple(model(torch.zeros(1, 1, *images.shape[1:])).shape[-2:])
     targets = [corner_targets(corners[i], seen[i], hw) for i in range(n)]
@@ -145,6 +177,23 @@ def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out
     opt = torch.optim.Adam(model.parameters(), lr=lr)
     steps = epochs * ((len(tr) + batch - 1) // batch)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, lr, total_steps=steps, pct_start=0.1)
+    history: list[dict] = []
+    best = np.inf
+    start = 0
+    if resume is not None:
+        saved = resume["config"]
+        diff = [f"{k} {saved.get(k)} -> {config[k]}" for k in config
+                if k not in RESUMABLE_CHANGES and saved.get(k) != config[k]]
+        if diff:
+            raise ConfigError(f"{out} holds a corner-model run with other settings ({'; '.join(diff)}): resume with "
+                              "the same settings and frames, or use another --out")
+        load_weights(model, resume, str(ckpt_path))
+        opt.load_state_dict(resume["optimizer"])
+        sched.load_state_dict(resume["schedule"])
+        rng.bit_generator.state = resume["shuffle_rng"]
+        history, best, start = list(resume["history"]), float(resume["best"]), int(resume["epoch"])
+        if progress:
+            print(f"resuming {out} after epoch {start} of {epochs}", flush=True)
 
     def batches(idx, shuffle):
         idx = rng.permutation(idx) if shuffle else idx
@@ -157,9 +206,8 @@ def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out
             rows = np.concatenate(rows) if rows else np.zeros((0, 8), np.float32)
             yield torch.from_numpy(x), torch.from_numpy(heats), torch.from_numpy(rows)
 
-    history = []
-    best = np.inf
-    for epoch in range(epochs):
+    end = epochs if stop_after is None else min(epochs, start + stop_after)
+    for epoch in range(start, end):
         t0 = time.time()
         model.train()
         tl = []
@@ -186,17 +234,19 @@ def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out
                   f"({rec['seconds']:.0f} s)", flush=True)
         if rec["val_loss"] < best:
             best = rec["val_loss"]
-            tmp = out / "corners.pt.tmp"
-            torch.save({"state": model.state_dict(), "history": history, "width": width, "fpn": fpn}, tmp)
-            tmp.replace(out / "corners.pt")
+            with atomic_path(out / "corners.pt") as tmp:
+                torch.save({"model": model.state_dict(), "config": config, "history": history}, tmp)
+        state = {"model": model.state_dict(), "optimizer": opt.state_dict(), "schedule": sched.state_dict(),
+                 "config": config, "epoch": epoch + 1, "history": history, "best": best,
+                 "shuffle_rng": rng.bit_generator.state}
+        with atomic_path(ckpt_path) as tmp:  # an interrupted run resumes from the last whole epoch
+            torch.save(state, tmp)
     return {"history": history, "best_val_loss": best}
 
 
 def export_corners(checkpoint: str | Path, onnx_path: str | Path) -> Path:
     """The checkpoint's CornerNet as ONNX (input ``frame`` (1, 1, 180, 320): INPUT_WH), written atomically."""
-    ck = torch.load(checkpoint, map_location="cpu")
-    model = CornerNet(ck["width"], ck["fpn"])
-    model.load_state_dict(ck["state"])
+    model = _corner_model(load_checkpoint(checkpoint, "corner model"), f"corner model {checkpoint}")
     model.eval()
     onnx_path = Path(onnx_path)
     tmp = onnx_path.with_suffix(".tmp.onnx")
