@@ -1091,6 +1091,66 @@ def test_corner_groups_make_quads_in_libapriltags_sense():
     assert min(np.linalg.norm(q3 - [50, 100], axis=1)) < 1e-9  # the missing corner, completed
 
 
+def _smeared(image: np.ndarray, length: float, angle_deg: float, steps: int = 61) -> np.ndarray:
+    """A camera moving during the exposure, made another way than the bench's line kernel: the
+    mean of copies of the frame shifted along the line (sub-pixel warps)."""
+    d = np.array([np.cos(np.radians(angle_deg)), -np.sin(np.radians(angle_deg))])
+    acc = np.zeros(image.shape, np.float32)
+    for s in np.linspace(-(length - 1) / 2, (length - 1) / 2, steps):
+        M = np.float32([[1, 0, s * d[0]], [0, 1, s * d[1]]])
+        acc += cv2.warpAffine(image.astype(np.float32), M, image.shape[::-1], borderMode=cv2.BORDER_REPLICATE)
+    return acc / steps
+
+
+def test_a_smeared_frame_decodes_once_the_blur_is_undone(spec, cam, seed):
+    """deblur.py: the blur's direction (structure tensor) and length (cepstrum of the derivative
+    along it) come from the frame itself, and the Wiener filter for them lets libapriltag decode
+    frames it could not. Seeds 1, 2, 7, 12345, 12 frames of 15-45 px blur each: 11-12 over the
+    coherence gate, the angle within 10 deg on 8-11, the length within 2 px on 8-11, decoded 5-7
+    before and 9-12 after; a decoder-only detector with the stage on poses 2-4 more of them.
+    Clutter frames (40) stay under the gate (0 on seeds 1, 2, 3, 7, 11, 12345), so they never
+    pay for the stage."""
+    from nestedtag.apriltag import AprilTagDetector
+    from nestedtag.bench.hard import clutter_frames
+    from nestedtag.detect.deblur import estimate_motion_blur, wiener_deblur
+    from nestedtag.scene.backgrounds import water_background
+    from nestedtag.scene.render import render_pad
+    from nestedtag.scene.views import adverse_view
+
+    rng = np.random.default_rng(seed)
+    bg = water_background(cam.height, cam.width, np.random.default_rng(seed))
+    dec = AprilTagDetector(DetectorConfig().apriltag)
+    angle_ok = length_ok = before = after = gated = 0
+    frames = []
+    for _ in range(12):
+        R, t = adverse_view(spec, cam, rng, False)
+        n, a = int(rng.integers(15, 46)), float(rng.uniform(0, 180))
+        img = _smeared(render_pad(spec, cam, R, t, bg).image, n, a) + rng.normal(0, 2.5, (cam.height, cam.width))
+        img = np.clip(np.round(img), 0, 255).astype(np.uint8)
+        frames.append((img, t))
+        lengths, angle, coherence = estimate_motion_blur(img)
+        gated += coherence >= DetectorConfig().deblur_min_coherence
+        angle_ok += min(abs(angle - a), 180 - abs(angle - a)) < 10
+        length_ok += any(abs(L - n) <= 2 for L in lengths)
+        before += bool(dec.detect(img))
+        after += any(bool(dec.detect(wiener_deblur(img, L, angle))) for L in lengths)
+    assert gated >= 9 and angle_ok >= 7 and length_ok >= 7, (gated, angle_ok, length_ok)
+    assert after >= before + 3, (before, after)
+    # the stage in a decoder-only detector (no CNN to fall back on): 5-7 right poses without it,
+    # 8-10 with it, none wrong (the same seeds)
+    counts = {}
+    for on in (False, True):
+        det = Detector(spec, cam, DetectorConfig(deblur_retry=on), verifier=None)
+        poses = [(det.detect(img).pose, t) for img, t in frames]
+        judged = [np.linalg.norm(p.t_cp - t) < 0.05 * np.linalg.norm(t) for p, t in poses if p is not None and p.good]
+        counts[on] = (judged.count(True), judged.count(False))
+    assert counts[True][0] >= counts[False][0] + 2 and counts[True][1] == 0, counts
+    gate = DetectorConfig().deblur_min_coherence
+    assert sum(estimate_motion_blur(img)[2] >= gate for img in clutter_frames(cam, 40, seed)) <= 2
+    with pytest.raises(ConfigError, match="deblur_min_coherence"):
+        DetectorConfig(deblur_min_coherence=1.5)
+
+
 def test_zoom_crop_maps_its_pixels_to_the_frames():
     """proposals.zoom_crop: a blob's centroid in the crop, mapped by the returned affine, lands
     where the blob is in the frame, for crops smaller than, as large as and larger than the

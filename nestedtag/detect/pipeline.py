@@ -132,6 +132,17 @@ class DetectorConfig:
     # copy (docs/detector.md, Low contrast); the rest of the frame's stages then use that copy
     low_contrast_retry: bool = True
     low_contrast_span: float = 80.0
+    # motion blur, opt-in: when nothing decodes (after the fog retry) and the frame's gradients lie
+    # along one direction (structure-tensor coherence at least deblur_min_coherence: 0.18-0.77 on
+    # 15-45 px blurs, at most 0.09 on 40 clutter frames), the blur's direction and length are
+    # estimated from the frame and a Wiener filter undoes it before decoding again (deblur.py);
+    # the frame's other stages then use the restored copy. Off by default: with the CNN and the
+    # corner model it added 1-4 poses of 300 on severe seeds 21, 1234, 4321, 9001 (0 false, no
+    # more wrong) and raised the median time of a severe frame 1.5-2.4x; decoder-only
+    # (verifier=None) it posed 8-10 of 12 blurred frames where 5-7 were posed without it
+    # (docs/detector.md, "Undoing motion blur")
+    deblur_retry: bool = False
+    deblur_min_coherence: float = 0.15
     layer_weight_power: float = 2.0  # a layer's corners weigh (its side / the largest's)^this in the joint
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
     # pull the range: p95 range error at 0.5-1.5 m 0.037-0.074 % -> 0.020-0.050 % (6 bench seeds, offline)
@@ -156,6 +167,8 @@ class DetectorConfig:
                 raise ConfigError(f"large_frame_decimate / large_frame_threads: {e}") from None
         if not 0 <= self.layer_weight_power <= 8:
             raise ConfigError(f"layer_weight_power must be in [0, 8], got {self.layer_weight_power}")
+        if not 0 <= self.deblur_min_coherence <= 1:
+            raise ConfigError(f"deblur_min_coherence must be in [0, 1], got {self.deblur_min_coherence}")
         if not 0 <= self.verifier_retry_below <= 1:
             raise ConfigError(f"verifier_retry_below must be in [0, 1] (0: off), got {self.verifier_retry_below}")
         if not 0 <= self.verifier_confirm_threshold <= self.verifier_threshold:
@@ -330,6 +343,12 @@ class Detector:
             gray = enhanced
             dets = self._retry_decoder(gray)
             roi = None
+        if not dets and cfg.deblur_retry:
+            restored = self._deblurred(gray)
+            if restored is not None:
+                gray, dets = restored
+                cells = gray
+                roi = None
         self._frames_since_full = 0 if roi is None else self._frames_since_full + 1
         t1 = time.perf_counter()
         timings["decode"] = (t1 - t0) * 1e3
@@ -689,6 +708,22 @@ class Detector:
         if self._retry is None:  # the normalised copy has full contrast: libapriltag's own floor
             self._retry = Decoder(self.pad, replace(self.config.apriltag, min_white_black_diff=20))
         return self._retry
+
+    def _deblurred(self, gray: np.ndarray):
+        """(restored frame, its detections) when the frame is smeared along one direction and
+        the Wiener filter for the estimated blur (each candidate length) lets a layer decode;
+        else None (deblur.py)."""
+        from .deblur import estimate_motion_blur, wiener_deblur
+
+        lengths, angle, coherence = estimate_motion_blur(gray)
+        if coherence < self.config.deblur_min_coherence:
+            return None
+        for length in lengths:
+            restored = wiener_deblur(gray, length, angle)
+            dets = self._decoder(restored)
+            if dets:
+                return restored, dets
+        return None
 
     def _pad_inside(self, dets, roi, cam: Camera, shape) -> bool:
         """Whether the whole pad, where the largest decoded layer says it is, lies in the region

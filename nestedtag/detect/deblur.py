@@ -1,0 +1,82 @@
+"""Stage 1c: undoing a straight motion blur, when nothing decodes in a frame smeared along one line.
+
+A camera moving (or turning) during the exposure smears the frame along one direction by a
+line kernel of some length (15-45 px on ``bench --hard --severe``). With the kernel known, a
+Wiener filter restores the tag's edges well enough for libapriltag: on 40 such frames it
+decoded 40 after the filter with the true kernel, 13 before. The kernel is estimated from the
+frame itself (blind), in two steps:
+
+1. direction: the blur removes gradients along the motion, so the gradients' structure tensor
+   (summed over the frame) has its smaller eigenvector along it; its coherence
+   (l1 - l2) / (l1 + l2) says how one-sided the gradients are;
+2. length: along the motion, the derivative of a frame blurred by a box of length L is the
+   frame's own step at x minus the one at x - L, divided by L: its spectrum is the frame's
+   times a comb with zeros every 1/L, so the cepstrum (the spectrum of the log spectrum,
+   averaged over the rows) has a dip at L. The deepest dips (``candidates`` of them) are tried.
+   On the severe bench's motion-blur frames (seed 100) this put the length within 1 px of the
+   truth on 16 of 20 (the cepstrum of the frame itself 14, the derivative's autocorrelation
+   10); with glare, occlusion, a partial view 12, 6 and 10 of 20; under low contrast 0.
+
+Only run when nothing decoded; a frame that decodes after it goes through the other stages
+as restored (candidates, CNN, refinement, cells), as the enhanced copy of a foggy frame does.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from nestedtag.scene.degrade import motion_blur_kernel
+
+__all__ = ["estimate_motion_blur", "wiener_deblur"]
+
+_MIN_LAG, _MAX_LAG = 8, 70  # blur lengths looked for, px
+
+
+def estimate_motion_blur(gray: np.ndarray, candidates: int = 2) -> tuple[list[int], float, float]:
+    """(lengths px, strongest first; angle deg as for ``scene.degrade.motion_blur_kernel``,
+    counter-clockwise on screen from the x axis; coherence in [0, 1])
+    of the straight motion blur that best explains the frame. No lengths when the frame's
+    derivative shows no dip in 8-70 px."""
+    import cv2
+
+    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
+    ix = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    iy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    J = np.array([[np.mean(ix * ix), np.mean(ix * iy)], [np.mean(ix * iy), np.mean(iy * iy)]])
+    w, v = np.linalg.eigh(J)  # ascending: v[:, 0] along the motion
+    coherence = float((w[1] - w[0]) / max(w[1] + w[0], 1e-9))
+    screen = float(np.degrees(np.arctan2(v[1, 0], v[0, 0])) % 180)  # clockwise on screen (y down)
+    h, wd = g.shape
+    # turn the frame so the motion runs along x, then the derivative along x, row by row
+    r = cv2.warpAffine(g, cv2.getRotationMatrix2D((wd / 2, h / 2), screen, 1.0), (wd, h))
+    d = np.diff(r[h // 4:3 * h // 4, wd // 4:3 * wd // 4], axis=1) * np.hanning(wd // 2 - 1).astype(np.float32)
+    spec = cv2.dft(d, flags=cv2.DFT_ROWS | cv2.DFT_COMPLEX_OUTPUT)  # each row's spectrum (float32)
+    logp = np.log(spec[..., 0] ** 2 + spec[..., 1] ** 2 + 1e-3).mean(axis=0)
+    cep = np.fft.irfft(logp[: d.shape[1] // 2 + 1] - logp.mean())[:_MAX_LAG + 1]
+    lags = np.arange(_MIN_LAG, _MAX_LAG)
+    dips = [int(s) for s in lags if cep[s] < cep[s - 1] and cep[s] <= cep[s + 1]]
+    dips.sort(key=lambda s: cep[s])
+    return dips[:candidates], (180.0 - screen) % 180.0, coherence
+
+
+def wiener_deblur(gray: np.ndarray, length: int, angle_deg: float, nsr: float = 0.01) -> np.ndarray:
+    """The frame through a Wiener filter for a line kernel (``motion_blur_kernel``) of this
+    length and angle: uint8.
+    nsr: the noise-to-signal power ratio it assumes (0.003-0.01 decoded 40 of 40 true-kernel
+    frames, 0.03 35)."""
+    import cv2
+
+    h, w = gray.shape
+    k = motion_blur_kernel(int(length), angle_deg)
+    n = k.shape[0]
+    # padded to sizes the DFT is fast at, the frame's edge replicated (less wrap-around ringing)
+    H, W = cv2.getOptimalDFTSize(h + n), cv2.getOptimalDFTSize(w + n)
+    f = cv2.copyMakeBorder(gray.astype(np.float32), 0, H - h, 0, W - w, cv2.BORDER_REPLICATE)
+    K = np.zeros((H, W), np.float32)
+    K[:n, :n] = k
+    K = np.roll(K, (-(n // 2), -(n // 2)), axis=(0, 1))  # centred on the origin: no shift
+    F = cv2.dft(f, flags=cv2.DFT_COMPLEX_OUTPUT)
+    Kf = cv2.dft(K, flags=cv2.DFT_COMPLEX_OUTPUT)
+    G = cv2.mulSpectrums(F, Kf, 0, conjB=True) / ((Kf[..., 0] ** 2 + Kf[..., 1] ** 2)[..., None] + nsr)
+    out = cv2.idft(G, flags=cv2.DFT_SCALE | cv2.DFT_REAL_OUTPUT)[:h, :w]
+    return np.clip(np.round(out), 0, 255).astype(np.uint8)
