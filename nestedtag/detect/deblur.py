@@ -17,8 +17,10 @@ frame itself (blind), in two steps:
    truth on 16 of 20 (the cepstrum of the frame itself 14, the derivative's autocorrelation
    10); with glare, occlusion, a partial view 12, 6 and 10 of 20; under low contrast 0.
 
-Only run when nothing decoded; a frame that decodes after it goes through the other stages
-as restored (candidates, CNN, refinement, cells), as the enhanced copy of a foggy frame does.
+Opt-in (``DetectorConfig.deblur_retry``; docs/detector.md, "Undoing motion blur", says why it
+is off by default). Only run when nothing decoded; a frame that decodes after it goes through
+the other stages as restored (candidates, CNN, refinement, cells), as the enhanced copy of a
+foggy frame does.
 """
 
 from __future__ import annotations
