@@ -497,6 +497,8 @@ def test_corner_training_resumes_where_it_stopped(tmp_path):
     assert rest["history"][-1]["val_loss"] == pytest.approx(whole["history"][-1]["val_loss"], rel=1e-4)
     with pytest.raises(ConfigError, match="other settings.*lr"):
         train_corners(*data, tmp_path / "cut", **{**kw, "lr": 1e-3})
+    with pytest.raises(ConfigError, match="other settings.*width"):
+        train_corners(*data, tmp_path / "cut", **{**kw, "width": 6})
     torch.save({"model": {}, "config": {"n_layers": 3}}, tmp_path / "verifier.pt")
     with pytest.raises(ConfigError, match="not a corner-model checkpoint"):
         train_corners(*data, tmp_path / "new", init=tmp_path / "verifier.pt", **kw)

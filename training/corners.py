@@ -116,9 +116,6 @@ def _batch_loss(model, x, heats, rows) -> torch.Tensor:
     return loss_h + loss_o + loss_v
 
 
-RESUMABLE_CHANGES = ("init",)  # a resume may change this (it is ignored then), nothing else
-
-
 def _corner_model(ck: dict, what: str) -> CornerNet:
     """The CornerNet of a checkpoint read with ``load_checkpoint`` (its widths from its config)."""
     from nestedtag.errors import ConfigError
@@ -165,7 +162,7 @@ def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out
         model = _corner_model(load_checkpoint(init, "--init"), f"--init {init}")
         width, fpn = model.width, model.fpn
     else:
-        if resume is not None:  # the run's own widths (checked below with the rest)
+        if resume is not None and init is not None:  # the widths came from --init: the run's own
             width, fpn = int(resume["config"]["width"]), int(resume["config"]["fpn"])
         model = CornerNet(width, fpn)
     config = {"width": width, "fpn": fpn, "epochs": epochs, "batch": batch, "lr": lr, "val_share": val_share,
@@ -182,8 +179,7 @@ def train_corners(images: np.ndarray, corners: np.ndarray, seen: np.ndarray, out
     start = 0
     if resume is not None:
         saved = resume["config"]
-        diff = [f"{k} {saved.get(k)} -> {config[k]}" for k in config
-                if k not in RESUMABLE_CHANGES and saved.get(k) != config[k]]
+        diff = [f"{k} {saved.get(k)} -> {config[k]}" for k in config if saved.get(k) != config[k]]  # --init may differ
         if diff:
             raise ConfigError(f"{out} holds a corner-model run with other settings ({'; '.join(diff)}): resume with "
                               "the same settings and frames, or use another --out")

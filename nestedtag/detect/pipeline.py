@@ -138,7 +138,7 @@ class DetectorConfig:
     # estimated from the frame and a Wiener filter undoes it before decoding again (deblur.py);
     # the frame's other stages then use the restored copy. Off by default: with the CNN and the
     # corner model it added 1-4 poses of 300 on severe seeds 21, 1234, 4321, 9001 (0 false, no
-    # more wrong) and raised the median time of a severe frame 1.5-2.4x; decoder-only
+    # more wrong) and made the median severe frame 1.8x slower (timed alternately); decoder-only
     # (verifier=None) it posed 8-10 of 12 blurred frames where 5-7 were posed without it
     # (docs/detector.md, "Undoing motion blur")
     deblur_retry: bool = False

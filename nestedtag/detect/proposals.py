@@ -76,63 +76,58 @@ class CornerProposer:
         out = self.maps(gray)
         sx, sy = gray.shape[1] / INPUT_WH[0], gray.shape[0] / INPUT_WH[1]
         to_full = np.array([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5]])  # model px -> frame px
-        found = self._quads(out, to_full)
+        peaks = self._peaks(out)
+        found = _quads(peaks, to_full)
         zoomed = []
-        for centre, side in self._pad_centres(out)[:self.zoom]:
+        for centre, side in _pad_centres(peaks)[:self.zoom]:
             width = INPUT_WH[0] * side * sx / ZOOM_SIDE  # the crop, in frame pixels
             if width > 0.6 * gray.shape[1]:
                 continue  # the tag is large enough in the first look
-            o, M = self._zoomed(gray, to_full @ np.r_[centre, 1.0], width)
-            zoomed += self._quads(o, M)
+            crop, M = zoom_crop(gray, to_full @ np.r_[centre, 1.0], width)
+            zoomed += _quads(self._peaks(self._run(crop)), M)
         zoomed.sort(key=lambda f: -f[0])
         found.sort(key=lambda f: -f[0])
         return [(k, q) for _, k, q in zoomed + found]
 
-    def _peaks(self, out: np.ndarray, k: int):
-        """Layer k's corners above the threshold, strongest first (at most per_layer): positions,
-        their predicted pad centres (model pixels) and scores."""
+    def _peaks(self, out: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+        """Per layer, its corners above the threshold, strongest first (at most per_layer):
+        positions, their predicted pad centres (model pixels) and scores."""
         import cv2
 
-        heat = 1 / (1 + np.exp(-out[k]))
-        peak = (heat >= cv2.dilate(heat, np.ones((3, 3), np.uint8))) & (heat > self.threshold)
-        rows, cols = np.nonzero(peak)
-        top = np.argsort(-heat[rows, cols])[:self.per_layer]
-        rows, cols = rows[top], cols[top]
-        pos = np.column_stack([cols + out[LAYERS + 2 * k, rows, cols],
-                               rows + out[LAYERS + 2 * k + 1, rows, cols]]) * STRIDE
-        vec = np.column_stack([out[3 * LAYERS + 2 * k, rows, cols],
-                               out[3 * LAYERS + 2 * k + 1, rows, cols]]) * VEC_SCALE
-        return pos, pos + vec, heat[rows, cols]
-
-    def _quads(self, out: np.ndarray, M: np.ndarray) -> list[tuple[float, int, np.ndarray]]:
-        """(score, layer, quad in frame pixels) from one look; M maps its model pixels to the frame."""
-        found = []
+        peaks = []
         for k in range(LAYERS):
-            pos, centre, score = self._peaks(out, k)
-            for quad, s in _group(pos, centre, score):
-                found.append((s, k, quad @ M[:, :2].T + M[:, 2]))
-        return found
+            heat = 1 / (1 + np.exp(-out[k]))
+            peak = (heat >= cv2.dilate(heat, np.ones((3, 3), np.uint8))) & (heat > self.threshold)
+            rows, cols = np.nonzero(peak)
+            top = np.argsort(-heat[rows, cols])[:self.per_layer]
+            rows, cols = rows[top], cols[top]
+            pos = np.column_stack([cols + out[LAYERS + 2 * k, rows, cols],
+                                   rows + out[LAYERS + 2 * k + 1, rows, cols]]) * STRIDE
+            vec = np.column_stack([out[3 * LAYERS + 2 * k, rows, cols],
+                                   out[3 * LAYERS + 2 * k + 1, rows, cols]]) * VEC_SCALE
+            peaks.append((pos, pos + vec, heat[rows, cols]))
+        return peaks
 
-    def _pad_centres(self, out: np.ndarray) -> list[tuple[np.ndarray, float]]:
-        """Where the corners say pads are: (centre in model pixels, that layer's border-square
-        side), strongest corner first, one per place and size (a corner is at side / sqrt 2 from its
-        centre; an inner layer at the same centre is a closer look)."""
-        cands = []
-        for k in range(LAYERS):
-            pos, centre, score = self._peaks(out, k)
-            cands += [(float(s), c, float(np.linalg.norm(c - p)) * np.sqrt(2)) for p, c, s in zip(pos, centre, score)]
-        cands.sort(key=lambda c: -c[0])
-        kept: list[tuple[np.ndarray, float]] = []
-        for _, c, side in cands:
-            if side >= 2.0 and not any(np.linalg.norm(c - o) < max(3.0, 0.5 * s) and 0.5 < side / s < 2.0
-                                       for o, s in kept):
-                kept.append((c, side))
-        return kept
 
-    def _zoomed(self, gray: np.ndarray, centre: np.ndarray, width: float) -> tuple[np.ndarray, np.ndarray]:
-        """The model's outputs on :func:`zoom_crop` and the map from its model pixels to the frame's."""
-        crop, M = zoom_crop(gray, centre, width)
-        return self._run(crop), M
+def _quads(peaks, M: np.ndarray) -> list[tuple[float, int, np.ndarray]]:
+    """(score, layer, quad in frame pixels) from one look's peaks; M maps its model pixels to the frame."""
+    return [(s, k, quad @ M[:, :2].T + M[:, 2]) for k, (pos, centre, score) in enumerate(peaks)
+            for quad, s in _group(pos, centre, score)]
+
+
+def _pad_centres(peaks) -> list[tuple[np.ndarray, float]]:
+    """Where the corners say pads are: (centre in model pixels, that layer's border-square side),
+    strongest corner first, one per place and size (a corner is at side / sqrt 2 from its
+    centre; an inner layer at the same centre is a closer look)."""
+    cands = [(float(s), c, float(np.linalg.norm(c - p)) * np.sqrt(2))
+             for pos, centre, score in peaks for p, c, s in zip(pos, centre, score)]
+    cands.sort(key=lambda c: -c[0])
+    kept: list[tuple[np.ndarray, float]] = []
+    for _, c, side in cands:
+        if side >= 2.0 and not any(np.linalg.norm(c - o) < max(3.0, 0.5 * s) and 0.5 < side / s < 2.0
+                                   for o, s in kept):
+            kept.append((c, side))
+    return kept
 
 
 def zoom_crop(gray: np.ndarray, centre, width: float) -> tuple[np.ndarray, np.ndarray]:
