@@ -1191,6 +1191,101 @@ def test_a_zoomed_look_places_the_corners_of_small_tags(spec, cam, seed):
     assert zoomed >= plain + 2, (plain, zoomed)
 
 
+class _RefusesEveryQuad:
+    """An oriented verifier (as the default pad's own CNN) that refuses every quad it is shown."""
+
+    def __call__(self, gray, quads):
+        return [Verdict(None, 0.99) for _ in quads]
+
+
+class _Counts:
+    """A verifier that passes quads on to another and counts them."""
+
+    def __init__(self, inner):
+        self.inner, self.seen = inner, 0
+
+    def __call__(self, gray, quads):
+        self.seen += len(quads)
+        return self.inner(gray, quads)
+
+
+def test_the_any_pad_cnn_judges_what_the_pads_own_cnn_refuses(spec, cam, seed):
+    """fallback_verifier: a candidate the pad's own CNN refuses goes to the any-pad CNN, and a
+    quad it accepts enters only when its cells read as a layer's code. With a first verifier that
+    refuses everything, on glared frames raw libapriltag cannot decode, the second one alone finds
+    the pad (seeds 1, 2, 7, 21, 12345: 14-17 right poses of 23-24, 0-2 wrong; the full detector
+    14-17 right, 0-1 wrong); it sees only refused quads; and
+    it is loaded for the default pad only (other pads have just that model)."""
+    from nestedtag import PadSpec
+    from nestedtag.apriltag import AprilTagDetector
+    from nestedtag.bench import severe
+    from nestedtag.bench.severe import _judged
+    from nestedtag.detect.onnx_verifier import ANY_PAD_MODEL, OnnxVerifier
+
+    raw = AprilTagDetector()
+    frames = [f for f in severe.severe_frames(spec, cam, 6, seed, classes=(("glare",), ("glare", "partial"),
+                                                                          ("glare", "occlusion"), ("motion_blur", "glare")))
+              if not raw.detect(f[1])]
+    judged = {}
+    for on in (False, True):
+        det = Detector(spec, cam, verifier=_RefusesEveryQuad())
+        det._fallback = _Counts(OnnxVerifier(ANY_PAD_MODEL)) if on else None
+        judged[on] = [_judged(det.detect(img).pose, r) for _, img, r in frames]
+    assert judged[False].count(True) == 0, judged  # no CNN layer, nothing decoded: no pose
+    assert judged[True].count(True) >= 11, (len(frames), judged[True])
+    assert judged[True].count(False) <= 2, judged[True]  # alone it errs at times: the pad's own CNN comes first
+    assert det._fallback.seen > 0
+    # the second CNN sees refused quads only: behind a first one that accepts every quad, none
+    accepting = Detector(spec, cam, verifier=lambda gray, quads: [Verdict(0, 1.0, q) for q in quads])
+    accepting._fallback = _Counts(OnnxVerifier(ANY_PAD_MODEL))
+    for _, img, _ in frames[:4]:
+        assert accepting.detect(img).candidates
+    assert accepting._fallback.seen == 0
+    # the second CNN is shown the first one's refusals (here quads 0 and 2) and its own refusal
+    # (of quad 0) leaves the first one's verdict
+    det = Detector(spec, cam, verifier=lambda gray, quads: [Verdict(0, 1.0, q) if i % 2 else Verdict(None, 0.9)
+                                                            for i, q in enumerate(quads)])
+    det._fallback = lambda gray, quads: [Verdict(None, 0.8, q, oriented=False) if i % 2 else Verdict(None, 0.3)
+                                         for i, q in enumerate(quads)]
+    quads = [np.array([[0, 0], [9, 0], [9, 9], [0, 9]], float) + 20 * i for i in range(4)]
+    got = det._verdicts(frames[0][1], quads)
+    assert [(v.oriented, v.corners is not None) for v in got] == [(True, False), (True, True), (False, True),
+                                                                   (True, True)], got
+    assert got[2].corners is quads[2]
+    assert Detector(spec, cam)._fallback is not None
+    assert Detector(spec, cam, DetectorConfig(fallback_verifier=False))._fallback is None
+    assert Detector(PadSpec.nested(ids=(7, 23, 101)), cam)._fallback is None
+
+
+def test_a_pose_the_second_cnn_spoils_is_solved_again_without_it(spec, cam):
+    """When layers the any-pad CNN accepted make the joint pose implausible, the frame is detected
+    again without that CNN, and its pose is taken when it is good; what a frame leaves for the next
+    (the prior, the counters) is then that second pass's, and the CNN is back for the next frame."""
+    from nestedtag.detect.pipeline import FrameResult, Pose
+
+    def pose(good):
+        return Pose(np.eye(3), np.array([0, 0, 5.0]), 0.1, np.eye(6), 1.0, (0,), good, () if good else ("x",))
+
+    class Scripted(Detector):
+        def _detect(self, image, t, up_c):
+            self.calls.append(self._fallback is not None)
+            self._frames_since_lines += 1
+            self._second_opinions = int(self._fallback is not None)
+            good = self._fallback is None and self.second_pass_good
+            return FrameResult(t, (), pose(good), timings_ms={"total": 1.0})
+
+    for second_pass_good in (True, False):
+        det = Scripted(spec, cam)
+        det.calls, det.second_pass_good = [], second_pass_good
+        res = det.detect(np.zeros((720, 1280), np.uint8))
+        assert det.calls == [True, False] and det._fallback is not None
+        assert res.pose.good is second_pass_good
+        assert det._frames_since_lines == 1  # one frame's worth, not two
+    det.calls = []
+    det._fallback = None  # no second opinion: one pass, whatever the pose
+    assert not det.detect(np.zeros((720, 1280), np.uint8)).pose.good and det.calls == [False]
+
+
 def test_corner_proposals_find_pads_the_other_stages_miss(spec, cam, seed):
     """The dense corner model (proposals.py, the bundled corners.onnx) runs when no other stage
     found anything: on blurred and glared frames its quads add poses, and on clutter frames they

@@ -15,8 +15,8 @@ from nestedtag.io import DATA_DIR
 from .patch import corners_from_patch, cut_patch, model_input
 from .verify import Verdict
 
-__all__ = ["OnnxVerifier", "load_default_verifier", "bundled_model_for", "DEFAULT_MODEL", "ANY_PAD_MODEL",
-           "BUNDLED_IDS"]
+__all__ = ["OnnxVerifier", "load_default_verifier", "load_any_pad_verifier", "bundled_model_for", "DEFAULT_MODEL",
+           "ANY_PAD_MODEL", "BUNDLED_IDS"]
 
 # two bundled models (MODEL_CARD.md says how each was made): one trained on the default pad (it knows
 # its codes, so it names the layer and the tag's corner 0 itself), and one trained on random pads
@@ -85,6 +85,11 @@ def bundled_model_for(ids) -> Path:
     """The bundled model for a pad with these layer ids (outermost first): the default pad's own
     for ids 0, 1, 2 (or their first layers), the any-pad model otherwise."""
     return DEFAULT_MODEL if tuple(ids) == BUNDLED_IDS[:len(tuple(ids))] else ANY_PAD_MODEL
+
+
+def load_any_pad_verifier() -> OnnxVerifier | None:
+    """The bundled any-pad model, or None when this install has none."""
+    return OnnxVerifier(ANY_PAD_MODEL) if ANY_PAD_MODEL.exists() else None
 
 
 def load_default_verifier(ids=BUNDLED_IDS) -> OnnxVerifier | None:

@@ -27,7 +27,7 @@ from .decode import Decoder, LayerDetection
 from .layers import consistent_layers
 from .lines import line_quads
 from .refine import refine_corners
-from .verify import Verifier
+from .verify import Verdict, Verifier
 
 __all__ = ["Detector", "DetectorConfig", "FrameResult", "Pose"]
 
@@ -112,6 +112,12 @@ class DetectorConfig:
     # Last, not first: ahead of the contour quads they took the CNN's budget and skipped the line
     # stage (severe seed 100: 63.7 -> 61.7 % first, 66.0 % last)
     corner_proposals: bool = True
+    # the default pad: a candidate its own CNN refuses is judged again by the any-pad CNN, trained
+    # on the severe bench's adverse classes as well (MODEL_CARD.md); that model names neither the
+    # layer nor corner 0, so its acceptance of a quad nothing predicted always needs the cell read
+    # (severe seeds 100 / 101: 67.7 -> 70.0 %, 68.7 -> 71.0 %, wrong poses 0 / 2 -> 0 / 2; the
+    # any-pad model alone: 70.3 / 71.3 %, wrong 2 / 2). Other pads have only that model
+    fallback_verifier: bool = True
     parallel_lines: bool = True  # the line stage on a second thread, beside the contour stage and
     # the CNN (a frame with nothing decoded then waits for the longer of the two, not their sum)
     # video: when nothing decodes, the layers of the last pose with a decoded layer (within
@@ -264,10 +270,11 @@ class Detector:
         self.pad = pad
         self.camera = camera or Camera.default()
         self.config = config
+        self._fallback: Verifier | None = None  # the any-pad CNN, for the pad's own CNN's refusals
         if isinstance(verifier, str):
             if verifier != "default":
                 raise ValueError(f"verifier must be 'default', None or a Verifier, got {verifier!r}")
-            from .onnx_verifier import bundled_model_for, load_default_verifier
+            from .onnx_verifier import bundled_model_for, load_any_pad_verifier, load_default_verifier
 
             ids = tuple(layer.tag_id for layer in pad.layers)
             verifier = load_default_verifier(ids)
@@ -275,6 +282,8 @@ class Detector:
                 warnings.warn(f"this install has no verifier CNN for a pad with ids {ids} ({bundled_model_for(ids)} "
                               "is missing): decoding only (reinstall, or train one with `nestedtag train`)",
                               stacklevel=2)
+            elif config.fallback_verifier and not verifier.any_ids:
+                self._fallback = load_any_pad_verifier()
         self.verifier = verifier
         self._proposer = None
         if verifier is not None and config.corner_proposals:
@@ -295,6 +304,7 @@ class Detector:
         self._track_ref: tuple[float, np.ndarray, list] | None = None  # (t, half-size gray, [(layer, corners)])
         self._frames_since_full = 0
         self._frames_since_lines = 0  # frames since the line stage last ran (video: line_every)
+        self._second_opinions = 0  # this frame's verdicts from the fallback CNN
 
     def camera_for(self, w: int, h: int) -> Camera:
         """The camera for frames of this size (K rescaled once per size, with a warning)."""
@@ -315,9 +325,36 @@ class Detector:
             solutions when both explain the corners and no recent pose does (small far layers;
             see docs/detector.md, "Planar twins").
         """
-        cfg = self.config
         if up_c is not None:  # checked here: the solver's ValueError would only drop the pose
             up_c = unit_vector(up_c, "up_c (the world's up in the camera frame, from the vehicle's attitude)")
+        before = self._state()
+        self._second_opinions = 0
+        res = self._detect(image, t, up_c)
+        if self._second_opinions and res.pose is not None and not res.pose.good:
+            # layers the any-pad CNN accepted made the pose implausible (each alone was right, the
+            # joint pose not: severe seeds 100 / 101, one frame each): the frame again without it
+            after = self._state()
+            self._set_state(before)
+            fallback, self._fallback = self._fallback, None
+            try:
+                alt = self._detect(image, t, up_c)
+            finally:
+                self._fallback = fallback
+            if alt.pose is not None and alt.pose.good:
+                alt.timings_ms["total"] += res.timings_ms["total"]
+                return alt
+            self._set_state(after)
+        return res
+
+    def _state(self) -> tuple:
+        """What a frame leaves for the next (see reset)."""
+        return self._prior, self._last_seen, self._track_ref, self._frames_since_full, self._frames_since_lines
+
+    def _set_state(self, state: tuple) -> None:
+        self._prior, self._last_seen, self._track_ref, self._frames_since_full, self._frames_since_lines = state
+
+    def _detect(self, image: np.ndarray, t: float | None, up_c: np.ndarray | None) -> FrameResult:
+        cfg = self.config
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
         gray = as_gray_u8(image)
@@ -527,7 +564,7 @@ class Detector:
         code_always = code_always or tracked
         cfg = self.config
         unsure = []  # candidates refused without much conviction: tried again on refined corners
-        for q, verdict in enumerate(self.verifier(gray, quads)):
+        for q, verdict in enumerate(self._verdicts(gray, quads)):
             # only the oriented model's refusals: with the any-pad model (seed 100, ids 7, 23, 101)
             # the retry added one wrong pose and no right one
             if retry and not tracked and q >= len(layers_of) and verdict.corners is None and verdict.oriented \
@@ -535,6 +572,11 @@ class Detector:
                 unsure.append(q)
             if verdict.corners is None or verdict.score < cfg.verifier_confirm_threshold:
                 continue
+            # the any-pad CNN's second opinion (fallback_verifier) needs the code, on predictions
+            # too: by its score alone it took predictions from a layer cut by the frame edge 4-22 px
+            # off (severe seed 21: 2 wrong poses); the code on predictions from a decoded layer as
+            # well made no difference on seeds 100 / 101
+            second = self._fallback is not None and not verdict.oriented
             if tracked or keep is not None:
                 if verdict.oriented and verdict.layer != layers_of[q]:
                     continue
@@ -550,7 +592,7 @@ class Detector:
                 continue
             d = LayerDetection(self.pad.layers[verdict.layer].tag_id, verdict.layer,
                                np.asarray(verdict.corners, float), False, verdict.score, tracked=tracked)
-            if verdict.score >= cfg.verifier_threshold and not code_always:
+            if verdict.score >= cfg.verifier_threshold and not (code_always or second):
                 if keep is not None:
                     keep.add(len(dets))
                 dets.append(d)
@@ -562,6 +604,21 @@ class Detector:
         if unsure:
             self._verify(gray, [refine_corners(gray, quads[q]) for q in unsure], dets, refined, code_always, cells=cells,
                          retry=False)
+
+    def _verdicts(self, gray: np.ndarray, quads: list[np.ndarray]) -> list[Verdict]:
+        """The verifier's verdicts; where it refuses a quad (no corners, or a score under
+        verifier_confirm_threshold) and the any-pad CNN accepts it, that one's (fallback_verifier)."""
+        verdicts = list(self.verifier(gray, quads))
+        if self._fallback is None:
+            return verdicts
+        low = self.config.verifier_confirm_threshold
+        refused = [i for i, v in enumerate(verdicts) if v.corners is None or v.score < low]
+        if refused:
+            for i, v in zip(refused, self._fallback(gray, [quads[i] for i in refused])):
+                if v.corners is not None and v.score >= low:
+                    verdicts[i] = v
+                    self._second_opinions += 1
+        return verdicts
 
     def _verify_unoriented(self, gray, verdict, dets, refined, cells) -> None:
         """An any-pad verdict on a quad nothing predicted: the cell read, on the edge-refined
