@@ -984,11 +984,14 @@ def test_a_layer_cut_by_the_frame_names_the_pad(spec, cam, seed):
     """The outer layer runs out of the frame (its corners are guesses: it never enters the pose)
     and the inner one is too blurred or occluded to read: the outer's cells in view read as its
     code and so name the pad for the inner one (motion blur / occlusion + partial view, seeds
-    1-3 and 12345, 20 frames each: 7-9 poses without, 11-14 with, one wrong on seed 1)."""
+    1-3 and 12345, 20 frames each: 7-9 poses without, 11-14 with, one wrong on seed 1). Measured
+    without the later second opinion and blur retry: with them these frames find other ways to a
+    pose (seed 12345: 13 with the rule and 13 without)."""
     from nestedtag.bench import severe
 
     frames = severe.severe_frames(spec, cam, 10, seed, classes=(("motion_blur", "partial"), ("occlusion", "partial")))
-    counts = {on: _severe_counts(spec, cam, frames, cut_layers_name_the_pad=on) for on in (False, True)}
+    counts = {on: _severe_counts(spec, cam, frames, cut_layers_name_the_pad=on, fallback_verifier=False,
+                                 deblur_retry=False) for on in (False, True)}
     assert counts[True][1] <= 1, counts
     assert counts[True][0] >= counts[False][0] + 3, counts
 
@@ -1148,6 +1151,7 @@ def test_a_smeared_frame_decodes_once_the_blur_is_undone(spec, cam, seed):
     assert counts[True][0] >= counts[False][0] + 2 and counts[True][1] <= counts[False][1], counts
     gate = DetectorConfig().deblur_min_coherence
     assert sum(estimate_motion_blur(img)[2] >= gate for img in clutter_frames(cam, 40, seed)) <= 2
+    assert estimate_motion_blur(np.zeros((30, 40), np.uint8)) == ([], 0.0, 0.0)  # too small to tell
     with pytest.raises(ConfigError, match="deblur_min_coherence"):
         DetectorConfig(deblur_min_coherence=1.5)
 
@@ -1228,7 +1232,7 @@ def test_the_any_pad_cnn_judges_what_the_pads_own_cnn_refuses(spec, cam, seed):
               if not raw.detect(f[1])]
     judged = {}
     for on in (False, True):
-        det = Detector(spec, cam, verifier=_RefusesEveryQuad())
+        det = Detector(spec, cam, DetectorConfig(deblur_retry=False), verifier=_RefusesEveryQuad())
         det._fallback = _Counts(OnnxVerifier(ANY_PAD_MODEL)) if on else None
         judged[on] = [_judged(det.detect(img).pose, r) for _, img, r in frames]
     assert judged[False].count(True) == 0, judged  # no CNN layer, nothing decoded: no pose

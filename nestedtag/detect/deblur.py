@@ -17,10 +17,10 @@ frame itself (blind), in two steps:
    truth on 16 of 20 (the cepstrum of the frame itself 14, the derivative's autocorrelation
    10); with glare, occlusion, a partial view 12, 6 and 10 of 20; under low contrast 0.
 
-Opt-in (``DetectorConfig.deblur_retry``; docs/detector.md, "Undoing motion blur", says why it
-is off by default). Only run when nothing decoded; a frame that decodes after it goes through
-the other stages as restored (candidates, CNN, refinement, cells), as the enhanced copy of a
-foggy frame does.
+The detector runs it last (``DetectorConfig.deblur_retry``, on by default): only on a frame
+that every stage left without a good pose; a restored copy that decodes is then detected again
+from the start (docs/detector.md, "Undoing motion blur"; run first, on every frame where
+nothing decoded, it made the median severe frame 1.8x slower).
 """
 
 from __future__ import annotations
@@ -32,15 +32,18 @@ from nestedtag.scene.degrade import motion_blur_kernel
 __all__ = ["estimate_motion_blur", "wiener_deblur"]
 
 _MIN_LAG, _MAX_LAG = 8, 70  # blur lengths looked for, px
+_MIN_SIDE = 160  # px: the cepstrum is read from the middle half of the frame, 2 lags a sample
 
 
 def estimate_motion_blur(gray: np.ndarray, candidates: int = 2) -> tuple[list[int], float, float]:
     """(lengths px, strongest first; angle deg as for ``scene.degrade.motion_blur_kernel``,
     counter-clockwise on screen from the x axis; coherence in [0, 1])
     of the straight motion blur that best explains the frame. No lengths when the frame's
-    derivative shows no dip in 8-70 px."""
+    derivative shows no dip in 8-70 px; none, and coherence 0, for a frame under 160 px a side."""
     import cv2
 
+    if min(gray.shape[:2]) < _MIN_SIDE:
+        return [], 0.0, 0.0
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
     ix = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
     iy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)

@@ -113,10 +113,11 @@ class DetectorConfig:
     # stage (severe seed 100: 63.7 -> 61.7 % first, 66.0 % last)
     corner_proposals: bool = True
     # the default pad: a candidate its own CNN refuses is judged again by the any-pad CNN, trained
-    # on the severe bench's adverse classes as well (MODEL_CARD.md); that model names neither the
-    # layer nor corner 0, so its acceptance of a quad nothing predicted always needs the cell read
-    # (severe seeds 100 / 101: 67.7 -> 70.0 %, 68.7 -> 71.0 %, wrong poses 0 / 2 -> 0 / 2; the
-    # any-pad model alone: 70.3 / 71.3 %, wrong 2 / 2). Other pads have only that model
+    # on the severe bench's adverse classes as well (MODEL_CARD.md); what it accepts enters only
+    # when its cells read as a layer's code, and a pose its layers make implausible is solved again
+    # without it (severe seeds 100 / 101: 67.7 -> 68.7 %, 68.7 -> 70.7 %, wrong poses 0 / 2 as
+    # before; the any-pad model alone: 70.3 / 71.3 %, wrong 2 / 2; docs/detector.md, "A second
+    # opinion"). Other pads have only that model
     fallback_verifier: bool = True
     parallel_lines: bool = True  # the line stage on a second thread, beside the contour stage and
     # the CNN (a frame with nothing decoded then waits for the longer of the two, not their sum)
@@ -138,16 +139,15 @@ class DetectorConfig:
     # copy (docs/detector.md, Low contrast); the rest of the frame's stages then use that copy
     low_contrast_retry: bool = True
     low_contrast_span: float = 80.0
-    # motion blur, opt-in: when nothing decodes (after the fog retry) and the frame's gradients lie
-    # along one direction (structure-tensor coherence at least deblur_min_coherence: 0.18-0.77 on
-    # 15-45 px blurs, at most 0.09 on 40 clutter frames), the blur's direction and length are
-    # estimated from the frame and a Wiener filter undoes it before decoding again (deblur.py);
-    # the frame's other stages then use the restored copy. Off by default: with the CNN and the
-    # corner model it added 1-4 poses of 300 on severe seeds 21, 1234, 4321, 9001 (0 false, no
-    # more wrong) and made the median severe frame 1.8x slower (timed alternately); decoder-only
-    # (verifier=None) it posed 8-10 of 12 blurred frames where 5-7 were posed without it
-    # (docs/detector.md, "Undoing motion blur")
-    deblur_retry: bool = False
+    # motion blur: when no stage found a good pose and the frame's gradients lie along one
+    # direction (structure-tensor coherence at least deblur_min_coherence: 0.18-0.77 on 15-45 px
+    # blurs, at most 0.09 on 40 clutter frames), the blur's direction and length are estimated
+    # from the frame and a Wiener filter undoes it; a restored copy that decodes goes through
+    # every stage again (deblur.py). It ran first, on every frame where nothing decoded, until
+    # 2026-12-21: 1.8x the median severe frame's time, so it was opt-in. Last, severe seeds
+    # 100 / 101: 68.7 -> 70.7 %, 70.7 -> 72.0 %, wrong poses 0 / 2 as before (docs/detector.md,
+    # "Undoing motion blur")
+    deblur_retry: bool = True
     deblur_min_coherence: float = 0.15
     layer_weight_power: float = 2.0  # a layer's corners weigh (its side / the largest's)^this in the joint
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
@@ -333,17 +333,30 @@ class Detector:
         if self._second_opinions and res.pose is not None and not res.pose.good:
             # layers the any-pad CNN accepted made the pose implausible (each alone was right, the
             # joint pose not: severe seeds 100 / 101, one frame each): the frame again without it
-            after = self._state()
-            self._set_state(before)
             fallback, self._fallback = self._fallback, None
             try:
-                alt = self._detect(image, t, up_c)
+                res = self._again(before, res, image, t, up_c)
             finally:
                 self._fallback = fallback
-            if alt.pose is not None and alt.pose.good:
-                alt.timings_ms["total"] += res.timings_ms["total"]
-                return alt
-            self._set_state(after)
+        if self.config.deblur_retry and (res.pose is None or not res.pose.good):
+            # no stage found the pad: a frame smeared along one direction, its blur undone, that
+            # decodes goes through every stage again (deblur.py)
+            restored = self._deblurred(as_gray_u8(image))
+            if restored is not None:
+                res = self._again(before, res, restored[0], t, up_c)
+        return res
+
+    def _again(self, before: tuple, res: FrameResult, image: np.ndarray, t, up_c) -> FrameResult:
+        """A second pass over the frame (``image``: it, or a restored copy) from the state the
+        first one started from; its result where its pose is good, else the first's (and the
+        first's state)."""
+        after = self._state()
+        self._set_state(before)
+        alt = self._detect(image, t, up_c)
+        if alt.pose is not None and alt.pose.good:
+            alt.timings_ms["total"] += res.timings_ms["total"]
+            return alt
+        self._set_state(after)
         return res
 
     def _state(self) -> tuple:
@@ -380,12 +393,6 @@ class Detector:
             gray = enhanced
             dets = self._retry_decoder(gray)
             roi = None
-        if not dets and cfg.deblur_retry:
-            restored = self._deblurred(gray)
-            if restored is not None:
-                gray, dets = restored
-                cells = gray
-                roi = None
         self._frames_since_full = 0 if roi is None else self._frames_since_full + 1
         t1 = time.perf_counter()
         timings["decode"] = (t1 - t0) * 1e3
