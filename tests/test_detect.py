@@ -451,10 +451,12 @@ def test_a_line_quad_needs_its_code_to_read(spec, cam):
 
 
 def _severe_counts(spec, cam, frames, **config) -> tuple[int, int]:
-    """(right, wrong) good poses of a detector with these settings on severe frames, each alone."""
+    """(right, wrong) good poses of a detector with these settings on severe frames, each alone.
+    The motion-blur retry is off unless asked for: it has its own test, and on every frame left
+    without a pose it costs a filter and a second pass (these tests each isolate another rule)."""
     from nestedtag.bench.severe import _judged
 
-    det = Detector(spec, cam, DetectorConfig(**config))
+    det = Detector(spec, cam, DetectorConfig(**{"deblur_retry": False, **config}))
     judged = [_judged(det.detect(img).pose, r) for _, img, r in frames]
     return judged.count(True), judged.count(False)
 
@@ -1288,6 +1290,24 @@ def test_a_pose_the_second_cnn_spoils_is_solved_again_without_it(spec, cam):
     det.calls = []
     det._fallback = None  # no second opinion: one pass, whatever the pose
     assert not det.detect(np.zeros((720, 1280), np.uint8)).pose.good and det.calls == [False]
+
+
+def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec, cam):
+    """deblur_every: frames without capture times get the motion-blur retry whenever they end
+    without a good pose; in video, a run of such frames gets it on every deblur_every-th."""
+    tried = []
+    det = Detector(spec, cam, verifier=None)
+    det._deblurred = lambda gray: tried.append(1)  # never restores: the frame keeps its result
+    blank = np.full((720, 1280), 128, np.uint8)
+    for _ in range(4):
+        assert det.detect(blank).pose is None
+    assert len(tried) == 4
+    tried.clear()
+    for k in range(9):
+        det.detect(blank, t=k / 30)
+    assert len(tried) == 3, tried  # the run's 3rd, 6th and 9th frames
+    with pytest.raises(ConfigError, match="deblur_every"):
+        DetectorConfig(deblur_every=0)
 
 
 def test_corner_proposals_find_pads_the_other_stages_miss(spec, cam, seed):

@@ -148,6 +148,10 @@ class DetectorConfig:
     # 100 / 101: 68.7 -> 70.7 %, 70.7 -> 72.0 %, wrong poses 0 / 2 as before (docs/detector.md,
     # "Undoing motion blur")
     deblur_retry: bool = True
+    deblur_every: int = 3  # video (capture times given): on a run of frames without a pose, the retry
+    # runs on every this-many-th (a smeared frame without the pad, a fast turn over water, costs
+    # 100-200 ms here for the filter and a decode per candidate length); frames without times
+    # get it every time
     deblur_min_coherence: float = 0.15
     layer_weight_power: float = 2.0  # a layer's corners weigh (its side / the largest's)^this in the joint
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
@@ -182,6 +186,8 @@ class DetectorConfig:
                              f"{self.verifier_confirm_threshold}")
         if not (isinstance(self.line_every, int) and self.line_every >= 1):
             raise ConfigError(f"line_every must be a whole number >= 1, got {self.line_every!r}")
+        if not (isinstance(self.deblur_every, int) and self.deblur_every >= 1):
+            raise ConfigError(f"deblur_every must be a whole number >= 1, got {self.deblur_every!r}")
         if not (np.isfinite(self.cnn_cov_scale) and self.cnn_cov_scale >= 1):
             raise ConfigError(f"cnn_cov_scale must be >= 1, got {self.cnn_cov_scale}")
         if not 0 <= self.nest_agree < 1:
@@ -305,6 +311,7 @@ class Detector:
         self._frames_since_full = 0
         self._frames_since_lines = 0  # frames since the line stage last ran (video: line_every)
         self._second_opinions = 0  # this frame's verdicts from the fallback CNN
+        self._frames_since_deblur = 0  # video: frames since the motion-blur retry last ran (deblur_every)
 
     def camera_for(self, w: int, h: int) -> Camera:
         """The camera for frames of this size (K rescaled once per size, with a warning)."""
@@ -341,9 +348,13 @@ class Detector:
         if self.config.deblur_retry and (res.pose is None or not res.pose.good):
             # no stage found the pad: a frame smeared along one direction, its blur undone, that
             # decodes goes through every stage again (deblur.py)
-            restored = self._deblurred(as_gray_u8(image))
-            if restored is not None:
-                res = self._again(before, res, restored[0], t, up_c)
+            if t is None or self._frames_since_deblur + 1 >= self.config.deblur_every:
+                self._frames_since_deblur = 0
+                restored = self._deblurred(as_gray_u8(image))
+                if restored is not None:
+                    res = self._again(before, res, restored[0], t, up_c)
+            else:
+                self._frames_since_deblur += 1
         return res
 
     def _again(self, before: tuple, res: FrameResult, image: np.ndarray, t, up_c) -> FrameResult:
@@ -860,6 +871,7 @@ class Detector:
         self._track_ref = None
         self._frames_since_full = 0
         self._frames_since_lines = 0
+        self._frames_since_deblur = 0
 
     def _line_worker(self):
         """The thread the line stage runs on (made on first use)."""
