@@ -1152,7 +1152,11 @@ def test_a_smeared_frame_decodes_once_the_blur_is_undone(spec, cam, seed):
         counts[on] = (judged.count(True), judged.count(False))
     assert counts[True][0] >= counts[False][0] + 2 and counts[True][1] <= counts[False][1], counts
     gate = DetectorConfig().deblur_min_coherence
-    assert sum(estimate_motion_blur(img)[2] >= gate for img in clutter_frames(cam, 40, seed)) <= 2
+    clutter = list(clutter_frames(cam, 40, seed))
+    assert sum(estimate_motion_blur(img)[2] >= gate for img in clutter) <= 2
+    # under the gate no length is looked for
+    assert all(estimate_motion_blur(img, min_coherence=gate)[0] == [] for img in clutter
+               if estimate_motion_blur(img)[2] < gate)
     assert estimate_motion_blur(np.zeros((30, 40), np.uint8)) == ([], 0.0, 0.0)  # too small to tell
     with pytest.raises(ConfigError, match="deblur_min_coherence"):
         DetectorConfig(deblur_min_coherence=1.5)
@@ -1300,7 +1304,8 @@ def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec
     det._deblurred = lambda gray: tried.append(1)  # never restores: the frame keeps its result
     blank = np.full((720, 1280), 128, np.uint8)
     for _ in range(4):
-        assert det.detect(blank).pose is None
+        res = det.detect(blank)
+        assert res.pose is None and res.timings_ms["deblur"] >= 0
     assert len(tried) == 4
     tried.clear()
     for k in range(9):

@@ -290,7 +290,8 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
         "apriltag_ms_noisy": _median_ms([r["t_raw"] for r in rows if r["f"].degraded]),
         "apriltag_tuned_ms_noisy": _median_ms([r["t_tuned"] for r in rows if r["f"].degraded]),
         "apriltag_tuned_min_white_black_diff": DetectorConfig().apriltag.min_white_black_diff,
-        "stage_ms": {k: float(np.median([r["stages"][k] for r in rows])) for k in rows[0]["stages"]},
+        "stage_ms": {k: float(np.median([r["stages"][k] for r in rows if k in r["stages"]]))
+                     for k in dict.fromkeys(k for r in rows for k in r["stages"])},
     }
     out["ratio"] = out["detect_ms"] / out["apriltag_ms"]
     out["ratio_tuned"] = out["detect_ms"] / out["apriltag_tuned_ms"]

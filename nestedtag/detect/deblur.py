@@ -35,11 +35,14 @@ _MIN_LAG, _MAX_LAG = 8, 70  # blur lengths looked for, px
 _MIN_SIDE = 160  # px: the cepstrum is read from the middle half of the frame, 2 lags a sample
 
 
-def estimate_motion_blur(gray: np.ndarray, candidates: int = 2) -> tuple[list[int], float, float]:
+def estimate_motion_blur(gray: np.ndarray, candidates: int = 2,
+                         min_coherence: float = 0.0) -> tuple[list[int], float, float]:
     """(lengths px, strongest first; angle deg as for ``scene.degrade.motion_blur_kernel``,
     counter-clockwise on screen from the x axis; coherence in [0, 1])
     of the straight motion blur that best explains the frame. No lengths when the frame's
-    derivative shows no dip in 8-70 px; none, and coherence 0, for a frame under 160 px a side."""
+    derivative shows no dip in 8-70 px, or when the coherence is under ``min_coherence`` (then
+    they are not looked for: the direction costs 7 ms at 720p here, the length 8 more); none,
+    and coherence 0, for a frame under 160 px a side."""
     import cv2
 
     if min(gray.shape[:2]) < _MIN_SIDE:
@@ -51,6 +54,8 @@ def estimate_motion_blur(gray: np.ndarray, candidates: int = 2) -> tuple[list[in
     w, v = np.linalg.eigh(J)  # ascending: v[:, 0] along the motion
     coherence = float((w[1] - w[0]) / max(w[1] + w[0], 1e-9))
     screen = float(np.degrees(np.arctan2(v[1, 0], v[0, 0])) % 180)  # clockwise on screen (y down)
+    if coherence < min_coherence:
+        return [], (180.0 - screen) % 180.0, coherence
     h, wd = g.shape
     # turn the frame so the motion runs along x, then the derivative along x, row by row
     r = cv2.warpAffine(g, cv2.getRotationMatrix2D((wd / 2, h / 2), screen, 1.0), (wd, h))

@@ -149,9 +149,9 @@ class DetectorConfig:
     # "Undoing motion blur")
     deblur_retry: bool = True
     deblur_every: int = 3  # video (capture times given): on a run of frames without a pose, the retry
-    # runs on every this-many-th (a smeared frame without the pad, a fast turn over water, costs
-    # 100-200 ms here for the filter and a decode per candidate length); frames without times
-    # get it every time
+    # runs on every this-many-th (water smeared by 15-45 px without the pad passes the coherence gate,
+    # 0.48-0.62, and the retry added 150-220 ms a frame here: a filter and a decode per candidate
+    # length); frames without times get it every time
     deblur_min_coherence: float = 0.15
     layer_weight_power: float = 2.0  # a layer's corners weigh (its side / the largest's)^this in the joint
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
@@ -345,14 +345,19 @@ class Detector:
                 res = self._again(before, res, image, t, up_c)
             finally:
                 self._fallback = fallback
+        res.timings_ms["deblur"] = 0.0
         if self.config.deblur_retry and (res.pose is None or not res.pose.good):
             # no stage found the pad: a frame smeared along one direction, its blur undone, that
             # decodes goes through every stage again (deblur.py)
             if t is None or self._frames_since_deblur + 1 >= self.config.deblur_every:
                 self._frames_since_deblur = 0
+                t0 = time.perf_counter()
                 restored = self._deblurred(as_gray_u8(image))
+                spent = (time.perf_counter() - t0) * 1e3
+                res.timings_ms["total"] += spent  # and so in a second pass's total
                 if restored is not None:
-                    res = self._again(before, res, restored[0], t, up_c)
+                    res = self._again(before, res, restored, t, up_c)
+                res.timings_ms["deblur"] = spent
             else:
                 self._frames_since_deblur += 1
         return res
@@ -784,20 +789,16 @@ class Detector:
             self._retry = Decoder(self.pad, replace(self.config.apriltag, min_white_black_diff=20))
         return self._retry
 
-    def _deblurred(self, gray: np.ndarray):
-        """(restored frame, its detections) when the frame is smeared along one direction and
-        the Wiener filter for the estimated blur (each candidate length) lets a layer decode;
-        else None (deblur.py)."""
+    def _deblurred(self, gray: np.ndarray) -> np.ndarray | None:
+        """The restored frame when the frame is smeared along one direction and the Wiener filter
+        for the estimated blur (each candidate length) lets a layer decode; else None (deblur.py)."""
         from .deblur import estimate_motion_blur, wiener_deblur
 
-        lengths, angle, coherence = estimate_motion_blur(gray)
-        if coherence < self.config.deblur_min_coherence:
-            return None
+        lengths, angle, _ = estimate_motion_blur(gray, min_coherence=self.config.deblur_min_coherence)
         for length in lengths:
             restored = wiener_deblur(gray, length, angle)
-            dets = self._decoder(restored)
-            if dets:
-                return restored, dets
+            if self._decoder(restored):
+                return restored
         return None
 
     def _pad_inside(self, dets, roi, cam: Camera, shape) -> bool:
