@@ -1,5 +1,6 @@
 """Datasets and the verifier CNN: a tiny seeded dataset, a few training steps, resume, ONNX, DDP."""
 
+import copy
 import json
 import os
 import subprocess
@@ -543,3 +544,41 @@ def test_corner_targets_and_a_few_steps(tmp_path):
     want = model(torch.from_numpy(x)).detach().numpy()
     got = ort.InferenceSession(str(onnx), providers=["CPUExecutionProvider"]).run(None, {"frame": x})[0]
     assert np.abs(got - want).max() < 1e-3
+
+
+def test_fine_tune_from_the_bundled_onnx_verifier(tmp_path, tiny):
+    """--init nestedtag/data/verifier.onnx: the exported file's weights, its batch norms unfolded
+    (the same function as ONNX Runtime's, exactly), re-centred on the data so that training mode
+    sees the same network; the wrong kind of model or a file that is not ONNX is refused in a line."""
+    from nestedtag.detect.onnx_verifier import DEFAULT_MODEL
+    from nestedtag.errors import ConfigError
+    from nestedtag.training.checkpoint import load_onnx_weights, recentre_batchnorm
+    from nestedtag.training.export import max_output_difference
+    from nestedtag.training.model import VerifierNet
+    from nestedtag.training.train import TrainConfig, main
+
+    X = load_patches(tiny, 3, 0)[0][:256]
+    x = torch.from_numpy(((X.astype(np.float32) / 255 - 0.5) / 0.25)[:, None])
+    net = VerifierNet(3)
+    load_onnx_weights(net, DEFAULT_MODEL, any_ids=False)
+    net.eval()
+    assert max_output_difference(net, DEFAULT_MODEL, x.numpy()) < 1e-4
+    with torch.no_grad():
+        ref = torch.softmax(net(x)[0], 1)
+        before = torch.softmax(copy.deepcopy(net).train()(x)[0], 1)  # batch statistics against an identity's
+        recentre_batchnorm(net, [x[:128], x[128:]])
+        assert max_output_difference(net, DEFAULT_MODEL, x.numpy()) < 1e-4  # eval function unchanged
+        after = torch.softmax(copy.deepcopy(net).train()(x)[0], 1)
+    # on the patches it was centred on, a training-mode pass is the loaded network (0.9 off without it)
+    assert float((after - ref).abs().max()) < 1e-3 and float((before - ref).abs().max()) > 0.2
+
+    cold = main(TrainConfig(str(tiny), str(tmp_path / "c"), epochs=1, batch_size=16, lr=1e-5), progress=False)
+    warm = main(TrainConfig(str(tiny), str(tmp_path / "w"), epochs=1, batch_size=16, lr=1e-5,
+                            init=str(DEFAULT_MODEL)), progress=False)
+    assert warm["val_accuracy"] > cold["val_accuracy"] and warm["val_loss"] < 0.5 * cold["val_loss"]
+    with pytest.raises(ConfigError, match="is a default-pad verifier; drop --any-ids"):
+        main(TrainConfig(str(tiny), str(tmp_path / "a"), epochs=1, init=str(DEFAULT_MODEL), any_ids=True),
+             progress=False)
+    (tmp_path / "junk.onnx").write_bytes(b"not a model")
+    with pytest.raises(ConfigError, match="is not an ONNX model"):
+        main(TrainConfig(str(tiny), str(tmp_path / "j"), epochs=1, init=str(tmp_path / "junk.onnx")), progress=False)

@@ -12,6 +12,7 @@ state. Under ``torchrun`` it trains with DistributedDataParallel (gloo on CPU).
 
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import time
@@ -25,7 +26,7 @@ from torch.nn import functional as F
 from nestedtag.errors import ConfigError
 from nestedtag.io import atomic_path, remove_temp_files
 
-from .checkpoint import load_checkpoint, load_weights, rng_state, set_rng_state
+from .checkpoint import load_checkpoint, load_onnx_weights, load_weights, recentre_batchnorm, rng_state, set_rng_state
 from .model import VerifierNet
 
 __all__ = ["TrainConfig", "train_one_epoch", "evaluate", "main", "loss_fn", "learning_rate"]
@@ -48,7 +49,7 @@ class TrainConfig:
     val_frac: float = 0.2
     workers: int = 0
     device: str = "auto"
-    init: str | None = None  # start the weights from this checkpoint (fine-tuning); a resume ignores it
+    init: str | None = None  # start the weights from this checkpoint or exported .onnx (fine-tuning); a resume ignores it
     # a model for any pad (datasets/patches.py): classes count the layers inside a tag, corners come
     # in the quad's own order, and the detector's cell read names the id and its corner 0
     any_ids: bool = False
@@ -210,6 +211,11 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
         set_rng_state(ck["rng"])
         g.set_state(ck["loader_rng"])
         start = ck["epoch"] + 1
+    elif cfg.init and Path(cfg.init).suffix.lower() == ".onnx":  # a bundled or exported verifier
+        net = model.module if distributed else model
+        load_onnx_weights(net, cfg.init, cfg.any_ids)
+        calib = DataLoader(train_ds, 256, shuffle=True, generator=torch.Generator().manual_seed(cfg.seed + 1))
+        recentre_batchnorm(net, (x.to(device) for x, *_ in itertools.islice(calib, 8)))
     elif cfg.init:
         ck = load_checkpoint(cfg.init, "--init", device)
         load_weights(model.module if distributed else model, ck, f"--init {cfg.init}")
