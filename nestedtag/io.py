@@ -37,7 +37,8 @@ def atomic_path(path: str | os.PathLike, suffix: str = "", keep_partial: bool = 
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix or path.suffix, dir=path.parent)
+    # the writer's pid in the name: remove_temp_files leaves a live process's temporaries alone
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.pid{os.getpid()}.", suffix=suffix or path.suffix, dir=path.parent)
     os.close(fd)
     mode = 0o666 & ~_umask()  # mkstemp makes 0600; give the file normal permissions
     try:
@@ -121,17 +122,35 @@ def check_output_dir(path: str | os.PathLike | None, flag: str) -> None:
 
 
 def remove_temp_files(folder: str | os.PathLike) -> int:
-    """Remove what :func:`atomic_path` leaves when a process is killed (``.NAME.XXXXXXXX.SUFFIX``)
-    in ``folder``; returns how many. Resumable jobs call it when they start."""
+    """Remove what :func:`atomic_path` leaves when a process is killed (``.NAME.pidPID.XXXXXXXX.SUFFIX``)
+    in ``folder``; returns how many. Resumable jobs call it when they start. A temporary whose
+    writer is still running is left alone: two shards of one dataset build into the same folder
+    at once (``--shard 0/2`` and ``1/2``), and the one that starts second must not delete the
+    file the first is writing (it did: the first died in its rename)."""
     folder = Path(folder)
     n = 0
     if folder.is_dir():
         for p in folder.iterdir():
-            if p.name.startswith(".") and p.is_file() and p.name.count(".") >= 3:
+            if p.name.startswith(".") and p.is_file() and p.name.count(".") >= 3 and not _writer_alive(p.name):
                 with contextlib.suppress(OSError):
                     p.unlink()
                     n += 1
     return n
+
+
+def _writer_alive(name: str) -> bool:
+    """Whether the process named in a temporary's name (``.NAME.pidPID.XXXXXXXX.SUFFIX``) is
+    running on this machine. Names without a pid (older versions) are a dead writer's."""
+    pid = next((int(x[3:]) for x in reversed(name.split(".")) if x.startswith("pid") and x[3:].isdigit()), None)
+    if pid is None or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # another user's process, alive
+        return True
+    return True
 
 
 def read_text(path: str | os.PathLike, error: type[Exception], what: str, hint: str) -> str:

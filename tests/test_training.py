@@ -457,6 +457,36 @@ def test_synth_resume_cleans_temporaries_redraws_truncated_labels_and_refuses_ot
         build_synthetic(d, SynthConfig(count=6, seed=4, effects=False), progress=False)
 
 
+def test_a_shard_starting_beside_another_leaves_its_files_alone(tmp_path):
+    """Two shards build into one folder at once (`--shard 0/2` and `1/2`): the one that starts
+    second cleans the temporaries a killed run left, but not those a running writer holds
+    (it deleted them, and the first shard died in its rename of dataset.json)."""
+    from nestedtag.io import atomic_path, remove_temp_files
+
+    d = tmp_path / "ds"
+    cfg = SynthConfig(count=2, seed=3, effects=False)
+    build_synthetic(d, cfg, progress=False)
+    live = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    try:
+        kept = d / "images" / f".000005.png.pid{live.pid}.abc123xy.png"  # another shard, mid-write
+        gone = d / "images" / f".000007.png.pid{dead.pid}.abc123xy.png"  # a killed one's
+        old = d / "labels" / ".000002.json.k3j2h1.json"  # before temporaries named their writer
+        for p in (kept, gone, old):
+            p.write_bytes(b"partial")
+        build_synthetic(d, SynthConfig(count=4, seed=3, effects=False), progress=False)
+        assert kept.exists() and not gone.exists() and not old.exists()
+    finally:
+        live.kill()
+        live.wait()
+    assert remove_temp_files(d / "images") == 1  # its writer is gone now
+    with atomic_path(d / "x.json") as tmp:  # this process's own, open
+        tmp.write_text("{}")
+        assert f".pid{os.getpid()}." in tmp.name and remove_temp_files(d) == 0 and tmp.exists()
+    assert (d / "x.json").read_text() == "{}"
+
+
 def test_corner_frames_label_the_corners_they_show(tmp_path):
     """The corner set: frames at a quarter of 1280x720, each layer's corners where the frame shows
     them (checked against the full-size truth), background frames without any; shards resume."""
