@@ -386,6 +386,29 @@ def test_line_quads_find_a_border_an_occluder_cuts():
     assert min(err(q) for q in line_quads(big)) < 10.0
 
 
+def test_line_quads_pair_only_the_longest_segments(seed):
+    """On a textured frame (smoothed noise: 1000+ segments, as blurred water after contrast
+    normalisation) only the max_segments longest pair up: they are the longest of all, and a
+    cut ring among the texture is still found."""
+    from nestedtag.detect import lines
+
+    rng = np.random.default_rng(seed)
+    tex = cv2.GaussianBlur(rng.normal(0, 1, (720, 960)).astype(np.float32), (0, 0), 4)
+    img = np.clip(120 + 40 * tex / tex.std(), 0, 255).astype(np.uint8)
+    cv2.rectangle(img, (280, 160), (680, 560), 25, -1)  # the ring of the test above, twice the size
+    cv2.rectangle(img, (340, 220), (620, 500), 235, -1)
+    cv2.line(img, (200, 660), (760, 60), 235, 60)
+    truth = np.array([[340, 220], [340, 500], [620, 500], [620, 220]], float) - 0.5
+    small = cv2.resize(img, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    every = lines._segments(small)[3]
+    capped = lines._segments(small, 100)[3]
+    assert len(every) > 1000 and len(capped) == 100
+    np.testing.assert_allclose(np.sort(capped), np.sort(every)[-100:])
+    found = lines.line_quads(img)  # the default cap, 400
+    assert found and min(min(float(np.abs(np.roll(q, k, axis=0) - truth).max()) for k in range(4))
+                         for q in found) < 5.0
+
+
 def test_line_quads_complete_a_border_with_one_side_hidden():
     """A glare blob over one whole side: three sides and the opposite pair's spacing give the
     fourth (the 4-sided search alone finds nothing)."""

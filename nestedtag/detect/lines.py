@@ -51,9 +51,9 @@ def _lsd():
     return _LOCAL.lsd
 
 
-def _segments(small: np.ndarray):
+def _segments(small: np.ndarray, max_segments: int | None = None):
     """(p, d, nrm, length): segment start, unit direction, unit normal towards the bright side,
-    length, for the segments long and sharp enough."""
+    length, for the segments long and sharp enough; the ``max_segments`` longest of them."""
     import cv2
 
     found = _lsd().detect(small)[0]
@@ -77,6 +77,8 @@ def _segments(small: np.ndarray):
     vb = cv2.remap(small, b[..., 0], b[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
     step = va.astype(np.float64).mean(axis=1) - vb.astype(np.float64).mean(axis=1)
     keep = np.abs(step) >= _MIN_STEP
+    if max_segments is not None and keep.sum() > max_segments:
+        keep &= length >= np.sort(length[keep])[-max_segments]
     nrm = nrm * np.sign(step)[:, None]
     return p[keep], d[keep], nrm[keep], length[keep]
 
@@ -122,7 +124,7 @@ def _quads(P, D, seglen, seen, min_side):
 
 
 def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
-               max_width_px: int = 640) -> list[np.ndarray]:
+               max_width_px: int = 640, max_segments: int | None = 400) -> list[np.ndarray]:
     """Quads (4, 2) in full-resolution pixels, best covered first, in libapriltag's rotational
     sense (negative oriented area in image coordinates).
 
@@ -134,6 +136,12 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     gave the same pose rates, 2-4 ms faster at 400 px; but on glare and occlusion frames of
     other pads (any-pad model, seeds 5-9) 427 px found 68 poses where 640 px found 76, and 2
     were off (none at 640): the width stays 640.
+
+    Only the ``max_segments`` longest segments pair up (the search below is quadratic in
+    them): a frame of blurred water with sensor noise, contrast-normalised, gave 1703
+    segments and took 205 ms here, 64 ms with 400. On the 408 frames this stage sees on seed
+    100 of ``bench --hard --severe`` (raw and normalised; 90 segments median, 1148 p99) 400
+    gave the same quads as no limit on every frame (200: 10 differed).
     """
     import cv2
 
@@ -142,7 +150,7 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     scale = 1.0 / max(2, int(np.ceil(w / max_width_px)))
     small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     min_side = max(min_side_px * scale, 4.0)  # shortest side, in the scaled frame's pixels
-    seg = _segments(small)
+    seg = _segments(small, max_segments)
     if seg is None:
         return []
     p, d, nrm, length = seg
