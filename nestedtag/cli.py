@@ -445,8 +445,9 @@ def _train_args(p):
     p.add_argument("--data", required=True, action="append", help="dataset folder; repeat to train on several "
                    "(synthetic and your imported footage): each is split 80/20 on its own frames")
     p.add_argument("--out", required=True, help="run folder (checkpoint.pt, metrics.jsonl; resumes if present)")
-    p.add_argument("--init", help="start from this checkpoint's weights, or an exported verifier .onnx such as "
-                   "the bundled nestedtag/data/verifier.onnx (fine-tuning; fresh optimizer and epochs)")
+    p.add_argument("--init", help="start from this checkpoint's weights, an exported verifier .onnx, or "
+                   "'bundled' (the package's own model; with --any-ids its any-pad model): fine-tuning, "
+                   "fresh optimizer and epochs")
     p.add_argument("--epochs", type=_number(int, 1), default=30)
     p.add_argument("--batch-size", type=_number(int, 1), default=128)
     p.add_argument("--lr", type=_number(float, 0, 1, open_low=True), default=2e-3)

@@ -606,6 +606,9 @@ def test_fine_tune_from_the_bundled_onnx_verifier(tmp_path, tiny):
     warm = main(TrainConfig(str(tiny), str(tmp_path / "w"), epochs=1, batch_size=16, lr=1e-5,
                             init=str(DEFAULT_MODEL)), progress=False)
     assert warm["val_accuracy"] > cold["val_accuracy"] and warm["val_loss"] < 0.5 * cold["val_loss"]
+    named = main(TrainConfig(str(tiny), str(tmp_path / "b"), epochs=1, batch_size=16, lr=1e-5, init="bundled"),
+                 progress=False)
+    assert named["val_loss"] == pytest.approx(warm["val_loss"], rel=1e-6)  # the same file, by its name
     with pytest.raises(ConfigError, match="is a default-pad verifier; drop --any-ids"):
         main(TrainConfig(str(tiny), str(tmp_path / "a"), epochs=1, init=str(DEFAULT_MODEL), any_ids=True),
              progress=False)

@@ -49,7 +49,9 @@ class TrainConfig:
     val_frac: float = 0.2
     workers: int = 0
     device: str = "auto"
-    init: str | None = None  # start the weights from this checkpoint or exported .onnx (fine-tuning); a resume ignores it
+    # start the weights from this checkpoint, an exported .onnx, or "bundled" (the package's model of this
+    # kind: verifier.onnx, or verifier_any.onnx with any_ids); fine-tuning; a resume ignores it
+    init: str | None = None
     # a model for any pad (datasets/patches.py): classes count the layers inside a tag, corners come
     # in the quad's own order, and the detector's cell read names the id and its corner 0
     any_ids: bool = False
@@ -211,9 +213,12 @@ def main(cfg: TrainConfig, progress: bool = True, stop_after: int | None = None)
         set_rng_state(ck["rng"])
         g.set_state(ck["loader_rng"])
         start = ck["epoch"] + 1
-    elif cfg.init and Path(cfg.init).suffix.lower() == ".onnx":  # a bundled or exported verifier
+    elif cfg.init and (cfg.init == "bundled" or Path(cfg.init).suffix.lower() == ".onnx"):  # an exported verifier
+        from nestedtag.detect.onnx_verifier import ANY_PAD_MODEL, DEFAULT_MODEL
+
+        init = (ANY_PAD_MODEL if cfg.any_ids else DEFAULT_MODEL) if cfg.init == "bundled" else cfg.init
         net = model.module if distributed else model
-        load_onnx_weights(net, cfg.init, cfg.any_ids)
+        load_onnx_weights(net, init, cfg.any_ids)
         calib = DataLoader(train_ds, 256, shuffle=True, generator=torch.Generator().manual_seed(cfg.seed + 1))
         recentre_batchnorm(net, (x.to(device) for x, *_ in itertools.islice(calib, 8)))
     elif cfg.init:
