@@ -38,7 +38,7 @@ MIN_WIDTH_PX = 10.0
 MIN_CONTRAST = 8.0  # std of gray levels over a positive's border square; below: invisible (fog, a leg over it)
 MATCH_MIN_PX = 3.0  # half-resolution candidates are off by up to ~2 px: never match tighter than this
 NEAR_PAD_IOU = 0.5  # a candidate covering a layer this much shows the pad: no negative (one corner off, say)
-PATCHES_VERSION = 3  # bump when the sampling changes: it is part of the cache key
+PATCHES_VERSION = 4  # bump when the sampling changes: it is part of the cache key (4: low-contrast frames normalised)
 
 
 def _match(quad: np.ndarray, corners: np.ndarray, tol: float) -> int | None:
@@ -90,7 +90,7 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
 
         frames = tqdm(frames, desc="cutting patches", unit="frame")
     for f in frames:
-        gray = cv2.imread(str(f.path), cv2.IMREAD_GRAYSCALE)
+        gray = _as_the_detector_sees(cv2.imread(str(f.path), cv2.IMREAD_GRAYSCALE))
         fidx = int(f.label["index"])
         # the class: the layer, or (any_ids) how many layers lie inside it
         labelled = [(len(f.layers) - 1 - L["layer"] if any_ids else L["layer"], np.asarray(L["corners"], float),
@@ -122,6 +122,19 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
                 np.zeros((0, 8), np.float32), np.zeros(0, np.int64))
     return (np.stack(X), np.array(C, np.int64), np.array(R, np.int64), np.array(O, np.float32),
             np.array(F, np.int64))
+
+
+def _as_the_detector_sees(gray: np.ndarray) -> np.ndarray:
+    """The frame the detector's CNN would cut its patches from: a low-contrast frame (fog, dusk)
+    goes through the same normalised copy as in ``Detector`` (its low-contrast retry, with its
+    default settings); any other frame as it is. Patch version 3 cut them from the foggy frame
+    itself, which the CNN never sees in flight."""
+    from nestedtag.detect.pipeline import DetectorConfig, _low_contrast, normalise_contrast, unknown_pixels
+
+    span = DetectorConfig().low_contrast_span
+    if not _low_contrast(gray, span):
+        return gray
+    return normalise_contrast(gray, unknown=unknown_pixels(gray, span / 2))
 
 
 def load_patches(data_dir: str | Path, n_layers: int, seed: int = 0, progress: bool = False, any_ids: bool = False):

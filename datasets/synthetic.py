@@ -29,9 +29,11 @@ from .format import clean_temp_files, read_label, write_coco
 
 __all__ = ["SynthConfig", "frame_params", "render_frame", "build_synthetic", "backgrounds"]
 
-# the adverse classes a frame may get (scene/degrade.py); low contrast is left out: the detector
-# sees such frames through its normalised copy, where the pad has full contrast again
+# the adverse classes a frame may get by default (scene/degrade.py); low contrast is left out: the
+# detector sees such frames through its normalised copy (patches.py cuts them from it too), where
+# the pad has full contrast again, but noisier; --severe-kinds adds it
 TRAIN_ADVERSE = ("motion_blur", "glare", "occlusion")
+SEVERE_KINDS = ("low_contrast", "motion_blur", "glare", "occlusion")  # what --severe-kinds may name
 BANDS_M = ((5.0, 15.0), (1.2, 5.0), (0.25, 1.2), (15.0, 40.0))  # the paper's three, and beyond
 PHOTOS = ("brick.png", "grass.png", "gravel.png", "coins.png", "page.png", "text.png", "chessboard_GRAY.png",
           "rocket.jpg", "coffee.png", "motorcycle_left.png", "camera.png", "moon.png")  # scikit-image ships these
@@ -53,12 +55,17 @@ class SynthConfig:
     # share of pad frames with one or two adverse classes at a tester's severity (scene/degrade.py:
     # 15-45 px motion blur, saturating glare, occluding bars) instead of the albumentations effects
     severe: float = 0.0
+    severe_kinds: tuple = TRAIN_ADVERSE  # the classes those frames draw from (1-2 of them)
 
     def __post_init__(self) -> None:
         if self.count < 1:
             raise ConfigError(f"count must be >= 1, got {self.count}")
         if not 0 <= self.severe <= 1:
             raise ConfigError(f"severe (--severe) must be a share in [0, 1], got {self.severe}")
+        bad = [k for k in self.severe_kinds if k not in SEVERE_KINDS]
+        if bad or len(self.severe_kinds) < 2 or len(set(self.severe_kinds)) != len(self.severe_kinds):
+            raise ConfigError(f"severe_kinds (--severe-kinds) must be 2 or more different ones of "
+                              f"{', '.join(SEVERE_KINDS)}; got {', '.join(map(str, self.severe_kinds)) or 'none'}")
         if not 0 <= self.background_only <= 1:
             raise ConfigError(f"background_only (--background-only) must be a share in [0, 1], got "
                               f"{self.background_only}")
@@ -112,7 +119,7 @@ def frame_params(cfg: SynthConfig, index: int) -> dict:
         n = 2 if rng.random() < 0.5 else 3
         p["ids"] = [int(i) for i in rng.choice(load_family().ncodes, n, replace=False)]
     if cfg.severe and rng.random() < cfg.severe:  # drawn last too
-        kinds = rng.choice(TRAIN_ADVERSE, int(rng.integers(1, 3)), replace=False)
+        kinds = rng.choice(tuple(cfg.severe_kinds), int(rng.integers(1, 3)), replace=False)
         p["adverse"] = [str(k) for k in kinds]
         p["adverse_seed"] = int(rng.integers(2**31))
     return p
@@ -185,7 +192,9 @@ def render_frame(params: dict, spec: PadSpec, camera: Camera, photos: list[np.nd
         f = img.astype(np.float32)
         for kind in adverse_kinds:
             f = adverse(f, kind, r.layers, arng)
-        img = np.clip(np.round(f + arng.normal(0, 2.5, f.shape)), 0, 255).astype(np.uint8)
+        # sensor noise as the severe bench's: sigma 3-8 grey levels under low contrast, 2.5 otherwise
+        sigma = arng.uniform(3, 8) if "low_contrast" in adverse_kinds else 2.5
+        img = np.clip(np.round(f + arng.normal(0, sigma, f.shape)), 0, 255).astype(np.uint8)
     bgr = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR)
     if cfg.effects and not adverse_kinds:
         bgr = _effects(params["effects_seed"])(image=bgr)["image"]
@@ -214,10 +223,11 @@ def _same_settings(out: Path, cfg: SynthConfig, spec: PadSpec) -> None:
         old = json.loads(meta.read_text())
     except (json.JSONDecodeError, UnicodeDecodeError):
         raise ConfigError(f"{meta} is damaged; use another --out, or delete the folder to start again") from None
-    now = {"config": asdict(cfg), "pad": spec.to_dict()}
-    diff = [f"{k} {old.get('config', {}).get(k)!r} -> {v!r}" for k, v in now["config"].items()
-            if k != "count" and old.get("config", {}).get(k) != v]
-    if old.get("pad") != json.loads(json.dumps(now["pad"])):
+    now = json.loads(json.dumps({"config": asdict(cfg), "pad": spec.to_dict()}))  # as saved: tuples are lists
+    # a setting added since the folder was built had its default then
+    was = {**json.loads(json.dumps(asdict(SynthConfig()))), **old.get("config", {})}
+    diff = [f"{k} {was.get(k)!r} -> {v!r}" for k, v in now["config"].items() if k != "count" and was.get(k) != v]
+    if old.get("pad") != now["pad"]:
         diff.append("the pad")
     if diff:
         raise ConfigError(f"{out} was built with other settings ({'; '.join(diff)}): resume with the same ones "

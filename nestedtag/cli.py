@@ -396,6 +396,9 @@ def _dataset_args(p):
     p.add_argument("--severe", type=_number(float, 0, 1), default=0.0, metavar="F",
                    help="synth: share of pad frames with 1-2 adverse classes at a tester's severity (motion blur "
                    "15-45 px, saturating glare, occluding bars) instead of the usual effects (default 0)")
+    p.add_argument("--severe-kinds", nargs="+", metavar="KIND", default=None,
+                   help="synth: the classes --severe frames draw 1-2 of (default motion_blur glare occlusion; "
+                   "low_contrast may be added: sensor noise 3-8 grey levels)")
     p.add_argument("--camera", help="import: camera file (ROS camera_info, OpenCV FileStorage, Kalibr camchain)")
     p.add_argument("--camera-name", help="import: which camera of a Kalibr camchain (default: the first)")
     _source_args(p, live=False)
@@ -421,7 +424,8 @@ def _dataset(a) -> int:
         if not 0 <= k < n:
             raise ConfigError(f"--shard {a.shard}: need 0 <= K < N")
         cfg = SynthConfig(count=a.count, seed=a.seed, width=w, height=h, background_only=a.background_only,
-                          random_pads=a.random_pads, severe=a.severe)
+                          random_pads=a.random_pads, severe=a.severe,
+                          **({"severe_kinds": tuple(a.severe_kinds)} if a.severe_kinds else {}))
         wrote = build_synthetic(a.out, cfg, (k, n), pad, progress=not a.quiet)
         print(f"wrote {wrote} frames into {a.out} (shard {k}/{n}); annotations: {a.out}/annotations.json")
         return 0

@@ -487,6 +487,27 @@ def test_a_shard_starting_beside_another_leaves_its_files_alone(tmp_path):
     assert (d / "x.json").read_text() == "{}"
 
 
+def test_low_contrast_frames_are_cut_from_the_detectors_normalised_copy(tmp_path, monkeypatch, seed):
+    """--severe-kinds adds low contrast (3-10 % of full scale, sensor noise 3-8 grey levels) to the
+    severe frames; their patches come from the copy the detector's CNN sees (its low-contrast
+    retry's normalised frame). Cut from the foggy frame itself (patch version 3) the pad's border
+    squares were too faint to teach (std < MIN_CONTRAST) and no positive came from them at all."""
+    import nestedtag.datasets.patches as patches
+    from nestedtag.errors import ConfigError
+
+    cfg = SynthConfig(count=16, seed=seed % 1000, background_only=0.0, severe=1.0,
+                      severe_kinds=("low_contrast", "occlusion"))
+    build_synthetic(tmp_path, cfg, progress=False)
+    frames = [f for f in load_frames(tmp_path) if f.label["params"].get("adverse") == ["low_contrast"]]
+    assert len(frames) >= 2
+    cls = patches.make_patches(frames, 3, seed)[1]
+    monkeypatch.setattr(patches, "_as_the_detector_sees", lambda gray: gray)
+    before = patches.make_patches(frames, 3, seed)[1]
+    assert (cls < 3).sum() >= 2 * len(frames) and (before < 3).sum() == 0
+    with pytest.raises(ConfigError, match="must be 2 or more different ones of low_contrast"):
+        SynthConfig(severe_kinds=("fog", "glare"))
+
+
 def test_corner_frames_label_the_corners_they_show(tmp_path):
     """The corner set: frames at a quarter of 1280x720, each layer's corners where the frame shows
     them (checked against the full-size truth), background frames without any; shards resume."""
