@@ -636,6 +636,8 @@ def test_fine_tune_from_the_bundled_onnx_verifier(tmp_path, tiny):
     with pytest.raises(ConfigError, match="is a default-pad verifier; drop --any-ids"):
         main(TrainConfig(str(tiny), str(tmp_path / "a"), epochs=1, init=str(DEFAULT_MODEL), any_ids=True),
              progress=False)
+    with pytest.raises(ConfigError, match="no such file"):
+        main(TrainConfig(str(tiny), str(tmp_path / "n"), epochs=1, init=str(tmp_path / "none.onnx")), progress=False)
     (tmp_path / "junk.onnx").write_bytes(b"not a model")
     with pytest.raises(ConfigError, match="is not an ONNX model"):
         main(TrainConfig(str(tiny), str(tmp_path / "j"), epochs=1, init=str(tmp_path / "junk.onnx")), progress=False)

@@ -72,6 +72,9 @@ def load_onnx_weights(model: torch.nn.Module, path: str | Path, any_ids: bool, w
     from onnx import numpy_helper
 
     path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{what} {path}: no such file; give an exported verifier .onnx, 'bundled', or a run's "
+                          "checkpoint.pt")
     try:
         m = onnx.load(str(path))
     except Exception as exc:  # DecodeError and friends for a file that is not ONNX
