@@ -127,8 +127,9 @@ def make_patches(frames: list[Frame], n_layers: int, seed: int = 0, jitter: int 
 def _as_the_detector_sees(gray: np.ndarray) -> np.ndarray:
     """The frame the detector's CNN would cut its patches from: a low-contrast frame (fog, dusk)
     goes through the same normalised copy as in ``Detector`` (its low-contrast retry, with its
-    default settings); any other frame as it is. Patch version 3 cut them from the foggy frame
-    itself, which the CNN never sees in flight."""
+    default settings); any other frame as it is. The detector makes that copy only when nothing
+    decoded in the frame, which on such frames is nearly always; a layer that did decode needs no
+    CNN. Patch version 3 cut them from the foggy frame itself, which the CNN never sees then."""
     from nestedtag.detect.pipeline import DetectorConfig, _low_contrast, normalise_contrast, unknown_pixels
 
     span = DetectorConfig().low_contrast_span

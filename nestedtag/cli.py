@@ -423,6 +423,9 @@ def _dataset(a) -> int:
             raise ConfigError(f"--shard must be K/N (e.g. 0/4) and --size WxH, got {a.shard!r}, {a.size!r}") from None
         if not 0 <= k < n:
             raise ConfigError(f"--shard {a.shard}: need 0 <= K < N")
+        if a.severe_kinds and not a.severe:
+            raise ConfigError("--severe-kinds picks the classes of the --severe frames: give --severe F too "
+                              "(the share of pad frames that get them)")
         cfg = SynthConfig(count=a.count, seed=a.seed, width=w, height=h, background_only=a.background_only,
                           random_pads=a.random_pads, severe=a.severe,
                           **({"severe_kinds": tuple(a.severe_kinds)} if a.severe_kinds else {}))

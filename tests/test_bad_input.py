@@ -80,6 +80,8 @@ CASES = [
     ("dataset synth --out {d}/ds --shard 3/2", "need 0 <= K < N"),
     ("dataset synth --out {d}/ds --size 10", "--size WxH"),
     ("dataset synth --out {d}/ds --background-only 2", "argument --background-only: 2 must be <= 1"),
+    ("dataset synth --out {d}/ds --severe-kinds low_contrast glare", "give --severe F too"),
+    ("dataset synth --out {d}/ds --severe 0.5 --severe-kinds fog glare", "must be 2 or more different ones of"),
     ("dataset import --out {d}/ds", "needs SOURCE"),
     ("dataset synth --out {d}/afile", "is a file"),
     # train

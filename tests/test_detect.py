@@ -1337,6 +1337,12 @@ def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec
     for k in range(9):
         det.detect(blank, t=k / 30)
     assert len(tried) == 3, tried  # the run's 3rd, 6th and 9th frames
+    tried.clear()
+    R, t = look_at((0.1, 0.1, 1.2), (0, 0, 0))
+    pad = render_pad(spec, cam, R, t).image
+    for k, img in enumerate([blank, pad, pad, blank]):
+        assert (det.detect(img, t=1 + k / 30).pose is not None) == (img is pad)
+    assert len(tried) == 1, tried  # the 10th frame skips; the pad's two count: the first without it retries
     with pytest.raises(ConfigError, match="deblur_every"):
         DetectorConfig(deblur_every=0)
 

@@ -346,20 +346,22 @@ class Detector:
             finally:
                 self._fallback = fallback
         res.timings_ms["deblur"] = 0.0
-        if self.config.deblur_retry and (res.pose is None or not res.pose.good):
+        if self.config.deblur_retry and (res.pose is None or not res.pose.good) \
+                and (t is None or self._frames_since_deblur + 1 >= self.config.deblur_every):
             # no stage found the pad: a frame smeared along one direction, its blur undone, that
             # decodes goes through every stage again (deblur.py)
-            if t is None or self._frames_since_deblur + 1 >= self.config.deblur_every:
-                self._frames_since_deblur = 0
-                t0 = time.perf_counter()
-                restored = self._deblurred(as_gray_u8(image))
-                spent = (time.perf_counter() - t0) * 1e3
-                res.timings_ms["total"] += spent  # and so in a second pass's total
-                if restored is not None:
-                    res = self._again(before, res, restored, t, up_c)
-                res.timings_ms["deblur"] = spent
-            else:
-                self._frames_since_deblur += 1
+            self._frames_since_deblur = 0
+            t0 = time.perf_counter()
+            restored = self._deblurred(as_gray_u8(image))
+            spent = (time.perf_counter() - t0) * 1e3
+            res.timings_ms["total"] += spent  # and so in a second pass's total
+            if restored is not None:
+                res = self._again(before, res, restored, t, up_c)
+            res.timings_ms["deblur"] = spent
+        else:
+            # counted on frames with a pose too (as line_every): the first frame that loses the
+            # pad after a run of good ones gets the retry at once
+            self._frames_since_deblur += 1
         return res
 
     def _again(self, before: tuple, res: FrameResult, image: np.ndarray, t, up_c) -> FrameResult:
