@@ -301,6 +301,11 @@ class DetectorParams:
     def __post_init__(self) -> None:
         if not self.quad_decimate >= 1.0:
             raise ConfigError(f"quad_decimate must be >= 1 (1 = full resolution), got {self.quad_decimate}")
+        if self.quad_decimate != 1.5 and self.quad_decimate != int(self.quad_decimate):
+            # libapriltag decimates by the whole part but scales the quads back by the value given
+            # (image_u8_decimate; apriltag.c), so 2.5 would misplace every corner
+            raise ConfigError(f"quad_decimate must be a whole number or 1.5 (libapriltag's only other "
+                              f"case), got {self.quad_decimate}")
         if self.quad_sigma < 0:
             raise ConfigError(f"quad_sigma must be >= 0 (0 = no blur), got {self.quad_sigma}")
         if self.nthreads < 1:

@@ -279,24 +279,43 @@ def test_far_single_layer_reports_both_planar_solutions(spec, cam, seed):
 
 
 def test_large_frames_use_the_large_frame_settings(spec, cam):
-    """4K frames: quads at decimate 3 on two threads (docs/detector.md, Large frames); the pose is
-    as good, and the 720p detector never builds the second libapriltag instance."""
+    """1080p and 4K frames: quads at decimate 3 / 4 on two threads (docs/detector.md, Large
+    frames); the pose is as good, the 720p detector never builds a second libapriltag instance,
+    and in video the pad's region of a 4K frame is searched with the settings of its own width."""
     from nestedtag.apriltag import DetectorParams
+    from nestedtag.detect import LargeFrames
 
-    cam4k = cam.scaled_to(3840, 2160)
     R, t = look_at((0.3, 0.2, 6.0), (0, 0, 0))
-    det = Detector(spec, cam4k, verifier=None)
-    res = det.detect(render_pad(spec, cam4k, R, t, 0.4).image)
-    assert det._decoder._large_det is not None and res.pose is not None
-    assert np.linalg.norm(res.pose.t_cp - t) < 1e-3 * np.linalg.norm(t)
+    for size, decimate in (((1920, 1080), 3.0), ((3840, 2160), 4.0)):
+        big = cam.scaled_to(*size)
+        det = Detector(spec, big, verifier=None)
+        res = det.detect(render_pad(spec, big, R, t, 0.4).image)
+        assert [p.quad_decimate for p in det._decoder.settings_used] == [decimate] and res.pose is not None
+        assert np.linalg.norm(res.pose.t_cp - t) < 1e-3 * np.linalg.norm(t)
     small = Detector(spec, cam, verifier=None)
     small.detect(render_pad(spec, cam, R, t, 0.4).image)
-    assert small._decoder._large_det is None
+    assert small._decoder.settings_used == (small.config.apriltag,)
+    # video at 4K: the second frame decodes only the pad's region (a few hundred px wide): decimate 2
+    big = cam.scaled_to(3840, 2160)
+    det = Detector(spec, big, verifier=None)
+    frame = render_pad(spec, big, R, t, 0.4).image
+    det.detect(frame, t=0.0)
+    res = det.detect(frame, t=0.05)
+    assert [p.quad_decimate for p in det._decoder.settings_used] == [4.0, 2.0] and res.pose is not None
     cfg = DetectorConfig()
-    assert cfg.apriltag_for(3840) == DetectorParams(quad_decimate=3.0, nthreads=2, min_white_black_diff=30)
-    assert cfg.apriltag_for(1920) == cfg.apriltag and DetectorConfig(large_frame_px=0).apriltag_for(3840) == cfg.apriltag
-    with pytest.raises(ValueError, match="large_frame_decimate / large_frame_threads: quad_decimate must be >= 1"):
-        DetectorConfig(large_frame_decimate=0.5)
+    assert cfg.apriltag_for(3840) == DetectorParams(quad_decimate=4.0, nthreads=2, min_white_black_diff=30)
+    assert cfg.apriltag_for(1920) == DetectorParams(quad_decimate=3.0, nthreads=2, min_white_black_diff=30)
+    assert cfg.apriltag_for(1280) == cfg.apriltag and DetectorConfig(large_frames=()).apriltag_for(3840) == cfg.apriltag
+    # the tiers apply by width whatever their order
+    assert DetectorConfig(large_frames=(LargeFrames(2560, 6.0), LargeFrames(1600, 3.0))).apriltag_for(3840).quad_decimate == 6
+    with pytest.raises(ValueError, match="quad_decimate must be >= 1"):
+        LargeFrames(1600, 0.5)
+    with pytest.raises(ValueError, match="whole number or 1.5"):
+        LargeFrames(1600, 2.5)  # libapriltag would decimate by 2 and scale the corners by 2.5
+    with pytest.raises(ValueError, match="min_width_px must be a whole number"):
+        LargeFrames(0, 3.0)
+    with pytest.raises(ValueError, match="large_frames must hold LargeFrames"):
+        DetectorConfig(large_frames=((1600, 3.0, 2),))
 
 
 def test_cnn_layers_never_make_the_pose_worse(spec, cam, seed):

@@ -2,8 +2,8 @@
 
 from .candidates import CandidateConfig, find_candidates
 from .decode import LayerDetection
-from .pipeline import Detector, DetectorConfig, FrameResult, Pose
+from .pipeline import Detector, DetectorConfig, FrameResult, LargeFrames, Pose
 from .verify import Verdict, Verifier
 
-__all__ = ["CandidateConfig", "Detector", "DetectorConfig", "FrameResult", "LayerDetection", "Pose",
+__all__ = ["CandidateConfig", "Detector", "DetectorConfig", "FrameResult", "LargeFrames", "LayerDetection", "Pose",
            "Verdict", "Verifier", "find_candidates"]

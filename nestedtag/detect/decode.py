@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -49,20 +50,24 @@ class LayerDetection:
 class Decoder:
     """libapriltag on a frame; detections of ids not on the pad are dropped."""
 
-    def __init__(self, pad: PadSpec, params: DetectorParams, large: tuple[int, DetectorParams] | None = None) -> None:
-        """large: (width_px, params) for frames at least that wide (4K: coarser quads, more threads)."""
+    def __init__(self, pad: PadSpec, params: DetectorParams | Callable[[int], DetectorParams]) -> None:
+        """params: libapriltag's settings, or a function of the image's width giving them (large
+        frames: coarser quads, more threads; DetectorConfig.apriltag_for)."""
         self.pad = pad
-        self._det = AprilTagDetector(params)
-        self._large = large
-        self._large_det: AprilTagDetector | None = None
+        self._params_for = params if callable(params) else (lambda width: params)
+        self._dets: dict[DetectorParams, AprilTagDetector] = {}  # one libapriltag instance per setting used
         self._layer_of = {layer.tag_id: k for k, layer in enumerate(pad.layers)}
 
     def _detector_for(self, width: int) -> AprilTagDetector:
-        if self._large is None or width < self._large[0]:
-            return self._det
-        if self._large_det is None:
-            self._large_det = AprilTagDetector(self._large[1])
-        return self._large_det
+        params = self._params_for(width)
+        if params not in self._dets:
+            self._dets[params] = AprilTagDetector(params)
+        return self._dets[params]
+
+    @property
+    def settings_used(self) -> tuple[DetectorParams, ...]:
+        """The libapriltag settings this decoder has run with so far."""
+        return tuple(self._dets)
 
     def __call__(self, gray: np.ndarray, roi: tuple[int, int, int, int] | None = None) -> list[LayerDetection]:
         """Decode the frame, or only the region ``roi`` = (x0, y0, x1, y1) of it (corners are
@@ -73,13 +78,15 @@ class Decoder:
             x0, y0, x1, y1 = roi
             img, off = gray[y0:y1, x0:x1], np.array([x0, y0], float)
         out = []
-        for d in self._detector_for(gray.shape[1]).detect(img):
+        # a region is searched with the settings for its own width: in video the pad's region of
+        # a 1080p or 4K frame gets the finer quad search of smaller frames (docs/detector.md)
+        for d in self._detector_for(img.shape[1]).detect(img):
             k = self._layer_of.get(d.id)
             if k is not None:
                 out.append(LayerDetection(d.id, k, d.corners + off, True, d.decision_margin, d.hamming))
         return out
 
     def close(self) -> None:
-        self._det.close()
-        if self._large_det is not None:
-            self._large_det.close()
+        for det in self._dets.values():
+            det.close()
+        self._dets.clear()

@@ -29,7 +29,23 @@ from .lines import line_quads
 from .refine import refine_corners
 from .verify import Verdict, Verifier
 
-__all__ = ["Detector", "DetectorConfig", "FrameResult", "Pose"]
+__all__ = ["Detector", "DetectorConfig", "FrameResult", "LargeFrames", "Pose"]
+
+
+@dataclass(frozen=True)
+class LargeFrames:
+    """libapriltag's quad search on frames at least ``min_width_px`` wide: decimated by
+    ``quad_decimate`` (a whole number, or 1.5) on ``nthreads`` threads."""
+
+    min_width_px: int
+    quad_decimate: float
+    nthreads: int = 2
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.min_width_px, int) and self.min_width_px >= 1):
+            raise ConfigError(f"LargeFrames.min_width_px must be a whole number of pixels >= 1, got "
+                              f"{self.min_width_px!r}")
+        DetectorParams(quad_decimate=self.quad_decimate, nthreads=self.nthreads)  # their checks
 
 
 @dataclass(frozen=True)
@@ -46,12 +62,14 @@ class DetectorConfig:
     # water and sensor noise stop reaching segmentation and quad fitting (3x faster on the
     # benchmark, no decode lost there or on the hard set; docs/detector.md)
     apriltag: DetectorParams = field(default_factory=lambda: DetectorParams(min_white_black_diff=30))
-    # 4K and up: libapriltag alone takes 38 ms on a noisy 3840x2160 frame at decimate 2 (one thread);
-    # quads are found at decimate 3 on two threads there (corners still come from the full frame);
-    # layer 2 is then decoded to 2.1 m instead of 4.1 m at 4K (720p: 1.3 m). 0 turns it off.
-    large_frame_px: int = 2560
-    large_frame_decimate: float = 3.0
-    large_frame_threads: int = 2
+    # frames at least as wide as a tier's min_width_px search for quads at its coarser decimation
+    # on two threads (corners still come from the full frame, and in video the pad's region is
+    # searched with the finer settings of its own width). Noisy frames, libapriltag alone at
+    # decimate 2 on one thread: 16-20 ms at 1920x1080, 38 ms at 3840x2160; at these tiers 8-10 and
+    # 21 ms. The price, libapriltag's reach on 640 bench frames (seeds 7, 8): layer 2 11.8 -> 8.9 m
+    # and layer 3 2.4 -> 1.8 m at 1080p (720p: 7.8 / 1.4 m); docs/detector.md, "Large frames".
+    # () keeps decimate 2 at every size
+    large_frames: tuple[LargeFrames, ...] = (LargeFrames(1600, 3.0), LargeFrames(2560, 4.0))
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     pnp: PnPConfig = field(default_factory=PnPConfig)
     refine_corners: bool = True
@@ -158,23 +176,26 @@ class DetectorConfig:
     # pull the range: p95 range error at 0.5-1.5 m 0.037-0.074 % -> 0.020-0.050 % (6 bench seeds, offline)
 
     def apriltag_for(self, width_px: int) -> DetectorParams:
-        """libapriltag's settings for frames this wide."""
-        if self.large_frame_px and width_px >= self.large_frame_px:
-            return replace(self.apriltag, quad_decimate=self.large_frame_decimate, nthreads=self.large_frame_threads)
-        return self.apriltag
+        """libapriltag's settings for frames (or regions) this wide: the widest tier they reach."""
+        params = self.apriltag
+        for tier in sorted(self.large_frames, key=lambda tier: tier.min_width_px):
+            if width_px >= tier.min_width_px:
+                params = replace(self.apriltag, quad_decimate=tier.quad_decimate, nthreads=tier.nthreads)
+        return params
 
     def __post_init__(self) -> None:
         if not 0 < self.layer_tol < 1:
             raise ConfigError(f"layer_tol must be in (0, 1), got {self.layer_tol}")
         if not 0 <= self.verifier_threshold <= 1:
             raise ConfigError(f"verifier_threshold must be in [0, 1], got {self.verifier_threshold}")
-        if not (isinstance(self.large_frame_px, int) and self.large_frame_px >= 0):
-            raise ConfigError(f"large_frame_px must be a whole number >= 0 (0: off), got {self.large_frame_px!r}")
-        if self.large_frame_px:
+        for tier in self.large_frames:
+            if not isinstance(tier, LargeFrames):
+                raise ConfigError(f"large_frames must hold LargeFrames(min_width_px, quad_decimate, nthreads), "
+                                  f"got {tier!r}")
             try:
-                self.apriltag_for(self.large_frame_px)
+                self.apriltag_for(tier.min_width_px)
             except ConfigError as e:
-                raise ConfigError(f"large_frame_decimate / large_frame_threads: {e}") from None
+                raise ConfigError(f"large_frames {tier}: {e}") from None
         if not 0 <= self.layer_weight_power <= 8:
             raise ConfigError(f"layer_weight_power must be in [0, 8], got {self.layer_weight_power}")
         if not 0 <= self.deblur_min_coherence <= 1:
@@ -300,8 +321,7 @@ class Detector:
                 warnings.warn(f"this install has no corner model ({CORNER_MODEL} is missing): the detector runs "
                               "without its last candidate stage (reinstall, or train one with "
                               "`nestedtag train-corners`)", stacklevel=2)
-        self._decoder = Decoder(pad, config.apriltag, (config.large_frame_px, config.apriltag_for(config.large_frame_px))
-                                if config.large_frame_px else None)
+        self._decoder = Decoder(pad, config.apriltag_for)
         self._retry: Decoder | None = None
         self._lines = None  # the line stage's thread (_line_worker)
         self._cams: dict[tuple[int, int], Camera] = {}
@@ -788,7 +808,8 @@ class Detector:
     @property
     def _retry_decoder(self) -> Decoder:
         if self._retry is None:  # the normalised copy has full contrast: libapriltag's own floor
-            self._retry = Decoder(self.pad, replace(self.config.apriltag, min_white_black_diff=20))
+            self._retry = Decoder(self.pad, lambda width: replace(self.config.apriltag_for(width),
+                                                                  min_white_black_diff=20))
         return self._retry
 
     def _deblurred(self, gray: np.ndarray) -> np.ndarray | None:
