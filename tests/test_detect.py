@@ -307,7 +307,8 @@ def test_large_frames_use_the_large_frame_settings(spec, cam):
     assert cfg.apriltag_for(1920) == DetectorParams(quad_decimate=3.0, nthreads=2, min_white_black_diff=30)
     assert cfg.apriltag_for(1280) == cfg.apriltag and DetectorConfig(large_frames=()).apriltag_for(3840) == cfg.apriltag
     # the tiers apply by width whatever their order
-    assert DetectorConfig(large_frames=(LargeFrames(2560, 6.0), LargeFrames(1600, 3.0))).apriltag_for(3840).quad_decimate == 6
+    tiers = (LargeFrames(2560, 6.0), LargeFrames(1600, 3.0))
+    assert DetectorConfig(large_frames=tiers).apriltag_for(3840).quad_decimate == 6
     with pytest.raises(ValueError, match="quad_decimate must be >= 1"):
         LargeFrames(1600, 0.5)
     with pytest.raises(ValueError, match="whole number or 1.5"):
