@@ -1308,9 +1308,9 @@ def test_the_any_pad_cnn_judges_what_the_pads_own_cnn_refuses(spec, cam, seed):
     assert [(v.oriented, v.corners is not None) for v in got] == [(True, False), (True, True), (False, True),
                                                                    (True, True)], got
     assert got[2].corners is quads[2]
-    assert Detector(spec, cam)._fallback is not None
-    assert Detector(spec, cam, DetectorConfig(fallback_verifier=False))._fallback is None
-    assert Detector(PadSpec.nested(ids=(7, 23, 101)), cam)._fallback is None
+    assert Detector(spec, cam, DetectorConfig(fallback_verifier=True))._fallback is not None
+    assert Detector(spec, cam)._fallback is None  # off by default since model v8 (docs/detector.md)
+    assert Detector(PadSpec.nested(ids=(7, 23, 101)), cam, DetectorConfig(fallback_verifier=True))._fallback is None
 
 
 def test_a_pose_the_second_cnn_spoils_is_solved_again_without_it(spec, cam):
@@ -1331,7 +1331,7 @@ def test_a_pose_the_second_cnn_spoils_is_solved_again_without_it(spec, cam):
             return FrameResult(t, (), pose(good), timings_ms={"total": 1.0})
 
     for second_pass_good in (True, False):
-        det = Scripted(spec, cam)
+        det = Scripted(spec, cam, DetectorConfig(fallback_verifier=True))
         det.calls, det.second_pass_good = [], second_pass_good
         res = det.detect(np.zeros((720, 1280), np.uint8))
         assert det.calls == [True, False] and det._fallback is not None

@@ -131,12 +131,14 @@ class DetectorConfig:
     # stage (severe seed 100: 63.7 -> 61.7 % first, 66.0 % last)
     corner_proposals: bool = True
     # the default pad: a candidate its own CNN refuses is judged again by the any-pad CNN, trained
-    # on the severe bench's adverse classes as well (MODEL_CARD.md); what it accepts enters only
-    # when its cells read as a layer's code, and a pose its layers make implausible is solved again
-    # without it (severe seeds 100 / 101: 67.7 -> 68.7 %, 68.7 -> 70.7 %, wrong poses 0 / 2 as
-    # before; the any-pad model alone: 70.3 / 71.3 %, wrong 2 / 2; docs/detector.md, "A second
-    # opinion"). Other pads have only that model
-    fallback_verifier: bool = True
+    # on the severe bench's adverse classes; what it accepts enters only when its cells read as a
+    # layer's code, and a pose its layers make implausible is solved again without it
+    # (docs/detector.md, "A second opinion"). It helped beside model v7 (severe seeds 100 / 101:
+    # 67.7 -> 68.7 %, 68.7 -> 70.7 %); beside v8, trained on those classes too, it changed no pose
+    # on severe seeds 100 / 101 / 31337 / 2468 nor on `bench --hard` seeds 11 / 31, and cost its
+    # second CNN pass (clutter frames 60 -> 68-73 ms). Off since 2026-12-21; other pads have only
+    # the any-pad model
+    fallback_verifier: bool = False
     parallel_lines: bool = True  # the line stage on a second thread, beside the contour stage and
     # the CNN (a frame with nothing decoded then waits for the longer of the two, not their sum)
     # video: when nothing decodes, the layers of the last pose with a decoded layer (within
