@@ -1344,7 +1344,8 @@ def test_a_pose_the_second_cnn_spoils_is_solved_again_without_it(spec, cam):
 
 def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec, cam):
     """deblur_every: frames without capture times get the motion-blur retry whenever they end
-    without a good pose; in video, a run of such frames gets it on every deblur_every-th."""
+    without a good pose; in video, a run of such frames gets it on every deblur_every-th, except
+    while the last pose is recent (deblur_while_recent): then on every one."""
     tried = []
     det = Detector(spec, cam, verifier=None)
     det._deblurred = lambda gray: tried.append(1)  # never restores: the frame keeps its result
@@ -1363,6 +1364,16 @@ def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec
     for k, img in enumerate([blank, pad, pad, blank]):
         assert (det.detect(img, t=1 + k / 30).pose is not None) == (img is pad)
     assert len(tried) == 1, tried  # the 10th frame skips; the pad's two count: the first without it retries
+    # while the last pose is recent (prior_timeout_s, 0.5 s) every frame without one retries; later,
+    # every third again. Without deblur_while_recent, every third throughout
+    for recent, want in ((True, 15 + 3), (False, 8)):  # frames 2, 5, ..., 23 (the pose frame counts)
+        det = Detector(spec, cam, DetectorConfig(deblur_while_recent=recent), verifier=None)
+        det._deblurred = lambda gray: tried.append(1)
+        assert det.detect(pad, t=0.0).pose is not None
+        tried.clear()
+        for k in range(1, 25):  # 15 frames within 0.5 s of the pose, then 9 more
+            det.detect(blank, t=k / 30)
+        assert len(tried) == want, (recent, len(tried))
     with pytest.raises(ConfigError, match="deblur_every"):
         DetectorConfig(deblur_every=0)
 

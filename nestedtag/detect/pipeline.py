@@ -171,7 +171,10 @@ class DetectorConfig:
     deblur_every: int = 3  # video (capture times given): on a run of frames without a pose, the retry
     # runs on every this-many-th (water smeared by 15-45 px without the pad passes the coherence gate,
     # 0.48-0.62, and the retry added 150-220 ms a frame here: a filter and a decode per candidate
-    # length); frames without times get it every time
+    # length); frames without times get it every time, and so do video frames while the last
+    # pose is recent (deblur_while_recent, within prior_timeout_s): a fast turn that smears the
+    # pad is when the retry pays (severe videos, docs/detector.md "Undoing motion blur")
+    deblur_while_recent: bool = True
     deblur_min_coherence: float = 0.15
     layer_weight_power: float = 2.0  # a layer's corners weigh (its side / the largest's)^this in the joint
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
@@ -368,8 +371,7 @@ class Detector:
             finally:
                 self._fallback = fallback
         res.timings_ms["deblur"] = 0.0
-        if self.config.deblur_retry and (res.pose is None or not res.pose.good) \
-                and (t is None or self._frames_since_deblur + 1 >= self.config.deblur_every):
+        if self.config.deblur_retry and (res.pose is None or not res.pose.good) and self._deblur_due(t):
             # no stage found the pad: a frame smeared along one direction, its blur undone, that
             # decodes goes through every stage again (deblur.py)
             self._frames_since_deblur = 0
@@ -385,6 +387,15 @@ class Detector:
             # pad after a run of good ones gets the retry at once
             self._frames_since_deblur += 1
         return res
+
+    def _deblur_due(self, t: float | None) -> bool:
+        """Whether a frame that ended without a good pose gets the motion-blur retry: always
+        without capture times, in video while the last pose is recent, else every deblur_every-th."""
+        cfg = self.config
+        if t is None or self._frames_since_deblur + 1 >= cfg.deblur_every:
+            return True
+        seen = self._last_seen[0] if self._last_seen is not None else None
+        return cfg.deblur_while_recent and seen is not None and 0 <= t - seen <= cfg.prior_timeout_s
 
     def _again(self, before: tuple, res: FrameResult, image: np.ndarray, t, up_c) -> FrameResult:
         """A second pass over the frame (``image``: it, or a restored copy) from the state the
