@@ -580,6 +580,23 @@ def test_cell_read_separates_the_right_code(spec, cam):
     assert bad_data >= 12 and bad_all - bad_data <= 2  # the rings match; the mismatches are code cells
 
 
+def test_cell_read_takes_its_threshold_from_the_ring_cells_in_view(spec, cam):
+    """Unknown pixels (0: under an occluder in a foggy frame; out of the frame) say nothing of the
+    rings' grey levels: with most of the white ring hidden, the read still reads what shows (the
+    threshold came from all ring cells, hidden ones included: the read refused the whole tag)."""
+    from nestedtag.detect.cells import cell_agreement
+
+    R, t = look_at((0.1, 0.05, 1.5), (0, 0, 0))
+    r = render_pad(spec, cam, R, t, 0.45)
+    c = r.layers[1].corners
+    img = r.image.copy()
+    x0, x1 = c[:, 0].min(), c[:, 0].max()
+    img[:, : int(x0 + 0.62 * (x1 - x0))] = 0  # the left 62 %: most of the white ring's cells
+    known, bad = cell_agreement(img, c, spec.layers[1], data_only=True)
+    assert 10 <= known < 48 and bad <= 1, (known, bad)
+    assert cell_agreement(img, c, spec.layers[2], data_only=True)[1] >= 3  # still not another id's
+
+
 @pytest.mark.parametrize("yaw", [0.3, 2.0])
 def test_cells_read_in_every_corner_order_equal_reading_each_order(cam, yaw):
     """cell_agreement_any_order samples once and turns the grid: the same counts as reading each

@@ -44,6 +44,7 @@ def _sample(gray: np.ndarray, corners: np.ndarray, layer: Layer) -> tuple[np.nda
 
 _DATA = ~(_RING | _WHITE)  # code cells (and the hole)
 _MIN_RING_HITS = 2  # white-ring cells reading black that mark an occluder (noise flips one)
+_MIN_RING_CELLS = 4  # of each ring's cells (32 black, 24 white) in view to set the threshold
 
 
 def _occluded(white: np.ndarray) -> np.ndarray:
@@ -74,11 +75,16 @@ def _reading(vals: np.ndarray, inside: np.ndarray, occluded_unknown: bool):
     occluder); None where the rings are too alike (bright - dark < 20) to read anything.
     Cell for cell, so a grid turned by quarter turns reads as the turned reading (both rings
     turn onto themselves)."""
-    dark, bright = np.median(vals[_RING]), np.median(vals[_WHITE])
+    usable = inside & (vals < 250) & (vals > 5)  # saturated or black-clipped: unknown
+    # the threshold from the ring cells that show the tag (a ring cell out of the frame, clipped
+    # or under an occluder's 0 says nothing of its grey level)
+    ring, white_ring = vals[_RING & usable], vals[_WHITE & usable]
+    if ring.size < _MIN_RING_CELLS or white_ring.size < _MIN_RING_CELLS:
+        return None
+    dark, bright = np.median(ring), np.median(white_ring)
     if bright - dark < 20:
         return None
     white = vals > (dark + bright) / 2
-    usable = inside & (vals < 250) & (vals > 5)  # saturated or black-clipped: unknown
     if occluded_unknown:
         usable &= ~_occluded(white)
     return white, usable
