@@ -76,9 +76,12 @@ def _reading(vals: np.ndarray, inside: np.ndarray, occluded_unknown: bool):
     Cell for cell, so a grid turned by quarter turns reads as the turned reading (both rings
     turn onto themselves)."""
     usable = inside & (vals < 250) & (vals > 5)  # saturated or black-clipped: unknown
-    # the threshold from the ring cells that show the tag (a ring cell out of the frame, clipped
-    # or under an occluder's 0 says nothing of its grey level)
-    ring, white_ring = vals[_RING & usable], vals[_WHITE & usable]
+    # the threshold from the ring cells that show the tag: one out of the frame, black-clipped
+    # or under an occluder's 0 says nothing of its grey level. A saturated one stays: glare over
+    # the white ring still says it is bright (without them a blob over it left no threshold:
+    # classic bench --hard glare 90 -> 66 %)
+    shown = inside & (vals > 5)
+    ring, white_ring = vals[_RING & shown], vals[_WHITE & shown]
     if ring.size < _MIN_RING_CELLS or white_ring.size < _MIN_RING_CELLS:
         return None
     dark, bright = np.median(ring), np.median(white_ring)
