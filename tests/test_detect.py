@@ -1395,6 +1395,31 @@ def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec
         DetectorConfig(deblur_every=0)
 
 
+def test_the_blur_retry_restores_foggy_blurred_frames(spec, cam):
+    """Fog and motion blur together: the retry estimates the blur on a denoised copy and decodes
+    the restoration's normalised copy (sensor noise hid the smear's direction, and the restored
+    frame was below the decoder's contrast floor: 0 of these 8 restored before). What it restores
+    poses right."""
+    from nestedtag.scene.degrade import motion_blur_kernel
+
+    det = Detector(spec, cam)
+    restored = 0
+    for seed in range(8):
+        rng = np.random.default_rng(seed)
+        R, t = look_at((rng.uniform(-0.3, 0.3), rng.uniform(-0.3, 0.3), rng.uniform(2.5, 4.0)), (0, 0, 0))
+        r = render_pad(spec, cam, R, t, water_background(720, 1280, rng))
+        img = (r.image.astype(np.float32) / 255 - 0.5) * (0.06 * 255) + 120  # 6 % contrast
+        img = cv2.filter2D(img, -1, motion_blur_kernel(int(rng.integers(25, 40)), rng.uniform(0, 180)))
+        img = np.clip(np.round(img + rng.normal(0, 6, img.shape)), 0, 255).astype(np.uint8)
+        if det._deblurred(img) is not None:
+            restored += 1
+        det.reset()
+        res = det.detect(img)
+        if res.pose is not None and res.pose.good:
+            assert np.linalg.norm(res.pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp), seed
+    assert restored >= 3, restored
+
+
 def test_corner_proposals_find_pads_the_other_stages_miss(spec, cam, seed):
     """The dense corner model (proposals.py, the bundled corners.onnx) runs when no other stage
     found anything: on blurred and glared frames its quads add poses, and on clutter frames they

@@ -827,14 +827,33 @@ class Detector:
 
     def _deblurred(self, gray: np.ndarray) -> np.ndarray | None:
         """The restored frame when the frame is smeared along one direction and the Wiener filter
-        for the estimated blur (each candidate length) lets a layer decode; else None (deblur.py)."""
+        for the estimated blur (each candidate length) lets a layer decode; else None (deblur.py).
+        A foggy frame gets a second try on a denoised copy (below)."""
+        import cv2
+
         from .deblur import estimate_motion_blur, wiener_deblur
 
-        lengths, angle, _ = estimate_motion_blur(gray, min_coherence=self.config.deblur_min_coherence)
+        cfg = self.config
+        lengths, angle, _ = estimate_motion_blur(gray, min_coherence=cfg.deblur_min_coherence)
         for length in lengths:
             restored = wiener_deblur(gray, length, angle)
             if self._decoder(restored):
                 return restored
+        if not (cfg.low_contrast_retry and _low_contrast(gray, cfg.low_contrast_span)):
+            return None
+        # fog and blur together: sensor noise (sigma 3-8) swamps the faint smear's gradients
+        # (coherence 0.00-0.05 on such frames), so the estimate and the filter work on a denoised
+        # copy, and its restoration, as faint as the frame and below the decoder's contrast
+        # floor, is decoded on its normalised copy as _detect would. After the plain try: a
+        # frame only smeared can be low in contrast too, and there the plain one decodes
+        denoised = cv2.GaussianBlur(gray, (0, 0), _FOGGY_DENOISE_SIGMA)
+        lengths, angle, _ = estimate_motion_blur(denoised, min_coherence=cfg.deblur_min_coherence)
+        for length in lengths:
+            for nsr in _FOGGY_NSR:
+                restored = wiener_deblur(denoised, length, angle, nsr)
+                unknown = unknown_pixels(restored, cfg.low_contrast_span / 2)
+                if self._retry_decoder(normalise_contrast(restored, unknown=unknown)):
+                    return restored
         return None
 
     def _pad_inside(self, dets, roi, cam: Camera, shape) -> bool:
@@ -965,6 +984,11 @@ def _sharpness(img: np.ndarray, pts: np.ndarray) -> float:
     if min(a.shape) < 2:
         return 0.0
     return float(np.abs(np.diff(a, axis=0)).mean() + np.abs(np.diff(a, axis=1)).mean())
+
+
+_FOGGY_DENOISE_SIGMA = 4.0  # px: the blur retry on a foggy frame (_deblurred); at 2 the smear's
+# coherence stayed under the gate on most low contrast + motion blur frames of seeds 100 / 101
+_FOGGY_NSR = (0.01, 0.05)  # ... and the Wiener filter's noise-to-signal ratios it tries there
 
 
 def _low_contrast(gray: np.ndarray, limit: float) -> bool:
