@@ -56,13 +56,17 @@ class Decoder:
         self.pad = pad
         self._params_for = params if callable(params) else (lambda width: params)
         self._dets: dict[DetectorParams, AprilTagDetector] = {}  # one libapriltag instance per setting used
+        self._by_width: dict[int, AprilTagDetector] = {}  # per frame: no settings built again
         self._layer_of = {layer.tag_id: k for k, layer in enumerate(pad.layers)}
 
     def _detector_for(self, width: int) -> AprilTagDetector:
-        params = self._params_for(width)
-        if params not in self._dets:
-            self._dets[params] = AprilTagDetector(params)
-        return self._dets[params]
+        det = self._by_width.get(width)
+        if det is None:
+            params = self._params_for(width)
+            if params not in self._dets:
+                self._dets[params] = AprilTagDetector(params)
+            det = self._by_width[width] = self._dets[params]
+        return det
 
     @property
     def settings_used(self) -> tuple[DetectorParams, ...]:
@@ -90,3 +94,4 @@ class Decoder:
         for det in self._dets.values():
             det.close()
         self._dets.clear()
+        self._by_width.clear()

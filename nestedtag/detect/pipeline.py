@@ -193,14 +193,10 @@ class DetectorConfig:
             raise ConfigError(f"layer_tol must be in (0, 1), got {self.layer_tol}")
         if not 0 <= self.verifier_threshold <= 1:
             raise ConfigError(f"verifier_threshold must be in [0, 1], got {self.verifier_threshold}")
-        for tier in self.large_frames:
+        for tier in self.large_frames:  # each checks its own settings (LargeFrames)
             if not isinstance(tier, LargeFrames):
                 raise ConfigError(f"large_frames must hold LargeFrames(min_width_px, quad_decimate, nthreads), "
                                   f"got {tier!r}")
-            try:
-                self.apriltag_for(tier.min_width_px)
-            except ConfigError as e:
-                raise ConfigError(f"large_frames {tier}: {e}") from None
         if not 0 <= self.layer_weight_power <= 8:
             raise ConfigError(f"layer_weight_power must be in [0, 8], got {self.layer_weight_power}")
         if not 0 <= self.deblur_min_coherence <= 1:
