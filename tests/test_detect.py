@@ -914,6 +914,41 @@ def test_tracking_follows_the_pad_into_glare_and_occlusion(cam, seed):
     assert found and max(found) < 1.0, found  # measured: at most 0.17 and 0.51 px
 
 
+def test_tracking_in_fog_waits_for_something_in_front_of_the_pad(cam):
+    """Video in fog: fog and motion blur together fool the tracker's sharpness gate (normalised
+    noise looks sharp) and bias its flow (corners 4-6 px off, poses 5-11 % off in range), so
+    in a foggy frame tracking runs only when a glare blob or an occluder covers part of the
+    pad's region. Seeds 107 / 112 (low contrast + motion blur, 2 videos each): 2 / 3 wrong
+    poses with tracking as before, 1 / 0 now; low contrast + occlusion (seed 102) keeps its
+    tracked layers (6 frames)."""
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import severe_sequences
+
+    spec = PadSpec.nested()
+    det = Detector(spec, cam)
+    right = wrong = 0
+    for seed in (107, 112):
+        for _, frames in severe_sequences(spec, cam, 2, seed, classes=(("low_contrast", "motion_blur"),)):
+            det.reset()
+            for t, img, r, bad in frames:
+                res = det.detect(img, t)
+                assert not any(d.tracked for d in res.layers), (seed, t)
+                if bad and res.pose is not None and res.pose.good:
+                    ok = np.linalg.norm(res.pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
+                    right, wrong = right + ok, wrong + (not ok)
+    assert wrong <= 1 and right >= 10, (right, wrong)  # measured: 15 right, 1 wrong (14 and 5 before)
+    tracked = 0
+    for _, frames in severe_sequences(spec, cam, 2, 102, classes=(("low_contrast", "occlusion"),)):
+        det.reset()
+        for t, img, r, bad in frames:
+            res = det.detect(img, t)
+            for d in res.layers:
+                if d.tracked:
+                    tracked += 1
+                    assert float(np.abs(d.corners - r.layers[d.layer].corners).max()) < 2.0
+    assert tracked >= 3, tracked
+
+
 def test_tracking_needs_capture_times(cam):
     """Frames without capture times are independent: tracking changes none of their results."""
     from dataclasses import replace

@@ -420,6 +420,7 @@ class Detector:
         gray = as_gray_u8(image)
         cam = self.camera_for(gray.shape[1], gray.shape[0])
         cells = gray  # the frame the tags' cells are read on (cells.py)
+        unknown = None  # a foggy frame's pixels that show something in front of the fog
         roi = self._roi(t, gray.shape)
         dets = self._decoder(gray, roi)
         if roi is not None and not self._pad_inside(dets, roi, cam, gray.shape):
@@ -470,7 +471,7 @@ class Detector:
                          cells=cells)
         if not dets and self.verifier is not None and cfg.candidates.enabled:
             # video, nothing decoded or accepted: the last decoded pose's layers, followed here
-            tracked = self._tracked_quads(gray, t)
+            tracked = self._tracked_quads(gray, t, unknown)
             if tracked:
                 self._verify(gray, [q for _, q in tracked], dets, refined, layers_of=[k for k, _ in tracked],
                              tracked=True, cells=cells)
@@ -728,26 +729,40 @@ class Detector:
             out.append((k, rc))
         return out
 
-    def _tracked_quads(self, gray: np.ndarray, t: float | None) -> list[tuple[int, np.ndarray]]:
+    def _tracked_quads(self, gray: np.ndarray, t: float | None,
+                       unknown: np.ndarray | None = None) -> list[tuple[int, np.ndarray]]:
         """(layer, corners) of the layers of the last pose with a decoded layer, followed into this
         frame: Lucas-Kanade flow (half size, locally normalised) of a 9 x 9 grid over the largest
         layer's printed tag, checked forward and back, a RANSAC homography of the points that
         followed, each layer's corners through it (not edge-refined: see ``_verify``, tracked).
         [] without such a pose within prior_timeout_s (video only), when the pad's region has
         blurred since (_TRACK_MIN_SHARPNESS), when too few points follow, or for a layer that
-        would leave the frame."""
+        would leave the frame.
+
+        unknown: given for a foggy frame (``gray`` is then its enhanced copy), its
+        ``unknown_pixels``: there the flow runs only when something in front of the fog (a glare
+        blob, an occluder) covers at least _TRACK_FOGGY_COVER of the pad's region. Fog and motion
+        blur together fool the sharpness gate (the normalised noise looks sharp) and bias the
+        flow: tracked corners 4-6 px off, poses 5-11 % off in range (low contrast + motion blur,
+        seeds 100-115: 16 wrong poses in 576 adverse frames; on 108-115, 10 of the 11 had a
+        tracked layer)."""
         import cv2
 
         ref = self._track_ref
         if not self.config.track or ref is None or t is None or not 0 < t - ref[0] <= self.config.prior_timeout_s:
             return []
         _, prev, layers = ref
+        k0, c0 = min(layers, key=lambda lc: lc[0])
+        if unknown is not None:
+            x0, y0 = np.maximum(np.floor(np.asarray(c0).min(axis=0)).astype(int), 0)
+            x1, y1 = np.ceil(np.asarray(c0).max(axis=0)).astype(int) + 1
+            if not unknown[y0:y1, x0:x1].mean() >= _TRACK_FOGGY_COVER:  # (an empty region: nan)
+                return []
         small = _half(gray)
         if small.shape != prev.shape:
             return []
         # locally normalised, both: a frame of fog or dusk then looks like the clear one before it
         small, prev = normalise_contrast(small, 1.0), normalise_contrast(prev, 1.0)
-        k0, c0 = min(layers, key=lambda lc: lc[0])
         L = self.pad.layers[k0]
         H = homography_from_quads(L.corners_m[:, :2], (np.asarray(c0, float) + 0.5) / 2 - 0.5)
         lo, hi = L.outline_m[:, :2].min(axis=0), L.outline_m[:, :2].max(axis=0)
@@ -961,6 +976,12 @@ def _same_corners(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
 # (docs/detector.md, "Video: tracking"): the pad's region must keep this share of its sharpness
 # (without the gate 3-4 wrong poses per 360 adverse frames under motion blur + glare) ...
 _TRACK_MIN_SHARPNESS = 0.75
+# ... in a foggy frame, something in front of the fog must cover this share of the box around
+# the last decoded corners of the pad's largest layer (low contrast + motion blur, seeds 100-115:
+# wrong poses 16 -> 3, right 317 -> 324 of 576; + occlusion 186 -> 184 of 288, + glare 126 both;
+# severe videos seeds 21 / 4242 / 777: 74.4 / 75.0 / 77.0 -> 74.3 / 74.8 / 77.2 %, wrong
+# 2 / 1 / 6 -> 1 / 1 / 3) ...
+_TRACK_FOGGY_COVER = 0.01
 _TRACK_MIN_POINTS = 12  # ... and this many of the 81 grid points follow, forward and back, and fit
 
 
