@@ -776,6 +776,7 @@ def test_bench_reports_every_figure_it_promises():
     assert "640x360" in r["timing"] and r["ratio_tuned"] > 0
     text = format_report(r)
     assert "ratio" in text and "wrong poses" in text and "worse than libapriltag+IPPE" in text
+    assert "each alone, frame after frame" in text and r["timing"]["640x360"]["detect_ms_noisy_alone"] > 0
 
 
 @pytest.mark.parametrize("seed", [5, 6])

@@ -156,6 +156,20 @@ def _timing(spec, camera, cfg, size, n, pyapriltags=None) -> dict:
     for k, v in times.items():
         out[f"{k}_ms"] = _median_ms([x for x, _ in v])
         out[f"{k}_ms_noisy"] = _median_ms([x for x, d in v if d])
+    # and as a flight runs it: one tool alone on frame after frame. Interleaved, each tool runs
+    # between others that take 4-5x as long (pyapriltags holds 4.5 GB of tables) and measured
+    # slower there (why: a guess, cache). Three passes each, in turn: this VM's speed wanders
+    noisy = [f for f in frames if f.degraded]
+    alone = {k: [] for k in ("detect", "apriltag_tuned")}
+    for _ in range(3):
+        for k, ts in alone.items():
+            for f in noisy:
+                t0 = time.perf_counter()
+                tools[k](f.image)
+                ts.append(time.perf_counter() - t0)
+    for k, ts in alone.items():
+        out[f"{k}_ms_noisy_alone"] = _median_ms(ts)
+    out["fps_noisy_alone"] = 1e3 / out["detect_ms_noisy_alone"]
     out["ratio_tuned"] = out["detect_ms"] / out["apriltag_tuned_ms"]
     out["fps_noisy"] = 1e3 / out["detect_ms_noisy"]
     p = DetectorConfig().apriltag_for(size[0])
@@ -342,6 +356,9 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
     return out
 
 
+_FPS_TARGET = {"1920x1080": 60, "3840x2160": 30}  # issue 13, noisy frames on 2 cores
+
+
 def format_report(r: dict) -> str:
     L = [f"nestedtag bench: {r['frames']} frames {r['image']}, heights 0.3-30 m, tilts to 30 deg, half blurred + "
          f"noisy (seed {r['seed']})"]
@@ -359,6 +376,10 @@ def format_report(r: dict) -> str:
         L.append(f"  {size:>9}     noisy: detect {t['detect_ms_noisy']:.1f} ms = {t['fps_noisy']:.0f} frames/s, tuned "
                  f"libapriltag {t['apriltag_tuned_ms_noisy']:.1f}, defaults {t['apriltag_ms_noisy']:.1f}{extra}; "
                  f"ratio (all) {t['ratio_tuned']:.2f}x ({t['frames']} frames; {t['settings']})")
+        if "fps_noisy_alone" in t:
+            L.append(f"  {'':>9}     each alone, frame after frame (as in flight): detect {t['detect_ms_noisy_alone']:.1f} "
+                     f"ms = {t['fps_noisy_alone']:.0f} frames/s (target >= {_FPS_TARGET.get(size, 0)}), tuned "
+                     f"libapriltag {t['apriltag_tuned_ms_noisy_alone']:.1f} ms")
     L.append("  stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms"].items()))
     L.append("  layer  id   frames ours/raw   reach ours (m)     reach raw (m)    regressions")
     for x in r["layers"]:
