@@ -950,6 +950,29 @@ def test_tracking_in_fog_waits_for_something_in_front_of_the_pad(cam):
     assert tracked >= 3, tracked
 
 
+def test_tracking_stops_when_the_frame_smears_along_one_direction(cam):
+    """Video: motion blur with glare passed the tracker's sharpness gate (the blob's rim is sharp)
+    and the flow followed the smear (severe videos seed 9999: 9 wrong poses, tracked corners
+    5-7 px off). The frame's gradients tell (structure-tensor coherence, as the blur retry
+    measures it): tracking stops when it rose by more than 0.5 since the decoded frame. Seed 1
+    (motion blur + glare, 2 videos): 1 wrong tracked pose before, none now."""
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import severe_sequences
+
+    spec = PadSpec.nested()
+    det = Detector(spec, cam)
+    right = wrong = 0
+    seqs = severe_sequences(spec, cam, 2, 1, classes=(("motion_blur", "glare"),))
+    for _, frames in seqs:
+        det.reset()
+        for t, img, r, bad in frames:
+            res = det.detect(img, t)
+            if bad and res.pose is not None and res.pose.good:
+                ok = np.linalg.norm(res.pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
+                right, wrong = right + ok, wrong + (not ok)
+    assert wrong == 0 and right >= 6, (right, wrong)  # measured: 7 right (6 and 1 wrong before)
+
+
 def test_tracking_needs_capture_times(cam):
     """Frames without capture times are independent: tracking changes none of their results."""
     from dataclasses import replace

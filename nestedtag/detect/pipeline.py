@@ -736,7 +736,8 @@ class Detector:
         layer's printed tag, checked forward and back, a RANSAC homography of the points that
         followed, each layer's corners through it (not edge-refined: see ``_verify``, tracked).
         [] without such a pose within prior_timeout_s (video only), when the pad's region has
-        blurred since (_TRACK_MIN_SHARPNESS), when too few points follow, or for a layer that
+        blurred since (_TRACK_MIN_SHARPNESS) or the frame smeared along one direction
+        (_TRACK_MAX_COHERENCE_GAIN), when too few points follow, or for a layer that
         would leave the frame.
 
         unknown: given for a foggy frame (``gray`` is then its enhanced copy), its
@@ -761,6 +762,8 @@ class Detector:
         small = _half(gray)
         if small.shape != prev.shape:
             return []
+        if _coherence(small) - _coherence(prev) > _TRACK_MAX_COHERENCE_GAIN:
+            return []  # smeared along one direction since: the flow drifts (below)
         # locally normalised, both: a frame of fog or dusk then looks like the clear one before it
         small, prev = normalise_contrast(small, 1.0), normalise_contrast(prev, 1.0)
         L = self.pad.layers[k0]
@@ -982,7 +985,27 @@ _TRACK_MIN_SHARPNESS = 0.75
 # severe videos seeds 21 / 4242 / 777: 74.4 / 75.0 / 77.0 -> 74.3 / 74.8 / 77.2 %, wrong
 # 2 / 1 / 6 -> 1 / 1 / 3) ...
 _TRACK_FOGGY_COVER = 0.01
+# ... and the frame's gradients must not have turned one-sided since (``_coherence`` up by more
+# than this: a smear along one direction; glare's sharp rim passes the sharpness gate). Severe
+# videos, gate off -> on: seed 9999 71.3 -> 71.9 %, wrong 10 -> 2 (motion blur + glare, tracked
+# corners 5-7 px off, coherence up 0.54-0.63); 2718 69.3 -> 69.6 %, 10 -> 8; 777 77.2 -> 76.3 %
+# (5 right tracked motion blur + occlusion frames lost); 21, 4242, 31415 unchanged; motion blur +
+# glare alone, seeds 1-16: 113 -> 109 right, 2 -> 1 wrong. (0.3: 21 / 4242 / 777 -0.6 / -0.4 /
+# -0.9 points more, 9999 1 wrong.)
+_TRACK_MAX_COHERENCE_GAIN = 0.5
 _TRACK_MIN_POINTS = 12  # ... and this many of the 81 grid points follow, forward and back, and fit
+
+
+def _coherence(img: np.ndarray) -> float:
+    """How one-sided the frame's gradients are, (l1 - l2) / (l1 + l2) of their structure
+    tensor (as deblur.estimate_motion_blur measures it): a frame smeared along one direction."""
+    import cv2
+
+    g = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.0)
+    ix = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    iy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    a, b, c = float(np.mean(ix * ix)), float(np.mean(ix * iy)), float(np.mean(iy * iy))
+    return float(np.sqrt((a - c) ** 2 + 4 * b * b) / max(a + c, 1e-9))
 
 
 def _half(gray: np.ndarray) -> np.ndarray:
