@@ -960,16 +960,8 @@ def test_tracking_stops_when_the_frame_smears_along_one_direction(cam):
     from nestedtag.bench.severe import severe_sequences
 
     spec = PadSpec.nested()
-    det = Detector(spec, cam)
-    right = wrong = 0
     seqs = severe_sequences(spec, cam, 2, 1, classes=(("motion_blur", "glare"),))
-    for _, frames in seqs:
-        det.reset()
-        for t, img, r, bad in frames:
-            res = det.detect(img, t)
-            if bad and res.pose is not None and res.pose.good:
-                ok = np.linalg.norm(res.pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp)
-                right, wrong = right + ok, wrong + (not ok)
+    right, wrong, _ = _video_poses(Detector(spec, cam), seqs)
     assert wrong == 0 and right >= 6, (right, wrong)  # measured: 7 right (6 and 1 wrong before)
 
 
