@@ -990,8 +990,8 @@ _TRACK_FOGGY_COVER = 0.01
 # videos, gate off -> on: seed 9999 71.3 -> 71.9 %, wrong 10 -> 2 (motion blur + glare, tracked
 # corners 5-7 px off, coherence up 0.54-0.63); 2718 69.3 -> 69.6 %, 10 -> 8; 777 77.2 -> 76.3 %
 # (5 right tracked motion blur + occlusion frames lost); 21, 4242, 31415 unchanged; motion blur +
-# glare alone, seeds 1-16: 113 -> 109 right, 2 -> 1 wrong. (0.3: 21 / 4242 / 777 -0.6 / -0.4 /
-# -0.9 points more, 9999 1 wrong.)
+# glare alone, seeds 1-16: 113 -> 109 right, 2 -> 1 wrong. (At 0.3: 21 / 4242 0.6 / 0.4 points
+# below 0.5's rate, 777 the same, 9999 1 wrong.)
 _TRACK_MAX_COHERENCE_GAIN = 0.5
 _TRACK_MIN_POINTS = 12  # ... and this many of the 81 grid points follow, forward and back, and fit
 
