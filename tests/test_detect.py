@@ -304,7 +304,7 @@ def test_large_frames_use_the_large_frame_settings(spec, cam):
     assert [p.quad_decimate for p in det._decoder.settings_used] == [4.0, 2.0] and res.pose is not None
     cfg = DetectorConfig()
     assert cfg.apriltag_for(3840) == DetectorParams(quad_decimate=4.0, nthreads=2, min_white_black_diff=30)
-    assert cfg.apriltag_for(1920) == DetectorParams(quad_decimate=3.0, nthreads=2, min_white_black_diff=30)
+    assert cfg.apriltag_for(1920) == DetectorParams(quad_decimate=3.0, nthreads=1, min_white_black_diff=30)
     assert cfg.apriltag_for(1280) == cfg.apriltag and DetectorConfig(large_frames=()).apriltag_for(3840) == cfg.apriltag
     # the tiers apply by width whatever their order
     tiers = (LargeFrames(2560, 6.0), LargeFrames(1600, 3.0))

@@ -63,13 +63,15 @@ class DetectorConfig:
     # benchmark, no decode lost there or on the hard set; docs/detector.md)
     apriltag: DetectorParams = field(default_factory=lambda: DetectorParams(min_white_black_diff=30))
     # frames at least as wide as a tier's min_width_px search for quads at its coarser decimation
-    # on two threads (corners still come from the full frame, and in video the pad's region is
-    # searched with the finer settings of its own width). Noisy frames, libapriltag alone at
-    # decimate 2 on one thread: 16-20 ms at 1920x1080, 38 ms at 3840x2160; at these tiers 8-10 and
-    # 21 ms. The price, libapriltag's reach on 640 bench frames (seeds 7, 8): layer 2 11.8 -> 8.9 m
-    # and layer 3 2.4 -> 1.8 m at 1080p (720p: 7.8 / 1.4 m); docs/detector.md, "Large frames".
+    # (corners still come from the full frame, and in video the pad's region is searched with the
+    # finer settings of its own width). Noisy frames, libapriltag alone at decimate 2 on one
+    # thread: 16-20 ms at 1920x1080, 38 ms at 3840x2160; at these tiers 8-10 and 21 ms. The price,
+    # libapriltag's reach on 640 bench frames (seeds 7, 8): layer 2 11.8 -> 8.9 m and layer 3
+    # 2.4 -> 1.8 m at 1080p (720p: 7.8 / 1.4 m); docs/detector.md, "Large frames". Threads: the
+    # whole detector alone on noisy frames (seed 7, three runs) took 12.1-13.2 ms at 1080p on one
+    # and 13.0-13.9 on two, 24.1-26.4 ms at 4K on one and 18.9-20.5 on two.
     # () keeps decimate 2 at every size
-    large_frames: tuple[LargeFrames, ...] = (LargeFrames(1600, 3.0), LargeFrames(2560, 4.0))
+    large_frames: tuple[LargeFrames, ...] = (LargeFrames(1600, 3.0, nthreads=1), LargeFrames(2560, 4.0))
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     pnp: PnPConfig = field(default_factory=PnPConfig)
     refine_corners: bool = True
