@@ -378,7 +378,8 @@ def format_report(r: dict) -> str:
                  f"ratio (all) {t['ratio_tuned']:.2f}x ({t['frames']} frames; {t['settings']})")
         if "fps_noisy_alone" in t:
             L.append(f"  {'':>9}     each alone, frame after frame (as in flight): detect {t['detect_ms_noisy_alone']:.1f} "
-                     f"ms = {t['fps_noisy_alone']:.0f} frames/s (target >= {_FPS_TARGET.get(size, 0)}), tuned "
+                     f"ms = {t['fps_noisy_alone']:.0f} frames/s"
+                     + (f" (target >= {_FPS_TARGET[size]})" if size in _FPS_TARGET else "") + ", tuned "
                      f"libapriltag {t['apriltag_tuned_ms_noisy_alone']:.1f} ms")
     L.append("  stages (median ms): " + ", ".join(f"{k} {v:.2f}" for k, v in r["stage_ms"].items()))
     L.append("  layer  id   frames ours/raw   reach ours (m)     reach raw (m)    regressions")

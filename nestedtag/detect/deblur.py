@@ -29,10 +29,34 @@ import numpy as np
 
 from nestedtag.scene.degrade import motion_blur_kernel
 
-__all__ = ["estimate_motion_blur", "wiener_deblur"]
+__all__ = ["estimate_motion_blur", "gradient_coherence", "wiener_deblur"]
 
 _MIN_LAG, _MAX_LAG = 8, 70  # blur lengths looked for, px
 _MIN_SIDE = 160  # px: the cepstrum is read from the middle half of the frame, 2 lags a sample
+
+
+def _structure_tensor(g: np.ndarray) -> np.ndarray:
+    """(2, 2) mean structure tensor of a float32 frame's Sobel gradients."""
+    import cv2
+
+    ix = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
+    iy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    return np.array([[np.mean(ix * ix), np.mean(ix * iy)], [np.mean(ix * iy), np.mean(iy * iy)]])
+
+
+def _coherence(w: np.ndarray) -> float:
+    """(l1 - l2) / (l1 + l2) of a structure tensor's eigenvalues (ascending)."""
+    return float((w[1] - w[0]) / max(w[1] + w[0], 1e-9))
+
+
+def gradient_coherence(gray: np.ndarray) -> float:
+    """How one-sided the frame's gradients are, in [0, 1] (step 1 below, without the length):
+    a frame smeared along one direction scores high. Video tracking compares it with the
+    decoded frame's (pipeline.py, _TRACK_MAX_COHERENCE_GAIN)."""
+    import cv2
+
+    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
+    return _coherence(np.linalg.eigvalsh(_structure_tensor(g)))
 
 
 def estimate_motion_blur(gray: np.ndarray, candidates: int = 2,
@@ -48,11 +72,8 @@ def estimate_motion_blur(gray: np.ndarray, candidates: int = 2,
     if min(gray.shape[:2]) < _MIN_SIDE:
         return [], 0.0, 0.0
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
-    ix = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
-    iy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
-    J = np.array([[np.mean(ix * ix), np.mean(ix * iy)], [np.mean(ix * iy), np.mean(iy * iy)]])
-    w, v = np.linalg.eigh(J)  # ascending: v[:, 0] along the motion
-    coherence = float((w[1] - w[0]) / max(w[1] + w[0], 1e-9))
+    w, v = np.linalg.eigh(_structure_tensor(g))  # ascending: v[:, 0] along the motion
+    coherence = _coherence(w)
     screen = float(np.degrees(np.arctan2(v[1, 0], v[0, 0])) % 180)  # clockwise on screen (y down)
     if coherence < min_coherence:
         return [], (180.0 - screen) % 180.0, coherence

@@ -331,6 +331,7 @@ class Detector:
         self._prior: tuple[float | None, np.ndarray] | None = None
         self._last_seen: tuple[float | None, np.ndarray] | None = None  # (t, corners) of the last pose
         self._track_ref: tuple[float, np.ndarray, list] | None = None  # (t, half-size gray, [(layer, corners)])
+        self._ref_coherence: tuple[np.ndarray, float] | None = None  # (the reference's half-size gray, its coherence)
         self._frames_since_full = 0
         self._frames_since_lines = 0  # frames since the line stage last ran (video: line_every)
         self._second_opinions = 0  # this frame's verdicts from the fallback CNN
@@ -432,12 +433,11 @@ class Detector:
         if not dets and cfg.low_contrast_retry and _low_contrast(gray, cfg.low_contrast_span):
             # the later stages (candidates, CNN, cell read, refinement) use the enhanced copy too:
             # at 3-10 % contrast no edge in the frame itself clears their thresholds
-            unknown = unknown_pixels(gray, cfg.low_contrast_span / 2)
             # the cells are read where the frame shows the pad: an occluder's pixels, filled with
-            # the local mean below, read as unknown (0), not as wrong. Not a glare blob's (the parts
+            # the local mean by the normalisation, read as unknown (0), not as wrong. Not a glare blob's (the parts
             # with clipped pixels): there a layer whose cells then read made poses 5-6 % off in
             # range, its corners beside the blob 7-9 px off (seed 12345: 2 of 20 foggy glare frames)
-            enhanced = normalise_contrast(gray, unknown=unknown)
+            enhanced, unknown = self._enhanced(gray)
             cells = enhanced.copy()
             cells[_occluders(unknown, gray)] = 0
             gray = enhanced
@@ -751,6 +751,8 @@ class Detector:
         tracked layer)."""
         import cv2
 
+        from .deblur import gradient_coherence
+
         ref = self._track_ref
         if not self.config.track or ref is None or t is None or not 0 < t - ref[0] <= self.config.prior_timeout_s:
             return []
@@ -764,7 +766,9 @@ class Detector:
         small = _half(gray)
         if small.shape != prev.shape:
             return []
-        if _coherence(small) - _coherence(prev) > _TRACK_MAX_COHERENCE_GAIN:
+        if self._ref_coherence is None or self._ref_coherence[0] is not prev:  # once per reference
+            self._ref_coherence = (prev, gradient_coherence(prev))
+        if gradient_coherence(small) - self._ref_coherence[1] > _TRACK_MAX_COHERENCE_GAIN:
             return []  # smeared along one direction since: the flow drifts (below)
         # locally normalised, both: a frame of fog or dusk then looks like the clear one before it
         small, prev = normalise_contrast(small, 1.0), normalise_contrast(prev, 1.0)
@@ -841,6 +845,12 @@ class Detector:
                                                                   min_white_black_diff=20))
         return self._retry
 
+    def _enhanced(self, gray: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A foggy frame's contrast-normalised copy, and its ``unknown_pixels`` (left out of the
+        normalisation)."""
+        unknown = unknown_pixels(gray, self.config.low_contrast_span / 2)
+        return normalise_contrast(gray, unknown=unknown), unknown
+
     def _deblurred(self, gray: np.ndarray) -> np.ndarray | None:
         """The restored frame when the frame is smeared along one direction and the Wiener filter
         for the estimated blur (each candidate length) lets a layer decode; else None (deblur.py).
@@ -867,8 +877,7 @@ class Detector:
         for length in lengths:
             for nsr in _FOGGY_NSR:
                 restored = wiener_deblur(denoised, length, angle, nsr)
-                unknown = unknown_pixels(restored, cfg.low_contrast_span / 2)
-                if self._retry_decoder(normalise_contrast(restored, unknown=unknown)):
+                if self._retry_decoder(self._enhanced(restored)[0]):
                     return restored
         return None
 
@@ -941,6 +950,7 @@ class Detector:
         self._prior = None
         self._last_seen = None
         self._track_ref = None
+        self._ref_coherence = None
         self._frames_since_full = 0
         self._frames_since_lines = 0
         self._frames_since_deblur = 0
@@ -987,7 +997,7 @@ _TRACK_MIN_SHARPNESS = 0.75
 # severe videos seeds 21 / 4242 / 777: 74.4 / 75.0 / 77.0 -> 74.3 / 74.8 / 77.2 %, wrong
 # 2 / 1 / 6 -> 1 / 1 / 3) ...
 _TRACK_FOGGY_COVER = 0.01
-# ... and the frame's gradients must not have turned one-sided since (``_coherence`` up by more
+# ... and the frame's gradients must not have turned one-sided since (``gradient_coherence`` up by more
 # than this: a smear along one direction; glare's sharp rim passes the sharpness gate). Severe
 # videos, gate off -> on: seed 9999 71.3 -> 71.9 %, wrong 10 -> 2 (motion blur + glare, tracked
 # corners 5-7 px off, coherence up 0.54-0.63); 2718 69.3 -> 69.6 %, 10 -> 8; 777 77.2 -> 76.3 %
@@ -996,18 +1006,6 @@ _TRACK_FOGGY_COVER = 0.01
 # below 0.5's rate, 777 the same, 9999 1 wrong.)
 _TRACK_MAX_COHERENCE_GAIN = 0.5
 _TRACK_MIN_POINTS = 12  # ... and this many of the 81 grid points follow, forward and back, and fit
-
-
-def _coherence(img: np.ndarray) -> float:
-    """How one-sided the frame's gradients are, (l1 - l2) / (l1 + l2) of their structure
-    tensor (as deblur.estimate_motion_blur measures it): a frame smeared along one direction."""
-    import cv2
-
-    g = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.0)
-    ix = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
-    iy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
-    a, b, c = float(np.mean(ix * ix)), float(np.mean(ix * iy)), float(np.mean(iy * iy))
-    return float(np.sqrt((a - c) ** 2 + 4 * b * b) / max(a + c, 1e-9))
 
 
 def _half(gray: np.ndarray) -> np.ndarray:
