@@ -84,3 +84,27 @@ def test_an_occluder_is_sized_by_the_largest_tag_in_view(spec, h, seed):
     # a bar a third of the printed tag wide, blurred or not, at any angle: well under all of it
     assert max(covered) < 0.75, max(covered)
     assert max(covered) > 0.1  # the bars do land on the tag
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_motion_blurred_frame_shows_the_scene_where_it_was(seed):
+    """cv2.filter2D anchors a kernel at its middle cell: the line kernel must be centred there,
+    or every blurred frame moves (even lengths moved it 0.5-0.9 px)."""
+    import cv2
+
+    from nestedtag.scene.degrade import motion_blur_kernel
+
+    rng = np.random.default_rng(seed)
+    for n in list(range(3, 9)) + [int(rng.integers(15, 46)) for _ in range(4)]:
+        angle = rng.uniform(0, 180)
+        img = np.zeros((101, 101), np.float32)
+        img[50, 50] = 1.0
+        out = cv2.filter2D(img, -1, motion_blur_kernel(n, angle))
+        ys, xs = np.mgrid[:101, :101]
+        centre = np.array([(out * xs).sum(), (out * ys).sum()]) / out.sum()
+        assert np.abs(centre - 50).max() < 0.02, (n, angle, centre)
+        # and it is a line of length n at that angle: its spread along the line is a box's
+        d = np.array([np.cos(np.radians(angle)), -np.sin(np.radians(angle))])
+        along = (xs - 50) * d[0] + (ys - 50) * d[1]
+        spread = np.sqrt((out * along**2).sum() / out.sum())
+        assert abs(spread - n / np.sqrt(12)) < 0.15 * n / np.sqrt(12) + 0.3, (n, angle, spread)

@@ -15,13 +15,22 @@ ADVERSE_CLASSES = tuple((k,) for k in ADVERSE) + tuple(itertools.combinations(AD
 
 
 def motion_blur_kernel(n: int, angle_deg: float) -> np.ndarray:
-    """(n, n) float32 line kernel of length n at angle_deg, summing to 1."""
+    """(m, m) float32 line kernel of length n at angle_deg, summing to 1, centred on its
+    middle cell (m = n, or n + 1 for an even n: the line's two end cells weigh half).
+
+    Centred on the cell ``cv2.filter2D`` anchors at (m // 2), a blurred frame shows the scene
+    where it was at mid-exposure: the view the frame is rendered for. An (n, n) kernel of an
+    even length is centred between cells and moved every frame it blurred by 0.5-0.9 px
+    (bench frames with such a blur: lateral errors 10-50x the pose covariance's)."""
     import cv2
 
-    k = np.zeros((n, n), np.float32)
-    k[n // 2, :] = 1.0 / n
-    M = cv2.getRotationMatrix2D(((n - 1) / 2, (n - 1) / 2), angle_deg, 1.0)
-    k = cv2.warpAffine(k, M, (n, n))
+    m = n | 1
+    k = np.zeros((m, m), np.float32)
+    k[m // 2, :] = 1.0
+    if m > n:
+        k[m // 2, [0, -1]] = 0.5
+    c = (m - 1) / 2
+    k = cv2.warpAffine(k, cv2.getRotationMatrix2D((c, c), angle_deg, 1.0), (m, m))
     return k / max(float(k.sum()), 1e-6)
 
 
