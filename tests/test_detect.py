@@ -524,8 +524,8 @@ def test_cnn_only_pose_covariance_is_widened(spec, cam, seed):
     from nestedtag.bench import severe
 
     frames = severe.severe_frames(spec, cam, 12, seed, classes=(("glare",), ("partial",)))
-    plain = Detector(spec, cam, DetectorConfig(cnn_cov_scale=1.0))
-    wide = Detector(spec, cam)
+    plain = Detector(spec, cam, DetectorConfig(cnn_cov_scale=1.0, adverse_range_sd=0.0))
+    wide = Detector(spec, cam, DetectorConfig(adverse_range_sd=0.0))  # the floor: the next test
     seen = set()
     for _, img, _ in frames:
         plain.reset()
@@ -541,6 +541,50 @@ def test_cnn_only_pose_covariance_is_widened(spec, cam, seed):
     assert seen == {True, False}
     with pytest.raises(ConfigError):
         DetectorConfig(cnn_cov_scale=0.5)
+
+
+def test_poses_from_adverse_frames_carry_a_covariance_that_covers_them(spec, cam):
+    """A pose with no decoded layer, or found on a restored (deblurred) or contrast-normalised
+    copy of the frame, adds (adverse_range_sd x range)^2 per axis to its position covariance;
+    others keep the solver's. With it the position error lies inside the 99 % ellipsoid about
+    as often as it should (3 dof: Mahalanobis 3.37); without it, under blur, glare and
+    occluders, far more often (their corners are biased, not noisy). Seeds 5 / 6 (4 frames of
+    every class and pair), never used to choose the 0.004: 0 / 0 of 32 / 37 such poses outside
+    with it, 5 / 3 without (docs/detector.md, "Covariance under adverse frames")."""
+    from nestedtag.bench import severe
+
+    floor = Detector(spec, cam)
+    bare = Detector(spec, cam, DetectorConfig(adverse_range_sd=0.0))
+    sd = floor.config.adverse_range_sd
+    outside = {"with": 0, "without": 0}
+    checked = {True: 0, False: 0}  # poses compared with the bare detector's, by adverse
+    adverse, seen_on = 0, set()
+    for _, img, r in severe.severe_frames(spec, cam, 4, 5):
+        floor.reset()
+        res = floor.detect(img)
+        pose = res.pose
+        if pose is None or not pose.good:
+            continue
+        seen_on.add(res.seen_on)
+        is_adverse = not any(res.layer(k).decoded for k in pose.layers) or res.seen_on != "captured"
+        extra = np.zeros((6, 6))
+        extra[3:, 3:] = np.eye(3) * (sd * pose.range_m) ** 2 if is_adverse else 0.0
+        if checked[is_adverse] < 5:  # the floor is all that differs
+            checked[is_adverse] += 1
+            bare.reset()
+            b = bare.detect(img).pose
+            np.testing.assert_allclose(pose.t_cp, b.t_cp)
+            np.testing.assert_allclose(pose.cov, b.cov + extra, rtol=1e-9, atol=1e-15)
+        if not is_adverse:
+            continue
+        adverse += 1
+        e = pose.t_cp - r.t_cp
+        for k, cov in (("with", pose.cov), ("without", pose.cov - extra)):
+            outside[k] += float(np.sqrt(e @ np.linalg.solve(cov[3:, 3:], e))) > 3.37
+    assert checked == {True: 5, False: 5} and {"captured", "normalised", "deblurred"} <= seen_on, (checked, seen_on)
+    assert adverse >= 25 and outside["with"] <= 1 and outside["without"] >= 3, (outside, adverse)
+    with pytest.raises(ConfigError, match="adverse_range_sd"):
+        DetectorConfig(adverse_range_sd=-0.1)
 
 
 def test_config_validation():
@@ -1391,7 +1435,7 @@ def test_a_pose_the_second_cnn_spoils_is_solved_again_without_it(spec, cam):
         return Pose(np.eye(3), np.array([0, 0, 5.0]), 0.1, np.eye(6), 1.0, (0,), good, () if good else ("x",))
 
     class Scripted(Detector):
-        def _detect(self, image, t, up_c):
+        def _detect(self, image, t, up_c, seen_on="captured"):
             self.calls.append(self._fallback is not None)
             self._frames_since_lines += 1
             self._second_opinions = int(self._fallback is not None)

@@ -114,6 +114,11 @@ class DetectorConfig:
     # edge-refined: on bench --hard --severe (seeds 100, 21) the Mahalanobis distance of their
     # position error had median 2.3 / p99 12.4 against 0.7 / 6.3 for poses with a decoded layer
     cnn_cov_scale: float = 9.0
+    # a pose whose corners are guesses under adverse light (no decoded layer, or the frame seen
+    # deblurred or contrast-normalised): its position covariance plus (adverse_range_sd x range)^2
+    # per axis. Their corner errors are biased (glare, blur, an occluder's edge), not the
+    # solver's corner noise (docs/detector.md, "Covariance under adverse frames"); 0: off
+    adverse_range_sd: float = 0.004
     nest_from_verified: bool = True  # a CNN-accepted layer predicts the others, like a decoded one
     nest_agree: float = 0.03  # ... and its predictions keep their corners unless the edge refinement
     # moves none by more than this share of the side (glare pulls it 4-5 px off where the prediction
@@ -212,6 +217,8 @@ class DetectorConfig:
             raise ConfigError(f"line_every must be a whole number >= 1, got {self.line_every!r}")
         if not (isinstance(self.deblur_every, int) and self.deblur_every >= 1):
             raise ConfigError(f"deblur_every must be a whole number >= 1, got {self.deblur_every!r}")
+        if not (np.isfinite(self.adverse_range_sd) and 0 <= self.adverse_range_sd < 1):
+            raise ConfigError(f"adverse_range_sd must be in [0, 1) (a share of the range), got {self.adverse_range_sd}")
         if not (np.isfinite(self.cnn_cov_scale) and self.cnn_cov_scale >= 1):
             raise ConfigError(f"cnn_cov_scale must be >= 1, got {self.cnn_cov_scale}")
         if not 0 <= self.nest_agree < 1:
@@ -271,6 +278,8 @@ class FrameResult:
     candidates: tuple[np.ndarray, ...] = ()
     rejected: tuple[LayerDetection, ...] = ()
     timings_ms: dict = field(default_factory=dict)
+    seen_on: str = "captured"  # the frame the layers were found on: "captured", or the copy the
+    # fog path made ("normalised") or the motion-blur retry restored ("deblurred")
 
     def layer(self, index: int) -> LayerDetection | None:
         for d in self.layers:
@@ -280,7 +289,7 @@ class FrameResult:
 
     def to_json(self, frame: int | None = None) -> dict:
         out = {"frame": frame, "t": self.t, "layers": [d.to_json() for d in self.layers],
-               "pose": None if self.pose is None else self.pose.to_json()}
+               "pose": None if self.pose is None else self.pose.to_json(), "seen_on": self.seen_on}
         return out
 
 
@@ -379,7 +388,7 @@ class Detector:
             spent = (time.perf_counter() - t0) * 1e3
             res.timings_ms["total"] += spent  # and so in a second pass's total
             if restored is not None:
-                res = self._again(before, res, restored, t, up_c)
+                res = self._again(before, res, restored, t, up_c, "deblurred")
             res.timings_ms["deblur"] = spent
         else:
             # counted on frames with a pose too (as line_every): the first frame that loses the
@@ -396,13 +405,14 @@ class Detector:
         seen = self._last_seen[0] if self._last_seen is not None else None
         return cfg.deblur_while_recent and seen is not None and 0 <= t - seen <= cfg.prior_timeout_s
 
-    def _again(self, before: tuple, res: FrameResult, image: np.ndarray, t, up_c) -> FrameResult:
+    def _again(self, before: tuple, res: FrameResult, image: np.ndarray, t, up_c,
+               seen_on: str = "captured") -> FrameResult:
         """A second pass over the frame (``image``: it, or a restored copy) from the state the
         first one started from; its result where its pose is good, else the first's (and the
         first's state)."""
         after = self._state()
         self._set_state(before)
-        alt = self._detect(image, t, up_c)
+        alt = self._detect(image, t, up_c, seen_on)
         if alt.pose is not None and alt.pose.good:
             alt.timings_ms["total"] += res.timings_ms["total"]
             return alt
@@ -416,7 +426,8 @@ class Detector:
     def _set_state(self, state: tuple) -> None:
         self._prior, self._last_seen, self._track_ref, self._frames_since_full, self._frames_since_lines = state
 
-    def _detect(self, image: np.ndarray, t: float | None, up_c: np.ndarray | None) -> FrameResult:
+    def _detect(self, image: np.ndarray, t: float | None, up_c: np.ndarray | None,
+                seen_on: str = "captured") -> FrameResult:
         cfg = self.config
         timings: dict[str, float] = {}
         t0 = time.perf_counter()
@@ -442,6 +453,7 @@ class Detector:
             cells[_occluders(unknown, gray)] = 0
             gray = enhanced
             dets = self._retry_decoder(gray)
+            seen_on = "normalised" if seen_on == "captured" else seen_on
             roi = None
         self._frames_since_full = 0 if roi is None else self._frames_since_full + 1
         t1 = time.perf_counter()
@@ -571,7 +583,11 @@ class Detector:
                 self._last_seen = (t, np.concatenate([dets[i].corners for i in kept]))
                 layers_used = tuple(sorted(dets[i].layer for i in use))
                 flags = self._implausible(res, [und[i] for i in use])
-                cov = res.cov if any(dets[i].decoded for i in use) else res.cov * cfg.cnn_cov_scale
+                decoded = any(dets[i].decoded for i in use)
+                cov = res.cov if decoded else res.cov * cfg.cnn_cov_scale
+                if cfg.adverse_range_sd > 0 and (not decoded or seen_on != "captured"):
+                    cov = cov.copy()
+                    cov[3:, 3:] += np.eye(3) * (cfg.adverse_range_sd * float(np.linalg.norm(res.t_cp))) ** 2
                 pose = Pose(res.R_cp, res.t_cp, res.reproj_px, cov, res.ambiguity, layers_used, not flags, flags,
                             res.twin_prob, res.R_twin)
                 if pose.good:  # a flagged pose never becomes the next frame's prior
@@ -582,7 +598,7 @@ class Detector:
         timings["total"] = (time.perf_counter() - t0) * 1e3
         kept_sorted = sorted(kept, key=lambda i: dets[i].layer)
         return FrameResult(t, tuple(dets[i] for i in kept_sorted), pose, tuple(quads),
-                           tuple(dets[i] for i in rejected), timings)
+                           tuple(dets[i] for i in rejected), timings, seen_on)
 
     def _verify(self, gray: np.ndarray, quads: list[np.ndarray], dets: list[LayerDetection],
                 refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = (),
