@@ -517,6 +517,29 @@ def test_line_candidates_find_glared_and_occluded_pads(spec, cam, seed):
     assert counts[True][0] >= counts[False][0] + 2, counts
 
 
+def test_a_line_quad_the_cnn_is_sure_of_may_read_a_few_more_cells_wrong(spec, cam):
+    """A bright bar or glare over a tag's code cells reads them white: a line quad the CNN
+    calls the pad at verifier_threshold or more, its sides 60 px or more, may read
+    line_code_max_mismatch (8) cells wrong instead of code_max_mismatch (5). On occlusion and
+    glare + occlusion frames (10 each) seeds 1-6 gave +2 / +2 / +1 / -1 / +0 / +3 right poses
+    and no wrong one either way; the severe bench's figures are in docs/detector.md."""
+    from nestedtag.bench import severe
+
+    counts = {5: [0, 0], 8: [0, 0]}
+    for seed in (1, 2, 3, 4):
+        frames = severe.severe_frames(spec, cam, 10, seed, classes=(("occlusion",), ("glare", "occlusion")))
+        for m in counts:
+            right, wrong = _severe_counts(spec, cam, frames, line_code_max_mismatch=m)
+            counts[m][0] += right
+            counts[m][1] += wrong
+    assert DetectorConfig().line_code_max_mismatch == 8
+    assert counts[8][0] >= counts[5][0] + 3 and counts[8][1] <= counts[5][1], counts
+    with pytest.raises(ConfigError, match="line_code_min_side_px"):
+        DetectorConfig(line_code_min_side_px=-1)
+    with pytest.raises(ConfigError, match="line_code_max_mismatch"):
+        DetectorConfig(line_code_max_mismatch=49)
+
+
 def test_cnn_only_pose_covariance_is_widened(spec, cam, seed):
     """A pose from CNN-verified layers alone carries cnn_cov_scale times the solver's covariance
     (its corners are the CNN's: measured 3x the position error of decoded ones for the same

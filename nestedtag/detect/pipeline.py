@@ -96,6 +96,14 @@ class DetectorConfig:
     # as its own: the CNN takes a look-alike pad (other ids, nested alike) for ours; -1 turns it off
     code_other_known: int = 40
     code_other_max: int = 3
+    line_code_max_mismatch: int = 8  # a quad from line segments the CNN is sure of (verifier_threshold),
+    # its sides at least line_code_min_side_px, may read this many code cells wrong (a bright bar
+    # or glare over them reads white); others code_max_mismatch. Chosen on severe seed 100 (5 -> 8:
+    # 224 -> 234 right of 300, 3 wrong both; 10: 236, 4 wrong, one 85 % off), then on seeds
+    # 5150 / 6060: +5 / +8 right, +3 / +0 wrong, two of the three on 37-39 px tags (3 px of corner
+    # error is 8 % of such a side): hence the side floor, checked on seeds 7001 / 7002
+    # (docs/detector.md, "Broken borders")
+    line_code_min_side_px: float = 60.0
     code_occluded_unknown: bool = True  # code cells a dark occluder covers, as the tag's white ring
     # shows, are unknown, not wrong (cells.py); analysis seeds 100/101 of the severe bench: +1 and
     # +4 poses of 300 on the default pad, +0 and +1 on ids 7/23/101, no more wrong, 0 false
@@ -217,13 +225,16 @@ class DetectorConfig:
             raise ConfigError(f"line_every must be a whole number >= 1, got {self.line_every!r}")
         if not (isinstance(self.deblur_every, int) and self.deblur_every >= 1):
             raise ConfigError(f"deblur_every must be a whole number >= 1, got {self.deblur_every!r}")
+        if not (np.isfinite(self.line_code_min_side_px) and self.line_code_min_side_px >= 0):
+            raise ConfigError(f"line_code_min_side_px must be >= 0 (pixels), got {self.line_code_min_side_px}")
         if not (np.isfinite(self.adverse_range_sd) and 0 <= self.adverse_range_sd < 1):
             raise ConfigError(f"adverse_range_sd must be in [0, 1) (a share of the range), got {self.adverse_range_sd}")
         if not (np.isfinite(self.cnn_cov_scale) and self.cnn_cov_scale >= 1):
             raise ConfigError(f"cnn_cov_scale must be >= 1, got {self.cnn_cov_scale}")
         if not 0 <= self.nest_agree < 1:
             raise ConfigError(f"nest_agree must be in [0, 1) (a share of the side; 0: always refine), got {self.nest_agree}")
-        for name, lo, hi in (("cut_layer_max_mismatch", 0, 48), ("code_other_known", 0, 48), ("code_other_max", -1, 48)):
+        for name, lo, hi in (("cut_layer_max_mismatch", 0, 48), ("code_other_known", 0, 48), ("code_other_max", -1, 48),
+                             ("line_code_max_mismatch", 0, 48)):
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
                 raise ConfigError(f"{name} must be a whole number of code cells in [{lo}, {hi}], got {v!r}")
@@ -500,7 +511,8 @@ class Detector:
             more = [q for q in found if not any(_same_corners(q, o) for o in quads)]
             quads += more
             if more:
-                self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True, cells=cells)
+                self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True, cells=cells,
+                             sure_max_mismatch=cfg.line_code_max_mismatch)
         else:
             self._frames_since_lines += 1
         if not dets and self._proposer is not None and cfg.candidates.enabled:
@@ -603,7 +615,7 @@ class Detector:
     def _verify(self, gray: np.ndarray, quads: list[np.ndarray], dets: list[LayerDetection],
                 refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = (),
                 tracked: bool = False, retry: bool = True, keep: set[int] | None = None,
-                cells: np.ndarray | None = None) -> None:
+                cells: np.ndarray | None = None, sure_max_mismatch: int | None = None) -> None:
         """The CNN's verdicts on candidate quads: a layer is appended to ``dets`` on a high score
         alone, or on a mid score when its cells, read on the edge-refined corners (kept in
         ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
@@ -632,7 +644,10 @@ class Detector:
         ``keep``, or in ``refined`` when its cells were read on them).
 
         cells: the frame the cells are read on (default ``gray``; on the enhanced copy of a foggy
-        frame, that copy with an occluder's pixels at 0: unknown)."""
+        frame, that copy with an occluder's pixels at 0: unknown).
+
+        sure_max_mismatch: the wrong cells a read may have when the CNN's score is at least
+        verifier_threshold (default code_max_mismatch, as for any read)."""
         cells = gray if cells is None else cells
         code_always = code_always or tracked
         cfg = self.config
@@ -671,12 +686,14 @@ class Detector:
                 dets.append(d)
                 continue
             rc = d.corners if tracked or keep is not None else refine_corners(gray, d.corners)
-            if self._code_reads(cells, rc, d.layer):
+            sure = sure_max_mismatch if sure_max_mismatch is not None and verdict.score >= cfg.verifier_threshold \
+                and mean_side(rc) >= cfg.line_code_min_side_px else None
+            if self._code_reads(cells, rc, d.layer, sure):
                 refined[len(dets)] = rc
                 dets.append(d)
         if unsure:
             self._verify(gray, [refine_corners(gray, quads[q]) for q in unsure], dets, refined, code_always, cells=cells,
-                         retry=False)
+                         retry=False, sure_max_mismatch=sure_max_mismatch)
 
     def _verdicts(self, gray: np.ndarray, quads: list[np.ndarray]) -> list[Verdict]:
         """The verifier's verdicts; where it refuses a quad (no corners, or a score under
