@@ -101,8 +101,8 @@ class DetectorConfig:
     # or glare over them reads white); others code_max_mismatch. Chosen on severe seed 100 (5 -> 8:
     # 224 -> 234 right of 300, 3 wrong both; 10: 236, 4 wrong, one 85 % off), then on seeds
     # 5150 / 6060: +5 / +8 right, +3 / +0 wrong, two of the three on 37-39 px tags (3 px of corner
-    # error is 8 % of such a side): hence the side floor, checked on seeds 7001 / 7002
-    # (docs/detector.md, "Broken borders")
+    # error is 8 % of such a side): hence the side floor. Fresh seeds 7001 / 7002 / 7003: 230 / 231 /
+    # 219 -> 236 / 235 / 224 right, 1 / 4 / 7 -> 3 / 4 / 8 wrong (docs/detector.md, "Broken borders")
     line_code_min_side_px: float = 60.0
     code_occluded_unknown: bool = True  # code cells a dark occluder covers, as the tag's white ring
     # shows, are unknown, not wrong (cells.py); analysis seeds 100/101 of the severe bench: +1 and
@@ -125,7 +125,9 @@ class DetectorConfig:
     # a pose whose corners are guesses under adverse light (no decoded layer, or the frame seen
     # deblurred or contrast-normalised): its position covariance plus (adverse_range_sd x range)^2
     # per axis. Their corner errors are biased (glare, blur, an occluder's edge), not the
-    # solver's corner noise (docs/detector.md, "Covariance under adverse frames"); 0: off
+    # solver's corner noise. Chosen on severe seeds 100 + 101; fresh 5150 / 6060, undecoded poses
+    # outside the 99 % ellipsoid 15.9 -> 0.7 % / 20.9 -> 2.2 % (docs/detector.md, "Covariance
+    # under adverse frames"); 0: off
     adverse_range_sd: float = 0.004
     nest_from_verified: bool = True  # a CNN-accepted layer predicts the others, like a decoded one
     nest_agree: float = 0.03  # ... and its predictions keep their corners unless the edge refinement
@@ -647,7 +649,8 @@ class Detector:
         frame, that copy with an occluder's pixels at 0: unknown).
 
         sure_max_mismatch: the wrong cells a read may have when the CNN's score is at least
-        verifier_threshold (default code_max_mismatch, as for any read)."""
+        verifier_threshold and the quad's sides line_code_min_side_px (otherwise, and by default,
+        code_max_mismatch, as for any read)."""
         cells = gray if cells is None else cells
         code_always = code_always or tracked
         cfg = self.config
