@@ -29,11 +29,12 @@ $(STAMP): pyproject.toml
 demo: install
 	$(VENV)/bin/nestedtag demo --out out
 
+# -n auto: one pytest worker per core (pytest-xdist); every test makes its own files and ports
 test: install
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n auto
 
 test-fast: install
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n auto -m "not slow"
 
 lint: install
 	$(VENV)/bin/ruff check nestedtag datasets training calib tools tests
