@@ -541,6 +541,27 @@ def test_a_line_quad_the_cnn_is_sure_of_may_read_a_few_more_cells_wrong(spec, ca
         DetectorConfig(line_code_max_mismatch=49)
 
 
+def test_a_faint_pad_under_glare_reads_its_glared_cells_as_unknown(spec, cam):
+    """On a foggy frame's normalised copy a glare blob takes the local mean, and the code cells
+    under it read white: wrong. A read that fails so may pass with them unknown, as an
+    occluder's are, if at most fog_glare_max_mismatch (2) cells then read wrong. Low contrast +
+    glare, 10 frames each, seeds 1-10: +0 / +1 / +1 / +2 / +1 / +1 / +2 / +2 / +5 / +1 right
+    poses, no more wrong ones (seeds 9 and 10: one wrong pose either way)."""
+    from nestedtag.bench import severe
+
+    counts = {-1: [0, 0], 2: [0, 0]}
+    for seed in (7, 9):
+        frames = severe.severe_frames(spec, cam, 10, seed, classes=(("low_contrast", "glare"),))
+        for m in counts:
+            right, wrong = _severe_counts(spec, cam, frames, fog_glare_max_mismatch=m)
+            counts[m][0] += right
+            counts[m][1] += wrong
+    assert DetectorConfig().fog_glare_max_mismatch == 2
+    assert counts[2][0] >= counts[-1][0] + 4 and counts[2][1] <= counts[-1][1], counts
+    with pytest.raises(ConfigError, match="fog_glare_max_mismatch"):
+        DetectorConfig(fog_glare_max_mismatch=-2)
+
+
 def test_cnn_only_pose_covariance_is_widened(spec, cam, seed):
     """A pose from CNN-verified layers alone carries cnn_cov_scale times the solver's covariance
     (its corners are the CNN's: measured 3x the position error of decoded ones for the same

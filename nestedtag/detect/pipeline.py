@@ -104,6 +104,11 @@ class DetectorConfig:
     # error is 8 % of such a side): hence the side floor. Fresh seeds 7001 / 7002 / 7003: 230 / 231 /
     # 219 -> 236 / 235 / 224 right, 1 / 4 / 7 -> 3 / 4 / 8 wrong (docs/detector.md, "Broken borders")
     line_code_min_side_px: float = 60.0
+    fog_glare_max_mismatch: int = 2  # on a foggy frame's normalised copy a glare blob takes the local
+    # mean; a read that fails with its cells as white (wrong) may pass with them unknown, at most
+    # this many wrong: tuned on low contrast + glare frames of seeds 1-3, 7, 11, 21, 12345 (at 5:
+    # +27 right, +7 wrong of 140, all 7 with 3-5 wrong cells; at 2: +17 right of the 28, none
+    # wrong). docs/detector.md, "Glare over fog, read as unknown"; -1: off
     code_occluded_unknown: bool = True  # code cells a dark occluder covers, as the tag's white ring
     # shows, are unknown, not wrong (cells.py); analysis seeds 100/101 of the severe bench: +1 and
     # +4 poses of 300 on the default pad, +0 and +1 on ids 7/23/101, no more wrong, 0 false
@@ -236,7 +241,7 @@ class DetectorConfig:
         if not 0 <= self.nest_agree < 1:
             raise ConfigError(f"nest_agree must be in [0, 1) (a share of the side; 0: always refine), got {self.nest_agree}")
         for name, lo, hi in (("cut_layer_max_mismatch", 0, 48), ("code_other_known", 0, 48), ("code_other_max", -1, 48),
-                             ("line_code_max_mismatch", 0, 48)):
+                             ("line_code_max_mismatch", 0, 48), ("fog_glare_max_mismatch", -1, 48)):
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
                 raise ConfigError(f"{name} must be a whole number of code cells in [{lo}, {hi}], got {v!r}")
@@ -447,6 +452,7 @@ class Detector:
         gray = as_gray_u8(image)
         cam = self.camera_for(gray.shape[1], gray.shape[0])
         cells = gray  # the frame the tags' cells are read on (cells.py)
+        glare_cells = None  # a foggy frame with glare: its copy with glare's cells unknown too
         unknown = None  # a foggy frame's pixels that show something in front of the fog
         roi = self._roi(t, gray.shape)
         dets = self._decoder(gray, roi)
@@ -458,12 +464,16 @@ class Detector:
             # the later stages (candidates, CNN, cell read, refinement) use the enhanced copy too:
             # at 3-10 % contrast no edge in the frame itself clears their thresholds
             # the cells are read where the frame shows the pad: an occluder's pixels, filled with
-            # the local mean by the normalisation, read as unknown (0), not as wrong. Not a glare blob's (the parts
-            # with clipped pixels): there a layer whose cells then read made poses 5-6 % off in
-            # range, its corners beside the blob 7-9 px off (seed 12345: 2 of 20 foggy glare frames)
+            # the local mean by the normalisation, read as unknown (0), not as wrong. A glare blob's (the
+            # parts with clipped pixels) read as white here; as unknown only on glare_cells, where a read
+            # must be near-perfect (fog_glare_max_mismatch): with 5 wrong cells allowed, layers with
+            # corners beside the blob a few px off made poses 5-8 % off in range
             enhanced, unknown = self._enhanced(gray)
             cells = enhanced.copy()
             cells[_occluders(unknown, gray)] = 0
+            if cfg.fog_glare_max_mismatch >= 0 and (gray >= 250).any():
+                glare_cells = enhanced.copy()
+                glare_cells[unknown] = 0
             gray = enhanced
             dets = self._retry_decoder(gray)
             seen_on = "normalised" if seen_on == "captured" else seen_on
@@ -495,13 +505,13 @@ class Detector:
         from_nesting: set[int] = set()  # layers found where an undecoded layer's nesting put them
         if self.verifier is not None and quads:
             self._verify(gray, quads[:cfg.max_verify], dets, refined, layers_of=[k for k, _ in predicted],
-                         cells=cells)
+                         cells=cells, glare_cells=glare_cells)
         if not dets and self.verifier is not None and cfg.candidates.enabled:
             # video, nothing decoded or accepted: the last decoded pose's layers, followed here
             tracked = self._tracked_quads(gray, t, unknown)
             if tracked:
                 self._verify(gray, [q for _, q in tracked], dets, refined, layers_of=[k for k, _ in tracked],
-                             tracked=True, cells=cells)
+                             tracked=True, cells=cells, glare_cells=glare_cells)
                 quads += [q for _, q in tracked]
         if lines_due and not dets:
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
@@ -514,7 +524,7 @@ class Detector:
             quads += more
             if more:
                 self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True, cells=cells,
-                             sure_max_mismatch=cfg.line_code_max_mismatch)
+                             sure_max_mismatch=cfg.line_code_max_mismatch, glare_cells=glare_cells)
         else:
             self._frames_since_lines += 1
         if not dets and self._proposer is not None and cfg.candidates.enabled:
@@ -524,7 +534,7 @@ class Detector:
                     and not any(_same_corners(q, o) for o in quads)]
             if more:
                 quads += more
-                self._verify(gray, more[:cfg.max_verify], dets, refined, cells=cells)
+                self._verify(gray, more[:cfg.max_verify], dets, refined, cells=cells, glare_cells=glare_cells)
         if cfg.nest_from_verified and self.verifier is not None and cfg.candidates.enabled and dets \
                 and not any(d.decoded for d in dets) and len({d.layer for d in dets}) < len(self.pad.layers):
             # nothing decoded, a layer accepted: the nesting says where the others are, as it does
@@ -535,7 +545,7 @@ class Detector:
             if nested:
                 n = len(dets)
                 self._verify(gray, [q for _, q in nested], dets, refined, layers_of=[k for k, _ in nested],
-                             keep=keep, cells=cells)
+                             keep=keep, cells=cells, glare_cells=glare_cells)
                 quads += [q for _, q in nested]
                 from_nesting.update(range(n, len(dets)))
         t3 = time.perf_counter()
@@ -575,7 +585,8 @@ class Detector:
             use = [i for i in use if i not in other]
         if use and not any(dets[i].decoded for i in use) \
                 and len([i for i in use if i not in from_nesting]) < cfg.verified_alone_layers \
-                and not any(i in code_read or self._code_reads(cells, dets[i].corners, dets[i].layer) for i in use) \
+                and not any(i in code_read or self._code_reads(cells, dets[i].corners, dets[i].layer)
+                            or self._glare_read(glare_cells, dets[i].corners, dets[i].layer) for i in use) \
                 and not (cfg.cut_layers_name_the_pad and any(
                     self._code_reads(cells, dets[i].corners, dets[i].layer, cfg.cut_layer_max_mismatch)
                     for i in sorted(partial))):
@@ -617,7 +628,8 @@ class Detector:
     def _verify(self, gray: np.ndarray, quads: list[np.ndarray], dets: list[LayerDetection],
                 refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = (),
                 tracked: bool = False, retry: bool = True, keep: set[int] | None = None,
-                cells: np.ndarray | None = None, sure_max_mismatch: int | None = None) -> None:
+                cells: np.ndarray | None = None, sure_max_mismatch: int | None = None,
+                glare_cells: np.ndarray | None = None) -> None:
         """The CNN's verdicts on candidate quads: a layer is appended to ``dets`` on a high score
         alone, or on a mid score when its cells, read on the edge-refined corners (kept in
         ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
@@ -650,7 +662,10 @@ class Detector:
 
         sure_max_mismatch: the wrong cells a read may have when the CNN's score is at least
         verifier_threshold and the quad's sides line_code_min_side_px (otherwise, and by default,
-        code_max_mismatch, as for any read)."""
+        code_max_mismatch, as for any read).
+
+        glare_cells: a foggy frame's copy with a glare blob's cells unknown as well: a read that
+        fails on ``cells`` may pass there with at most fog_glare_max_mismatch wrong cells."""
         cells = gray if cells is None else cells
         code_always = code_always or tracked
         cfg = self.config
@@ -691,12 +706,12 @@ class Detector:
             rc = d.corners if tracked or keep is not None else refine_corners(gray, d.corners)
             sure = sure_max_mismatch if sure_max_mismatch is not None and verdict.score >= cfg.verifier_threshold \
                 and mean_side(rc) >= cfg.line_code_min_side_px else None
-            if self._code_reads(cells, rc, d.layer, sure):
+            if self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer):
                 refined[len(dets)] = rc
                 dets.append(d)
         if unsure:
             self._verify(gray, [refine_corners(gray, quads[q]) for q in unsure], dets, refined, code_always, cells=cells,
-                         retry=False, sure_max_mismatch=sure_max_mismatch)
+                         retry=False, sure_max_mismatch=sure_max_mismatch, glare_cells=glare_cells)
 
     def _verdicts(self, gray: np.ndarray, quads: list[np.ndarray]) -> list[Verdict]:
         """The verifier's verdicts; where it refuses a quad (no corners, or a score under
@@ -847,6 +862,12 @@ class Detector:
                                      occluded_unknown=self.config.code_occluded_unknown)
         limit = self.config.code_max_mismatch if max_mismatch is None else max_mismatch
         return known >= self.config.code_min_known and mism <= limit
+
+    def _glare_read(self, glare_cells: np.ndarray | None, corners: np.ndarray, layer: int) -> bool:
+        """On a foggy frame with glare, the quad's code cells read as this layer's code with the
+        glare's cells unknown: at most fog_glare_max_mismatch wrong (fog_glare_max_mismatch)."""
+        return glare_cells is not None and self._code_reads(glare_cells, corners, layer,
+                                                            self.config.fog_glare_max_mismatch)
 
     def _names_other_tag(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> bool:
         """The quad's code cells read as another code of the family, not this layer's (cells.py)."""
