@@ -83,9 +83,12 @@ class DetectorConfig:
     # longer stands in for that: in video it let a look-alike tag's layer, and one 59 px off, make
     # good poses; without it the severe videos lost 0 (seed 21) and 7 (seed 101) of 360 poses
     cut_layers_name_the_pad: bool = True  # ... a layer cut by the frame edge may be that one, read
-    cut_layer_max_mismatch: int = 1  # ... with at most this many wrong cells: few of its cells are in
+    cut_layer_max_mismatch: int = 2  # ... with at most this many wrong cells: few of its cells are in
     # view, and a clutter quad the any-pad model accepted, cut by the edge, read 27 known, 5 wrong
-    # (seed 1235 frame 1545: a false pose at 5); most of the true pad's cut layers read 0-1 wrong
+    # (seed 1235 frame 1545: a false pose at 5); most of the true pad's cut layers read 0-2 wrong.
+    # 1 -> 2 (2026-12-22): severe seeds 100 / 101 / 5150 / 6060 +7 right, +1 wrong; fresh 8201-8203
+    # +3, +0; ids 7, 23, 101 / 0, 10 (seed 21) +4 / +1, +0; 0 false poses on 2000 clutter frames
+    # each (default pad seed 8205, ids 0, 10 seed 8206, ids 7, 23, 101 seed 1235)
     code_min_known: int = 24  # of the 48 code cells (rings excluded: every tag shares them)
     code_max_mismatch: int = 5  # measured (bench --hard): the pad's layers <= 5 with good corners;
     # 623 CNN-accepted clutter quads >= 12; codes of the family differ in >= 12. Occluded layers read
