@@ -1206,6 +1206,26 @@ def test_a_layer_cut_by_the_frame_names_the_pad(spec, cam, seed):
     assert counts[True][0] >= counts[False][0] + 3, counts
 
 
+def test_another_pad_under_glare_and_fog_is_named_by_its_unknown_cells(cam):
+    """The any-pad model's read names the layer and turn (_best_reading); on a foggy frame with
+    glare it may fall back on the copy with the glare's cells unknown, at most
+    fog_glare_max_mismatch wrong. Low contrast + glare, 10 frames each, seeds 1-6: ids 7, 23, 101
+    +2 / +2 / +1 / +1 / +1 / +1 right poses, ids 0, 10 +0 / +1 / +1 / +4 / +1 / +1, no more
+    wrong ones (measured when it was written)."""
+    from nestedtag import PadSpec
+    from nestedtag.bench import severe
+
+    counts = {-1: [0, 0], 2: [0, 0]}
+    for ids, seed in (((7, 23, 101), 1), ((0, 10), 4)):
+        spec = PadSpec.nested(ids=ids)
+        frames = severe.severe_frames(spec, cam, 10, seed, classes=(("low_contrast", "glare"),))
+        for m in counts:
+            right, wrong = _severe_counts(spec, cam, frames, fog_glare_max_mismatch=m)
+            counts[m][0] += right
+            counts[m][1] += wrong
+    assert counts[2][0] >= counts[-1][0] + 5 and counts[2][1] <= counts[-1][1], counts
+
+
 def test_a_cut_layer_with_two_wrong_cells_still_names_the_pad(spec, cam):
     """A cut outer layer names the pad for a blurred or occluded inner one on a near-perfect read:
     cut_layer_max_mismatch 2 (was 1). Motion blur + occlusion, 10 frames each, seeds 1-10: +0 /

@@ -692,7 +692,7 @@ class Detector:
                 verdict = replace(verdict, layer=layers_of[q], oriented=True, corners=quads[q])
             elif not verdict.oriented:
                 if q >= len(layers_of):
-                    self._verify_unoriented(gray, verdict, dets, refined, cells)
+                    self._verify_unoriented(gray, verdict, dets, refined, cells, glare_cells)
                     continue
                 # a prediction: its layer and corner order are known, the rest is an oriented verdict's
                 verdict = replace(verdict, layer=layers_of[q], oriented=True)
@@ -731,30 +731,40 @@ class Detector:
                     self._second_opinions += 1
         return verdicts
 
-    def _verify_unoriented(self, gray, verdict, dets, refined, cells) -> None:
+    def _verify_unoriented(self, gray, verdict, dets, refined, cells, glare_cells=None) -> None:
         """An any-pad verdict on a quad nothing predicted: the cell read, on the edge-refined
         corners, names the layer and the tag's corner 0 (the best reading of the layers not yet
-        found, in the four corner orders), or the quad is dropped."""
+        found, in the four corner orders), or the quad is dropped. glare_cells: as for _verify
+        (a read that fails on ``cells`` may pass there, at most fog_glare_max_mismatch wrong)."""
         cfg = self.config
         corners = np.asarray(verdict.corners, float)
         if any(quad_overlaps(corners, d.corners) for d in dets):
             return
         rc = refine_corners(gray, corners)
-        reads = cell_agreement_any_order(cells, rc, self.pad.layers, occluded_unknown=cfg.code_occluded_unknown)
-        # reads: (layer, order, (known, mismatching))
         have = {d.layer for d in dets}
-        best = None
+        best = self._best_reading(cells, rc, have, cfg.code_max_mismatch)
+        if best is None and glare_cells is not None:
+            best = self._best_reading(glare_cells, rc, have, cfg.fog_glare_max_mismatch)
+        if best is None:
+            return
+        k, r = best
+        refined[len(dets)] = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
+        dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, verdict.score))
+
+    def _best_reading(self, cells: np.ndarray, corners: np.ndarray, have: set[int],
+                      max_mismatch: int) -> tuple[int, int] | None:
+        """(layer, corner order r) of the quad's best cell read among the layers not in ``have``
+        (fewest wrong cells, then most known), or None where none reads within max_mismatch."""
+        cfg = self.config
+        reads = cell_agreement_any_order(cells, corners, self.pad.layers, occluded_unknown=cfg.code_occluded_unknown)
+        best = None  # reads: (layer, order, (known, mismatching))
         for k in range(len(self.pad.layers)):
             for r in range(4):
                 known, mism = reads[k, r]
-                if k not in have and known >= cfg.code_min_known and mism <= cfg.code_max_mismatch \
+                if k not in have and known >= cfg.code_min_known and mism <= max_mismatch \
                         and (best is None or (mism, -known) < best[0]):
                     best = ((mism, -known), k, r)
-        if best is None:
-            return
-        _, k, r = best
-        refined[len(dets)] = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
-        dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, verdict.score))
+        return None if best is None else best[1:]
 
     def _predicted_quads(self, gray: np.ndarray, dets: list[LayerDetection], cam: Camera,
                          agree: float = 0.0) -> list[tuple[int, np.ndarray]]:
