@@ -504,6 +504,22 @@ def _severe_counts(spec, cam, frames, **config) -> tuple[int, int]:
     return judged.count(True), judged.count(False)
 
 
+def _severe_ab(cam, draws, **setting) -> dict:
+    """{value: [right, wrong]} of one detector setting (its values, a tuple) on severe frames,
+    summed over draws of (spec, seed, classes), 10 frames a class each: the A/B of a rule."""
+    from nestedtag.bench import severe
+
+    ((name, values),) = setting.items()
+    counts = {v: [0, 0] for v in values}
+    for spec, seed, classes in draws:
+        frames = severe.severe_frames(spec, cam, 10, seed, classes=classes)
+        for v in values:
+            right, wrong = _severe_counts(spec, cam, frames, **{name: v})
+            counts[v][0] += right
+            counts[v][1] += wrong
+    return counts
+
+
 def test_line_candidates_find_glared_and_occluded_pads(spec, cam, seed):
     """On glare and occlusion frames at the severities of `bench --hard --severe`, the line
     stage adds poses and no wrong one (seeds 1-5, 12345, 40 frames each: 10-14 poses
@@ -524,15 +540,8 @@ def test_a_line_quad_the_cnn_is_sure_of_may_read_a_few_more_cells_wrong(spec, ca
     glare + occlusion frames (10 each) seeds 1-10 gave +2 / +2 / +1 / -1 / +0 / +3 / +3 / +2 /
     +1 / +1 right poses, and one more wrong one (seed 9); the severe bench's figures are in
     docs/detector.md."""
-    from nestedtag.bench import severe
-
-    counts = {5: [0, 0], 8: [0, 0]}
-    for seed in (1, 2, 3, 4):
-        frames = severe.severe_frames(spec, cam, 10, seed, classes=(("occlusion",), ("glare", "occlusion")))
-        for m in counts:
-            right, wrong = _severe_counts(spec, cam, frames, line_code_max_mismatch=m)
-            counts[m][0] += right
-            counts[m][1] += wrong
+    classes = (("occlusion",), ("glare", "occlusion"))
+    counts = _severe_ab(cam, [(spec, seed, classes) for seed in (1, 2, 3, 4)], line_code_max_mismatch=(5, 8))
     assert DetectorConfig().line_code_max_mismatch == 8
     assert counts[8][0] >= counts[5][0] + 3 and counts[8][1] <= counts[5][1] + 1, counts
     with pytest.raises(ConfigError, match="line_code_min_side_px"):
@@ -547,15 +556,8 @@ def test_a_faint_pad_under_glare_reads_its_glared_cells_as_unknown(spec, cam):
     occluder's are, if at most fog_glare_max_mismatch (2) cells then read wrong. Low contrast +
     glare, 10 frames each, seeds 1-10: +0 / +1 / +1 / +2 / +1 / +1 / +2 / +2 / +5 / +1 right
     poses, no more wrong ones (seeds 9 and 10: one wrong pose either way)."""
-    from nestedtag.bench import severe
-
-    counts = {-1: [0, 0], 2: [0, 0]}
-    for seed in (7, 9):
-        frames = severe.severe_frames(spec, cam, 10, seed, classes=(("low_contrast", "glare"),))
-        for m in counts:
-            right, wrong = _severe_counts(spec, cam, frames, fog_glare_max_mismatch=m)
-            counts[m][0] += right
-            counts[m][1] += wrong
+    classes = (("low_contrast", "glare"),)
+    counts = _severe_ab(cam, [(spec, seed, classes) for seed in (7, 9)], fog_glare_max_mismatch=(-1, 2))
     assert DetectorConfig().fog_glare_max_mismatch == 2
     assert counts[2][0] >= counts[-1][0] + 4 and counts[2][1] <= counts[-1][1], counts
     with pytest.raises(ConfigError, match="fog_glare_max_mismatch"):
@@ -1213,16 +1215,10 @@ def test_another_pad_under_glare_and_fog_is_named_by_its_unknown_cells(cam):
     +2 / +2 / +1 / +1 / +1 / +1 right poses, ids 0, 10 +0 / +1 / +1 / +4 / +1 / +1, no more
     wrong ones (measured when it was written)."""
     from nestedtag import PadSpec
-    from nestedtag.bench import severe
 
-    counts = {-1: [0, 0], 2: [0, 0]}
-    for ids, seed in (((7, 23, 101), 1), ((0, 10), 4)):
-        spec = PadSpec.nested(ids=ids)
-        frames = severe.severe_frames(spec, cam, 10, seed, classes=(("low_contrast", "glare"),))
-        for m in counts:
-            right, wrong = _severe_counts(spec, cam, frames, fog_glare_max_mismatch=m)
-            counts[m][0] += right
-            counts[m][1] += wrong
+    classes = (("low_contrast", "glare"),)
+    draws = [(PadSpec.nested(ids=ids), seed, classes) for ids, seed in (((7, 23, 101), 1), ((0, 10), 4))]
+    counts = _severe_ab(cam, draws, fog_glare_max_mismatch=(-1, 2))
     assert counts[2][0] >= counts[-1][0] + 5 and counts[2][1] <= counts[-1][1], counts
 
 
@@ -1230,15 +1226,8 @@ def test_a_cut_layer_with_two_wrong_cells_still_names_the_pad(spec, cam):
     """A cut outer layer names the pad for a blurred or occluded inner one on a near-perfect read:
     cut_layer_max_mismatch 2 (was 1). Motion blur + occlusion, 10 frames each, seeds 1-10: +0 /
     +1 / +0 / +2 / +0 / +0 / +0 / +1 / +1 / +2 right poses, no more wrong ones."""
-    from nestedtag.bench import severe
-
-    counts = {1: [0, 0], 2: [0, 0]}
-    for seed in (4, 10):
-        frames = severe.severe_frames(spec, cam, 10, seed, classes=(("motion_blur", "occlusion"),))
-        for m in counts:
-            right, wrong = _severe_counts(spec, cam, frames, cut_layer_max_mismatch=m)
-            counts[m][0] += right
-            counts[m][1] += wrong
+    classes = (("motion_blur", "occlusion"),)
+    counts = _severe_ab(cam, [(spec, seed, classes) for seed in (4, 10)], cut_layer_max_mismatch=(1, 2))
     assert DetectorConfig().cut_layer_max_mismatch == 2
     assert counts[2][0] >= counts[1][0] + 3 and counts[2][1] <= counts[1][1], counts
 
