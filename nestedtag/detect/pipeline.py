@@ -111,7 +111,7 @@ class DetectorConfig:
     # mean; a read that fails with its cells as white (wrong) may pass with them unknown, at most
     # this many wrong: tuned on low contrast + glare frames of seeds 1-3, 7, 11, 21, 12345 (at 5:
     # +27 right, +7 wrong of 140, all 7 with 3-5 wrong cells; at 2: +17 right of the 28, none
-    # wrong). docs/detector.md, "Glare over fog, read as unknown"; -1: off
+    # wrong). docs/detector.md, "Cells under an occluder" (glare over fog); -1: off
     code_occluded_unknown: bool = True  # code cells a dark occluder covers, as the tag's white ring
     # shows, are unknown, not wrong (cells.py); analysis seeds 100/101 of the severe bench: +1 and
     # +4 poses of 300 on the default pad, +0 and +1 on ids 7/23/101, no more wrong, 0 false
@@ -878,7 +878,7 @@ class Detector:
 
     def _glare_read(self, glare_cells: np.ndarray | None, corners: np.ndarray, layer: int) -> bool:
         """On a foggy frame with glare, the quad's code cells read as this layer's code with the
-        glare's cells unknown: at most fog_glare_max_mismatch wrong (fog_glare_max_mismatch)."""
+        glare's cells unknown, at most fog_glare_max_mismatch wrong (False without glare_cells)."""
         return glare_cells is not None and self._code_reads(glare_cells, corners, layer,
                                                             self.config.fog_glare_max_mismatch)
 
