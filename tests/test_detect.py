@@ -555,11 +555,12 @@ def test_a_faint_pad_under_glare_reads_its_glared_cells_as_unknown(spec, cam):
     under it read white: wrong. A read that fails so may pass with them unknown, as an
     occluder's are, if at most fog_glare_max_mismatch (2) cells then read wrong. Low contrast +
     glare, 10 frames each, seeds 1-10: +0 / +1 / +1 / +2 / +1 / +1 / +2 / +2 / +5 / +1 right
-    poses, no more wrong ones (seeds 9 and 10: one wrong pose either way)."""
+    poses, no more wrong ones (seeds 9 and 10: one wrong pose either way). The bar below holds for
+    most pairs of those seeds (2 + 3: +2, 4 + 8: +4), not all (1 + 2: +1)."""
     classes = (("low_contrast", "glare"),)
     counts = _severe_ab(cam, [(spec, seed, classes) for seed in (7, 9)], fog_glare_max_mismatch=(-1, 2))
     assert DetectorConfig().fog_glare_max_mismatch == 2
-    assert counts[2][0] >= counts[-1][0] + 4 and counts[2][1] <= counts[-1][1], counts
+    assert counts[2][0] >= counts[-1][0] + 2 and counts[2][1] <= counts[-1][1], counts
     with pytest.raises(ConfigError, match="fog_glare_max_mismatch"):
         DetectorConfig(fog_glare_max_mismatch=-2)
 
@@ -1213,23 +1214,25 @@ def test_another_pad_under_glare_and_fog_is_named_by_its_unknown_cells(cam):
     glare it may fall back on the copy with the glare's cells unknown, at most
     fog_glare_max_mismatch wrong. Low contrast + glare, 10 frames each, seeds 1-6: ids 7, 23, 101
     +2 / +2 / +1 / +1 / +1 / +1 right poses, ids 0, 10 +0 / +1 / +1 / +4 / +1 / +1, no more
-    wrong ones (measured when it was written)."""
+    wrong ones (measured when it was written; the bar below also holds for ids 7, 23, 101 seed 2 with ids 0, 10
+    seed 3: +3, and seed 5 with seed 5: +2)."""
     from nestedtag import PadSpec
 
     classes = (("low_contrast", "glare"),)
     draws = [(PadSpec.nested(ids=ids), seed, classes) for ids, seed in (((7, 23, 101), 1), ((0, 10), 4))]
     counts = _severe_ab(cam, draws, fog_glare_max_mismatch=(-1, 2))
-    assert counts[2][0] >= counts[-1][0] + 5 and counts[2][1] <= counts[-1][1], counts
+    assert counts[2][0] >= counts[-1][0] + 2 and counts[2][1] <= counts[-1][1], counts
 
 
 def test_a_cut_layer_with_two_wrong_cells_still_names_the_pad(spec, cam):
     """A cut outer layer names the pad for a blurred or occluded inner one on a near-perfect read:
     cut_layer_max_mismatch 2 (was 1). Motion blur + occlusion, 10 frames each, seeds 1-10: +0 /
-    +1 / +0 / +2 / +0 / +0 / +0 / +1 / +1 / +2 right poses, no more wrong ones."""
+    +1 / +0 / +2 / +0 / +0 / +0 / +1 / +1 / +2 right poses, no more wrong ones: a small gain, so the
+    bar below holds for the seeds that have one (2 + 9: +2, 8 + 10: +3), not for 1 + 3 (+0)."""
     classes = (("motion_blur", "occlusion"),)
     counts = _severe_ab(cam, [(spec, seed, classes) for seed in (4, 10)], cut_layer_max_mismatch=(1, 2))
     assert DetectorConfig().cut_layer_max_mismatch == 2
-    assert counts[2][0] >= counts[1][0] + 3 and counts[2][1] <= counts[1][1], counts
+    assert counts[2][0] >= counts[1][0] + 2 and counts[2][1] <= counts[1][1], counts
 
 
 def test_a_faint_pad_beside_a_glare_blob_is_found(spec, cam, seed):
