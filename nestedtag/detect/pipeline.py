@@ -25,6 +25,7 @@ from .candidates import CandidateConfig, find_candidates, quad_overlaps
 from .cells import best_other_code, cell_agreement, cell_agreement_any_order
 from .decode import Decoder, LayerDetection
 from .layers import consistent_layers
+from .align import align_to_code
 from .lines import line_quads
 from .refine import refine_corners
 from .verify import Verdict, Verifier
@@ -112,6 +113,9 @@ class DetectorConfig:
     # this many wrong: tuned on low contrast + glare frames of seeds 1-3, 7, 11, 21, 12345 (at 5:
     # +27 right, +7 wrong of 140, all 7 with 3-5 wrong cells; at 2: +17 right of the 28, none
     # wrong). docs/detector.md, "Cells under an occluder" (glare over fog); -1: off
+    code_align_min_cc: float = 0.8  # a read that fails on the CNN's refined corners is tried again
+    # on the corners of the layer's printed code aligned to the frame (align.py, ECC) where their
+    # correlation reaches this; > 1: off
     code_occluded_unknown: bool = True  # code cells a dark occluder covers, as the tag's white ring
     # shows, are unknown, not wrong (cells.py); analysis seeds 100/101 of the severe bench: +1 and
     # +4 poses of 300 on the default pad, +0 and +1 on ids 7/23/101, no more wrong, 0 false
@@ -241,6 +245,8 @@ class DetectorConfig:
             raise ConfigError(f"adverse_range_sd must be in [0, 1) (a share of the range), got {self.adverse_range_sd}")
         if not (np.isfinite(self.cnn_cov_scale) and self.cnn_cov_scale >= 1):
             raise ConfigError(f"cnn_cov_scale must be >= 1, got {self.cnn_cov_scale}")
+        if not (np.isfinite(self.code_align_min_cc) and self.code_align_min_cc >= 0):
+            raise ConfigError(f"code_align_min_cc must be a correlation >= 0 (above 1: off), got {self.code_align_min_cc}")
         if not 0 <= self.nest_agree < 1:
             raise ConfigError(f"nest_agree must be in [0, 1) (a share of the side; 0: always refine), got {self.nest_agree}")
         for name, lo, hi in (("cut_layer_max_mismatch", 0, 48), ("code_other_known", 0, 48), ("code_other_max", -1, 48),
@@ -508,13 +514,13 @@ class Detector:
         from_nesting: set[int] = set()  # layers found where an undecoded layer's nesting put them
         if self.verifier is not None and quads:
             self._verify(gray, quads[:cfg.max_verify], dets, refined, layers_of=[k for k, _ in predicted],
-                         cells=cells, glare_cells=glare_cells)
+                         cells=cells, glare_cells=glare_cells, unknown=unknown)
         if not dets and self.verifier is not None and cfg.candidates.enabled:
             # video, nothing decoded or accepted: the last decoded pose's layers, followed here
             tracked = self._tracked_quads(gray, t, unknown)
             if tracked:
                 self._verify(gray, [q for _, q in tracked], dets, refined, layers_of=[k for k, _ in tracked],
-                             tracked=True, cells=cells, glare_cells=glare_cells)
+                             tracked=True, cells=cells, glare_cells=glare_cells, unknown=unknown)
                 quads += [q for _, q in tracked]
         if lines_due and not dets:
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
@@ -527,7 +533,7 @@ class Detector:
             quads += more
             if more:
                 self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True, cells=cells,
-                             sure_max_mismatch=cfg.line_code_max_mismatch, glare_cells=glare_cells)
+                             sure_max_mismatch=cfg.line_code_max_mismatch, glare_cells=glare_cells, unknown=unknown)
         else:
             self._frames_since_lines += 1
         if not dets and self._proposer is not None and cfg.candidates.enabled:
@@ -537,7 +543,7 @@ class Detector:
                     and not any(_same_corners(q, o) for o in quads)]
             if more:
                 quads += more
-                self._verify(gray, more[:cfg.max_verify], dets, refined, cells=cells, glare_cells=glare_cells)
+                self._verify(gray, more[:cfg.max_verify], dets, refined, cells=cells, glare_cells=glare_cells, unknown=unknown)
         if cfg.nest_from_verified and self.verifier is not None and cfg.candidates.enabled and dets \
                 and not any(d.decoded for d in dets) and len({d.layer for d in dets}) < len(self.pad.layers):
             # nothing decoded, a layer accepted: the nesting says where the others are, as it does
@@ -548,7 +554,7 @@ class Detector:
             if nested:
                 n = len(dets)
                 self._verify(gray, [q for _, q in nested], dets, refined, layers_of=[k for k, _ in nested],
-                             keep=keep, cells=cells, glare_cells=glare_cells)
+                             keep=keep, cells=cells, glare_cells=glare_cells, unknown=unknown)
                 quads += [q for _, q in nested]
                 from_nesting.update(range(n, len(dets)))
         t3 = time.perf_counter()
@@ -558,6 +564,14 @@ class Detector:
         if cfg.refine_corners:
             dets = [replace(d, corners=refined[i] if i in refined else d.corners if i in keep
                             else refine_corners(gray, d.corners)) for i, d in enumerate(dets)]
+        if dets and not any(d.decoded for d in dets) and cfg.code_align_min_cc <= 1:
+            # nothing decoded: each CNN layer's corners from its printed code aligned to the frame,
+            # where its cells read no worse there (align.py: the edge refinement leaves a small
+            # tag under noise, glare or an occluder a few px off, and layers disagree)
+            for i, d in enumerate(dets):
+                ac = self._aligned(gray, d.corners, d.layer, unknown)
+                if ac is not None and self._reads_no_worse(cells, ac, d.corners, d.layer):
+                    dets[i] = replace(d, corners=ac)
         und = [cam.undistort_pixels(d.corners) for d in dets]
         kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol)
         # integrity: a layer the CNN accepted whose printed tag is cut by the frame edge has corners
@@ -632,7 +646,7 @@ class Detector:
                 refined: dict[int, np.ndarray], code_always: bool = False, layers_of: list[int] = (),
                 tracked: bool = False, retry: bool = True, keep: set[int] | None = None,
                 cells: np.ndarray | None = None, sure_max_mismatch: int | None = None,
-                glare_cells: np.ndarray | None = None) -> None:
+                glare_cells: np.ndarray | None = None, unknown: np.ndarray | None = None) -> None:
         """The CNN's verdicts on candidate quads: a layer is appended to ``dets`` on a high score
         alone, or on a mid score when its cells, read on the edge-refined corners (kept in
         ``refined`` by its index in ``dets``), carry the layer's code. code_always: the cells
@@ -668,7 +682,10 @@ class Detector:
         code_max_mismatch, as for any read).
 
         glare_cells: a foggy frame's copy with a glare blob's cells unknown as well: a read that
-        fails on ``cells`` may pass there with at most fog_glare_max_mismatch wrong cells."""
+        fails on ``cells`` may pass there with at most fog_glare_max_mismatch wrong cells.
+
+        unknown: a foggy frame's pixels that show something in front of the pad, left out where
+        a read that failed is tried again on the layer's code aligned to the frame (_aligned)."""
         cells = gray if cells is None else cells
         code_always = code_always or tracked
         cfg = self.config
@@ -709,12 +726,15 @@ class Detector:
             rc = d.corners if tracked or keep is not None else refine_corners(gray, d.corners)
             sure = sure_max_mismatch if sure_max_mismatch is not None and verdict.score >= cfg.verifier_threshold \
                 and mean_side(rc) >= cfg.line_code_min_side_px else None
-            if self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer):
-                refined[len(dets)] = rc
-                dets.append(d)
+            if not (self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer)):
+                rc = self._aligned(gray, rc, d.layer, unknown)
+                if rc is None or not (self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer)):
+                    continue
+            refined[len(dets)] = rc
+            dets.append(d)
         if unsure:
             self._verify(gray, [refine_corners(gray, quads[q]) for q in unsure], dets, refined, code_always, cells=cells,
-                         retry=False, sure_max_mismatch=sure_max_mismatch, glare_cells=glare_cells)
+                         retry=False, sure_max_mismatch=sure_max_mismatch, glare_cells=glare_cells, unknown=unknown)
 
     def _verdicts(self, gray: np.ndarray, quads: list[np.ndarray]) -> list[Verdict]:
         """The verifier's verdicts; where it refuses a quad (no corners, or a score under
@@ -875,6 +895,29 @@ class Detector:
                                      occluded_unknown=self.config.code_occluded_unknown)
         limit = self.config.code_max_mismatch if max_mismatch is None else max_mismatch
         return known >= self.config.code_min_known and mism <= limit
+
+    def _aligned(self, gray: np.ndarray, corners: np.ndarray, layer: int,
+                 unknown: np.ndarray | None) -> np.ndarray | None:
+        """The layer's corners with its printed code aligned to the frame from ``corners``
+        (align.py), or None where the alignment fails or correlates under code_align_min_cc.
+        Left out of it: ``unknown`` (a foggy frame), else clipped pixels and a margin (glare)."""
+        import cv2
+
+        if self.config.code_align_min_cc > 1:
+            return None
+        if unknown is None and (gray >= 250).any():
+            unknown = cv2.dilate((gray >= 250).view(np.uint8), np.ones((9, 9), np.uint8)).view(bool)
+        mask = None if unknown is None else (~unknown).view(np.uint8)
+        found = align_to_code(gray, corners, self.pad, layer, mask)
+        return None if found is None or found[1] < self.config.code_align_min_cc else found[0]
+
+    def _reads_no_worse(self, cells: np.ndarray, corners: np.ndarray, before: np.ndarray, layer: int) -> bool:
+        """The layer's code cells read on ``corners`` with no more wrong cells than on ``before``,
+        and as many known (or code_min_known)."""
+        kw = dict(data_only=True, occluded_unknown=self.config.code_occluded_unknown)
+        known, mism = cell_agreement(cells, corners, self.pad.layers[layer], **kw)
+        known0, mism0 = cell_agreement(cells, before, self.pad.layers[layer], **kw)
+        return mism <= mism0 and known >= min(known0, self.config.code_min_known)
 
     def _glare_read(self, glare_cells: np.ndarray | None, corners: np.ndarray, layer: int) -> bool:
         """On a foggy frame with glare, the quad's code cells read as this layer's code with the

@@ -1,0 +1,80 @@
+"""Corners from the whole printed layer: its code aligned to the frame (ECC, a homography).
+
+The edge refinement (refine.py) places each side from the border's step edge alone. On a
+small tag under heavy noise, or with a glare blob or an occluder over part of its border,
+that edge is too faint or too short, and the corners the CNN and the refinement give stay
+5-15 px off on a 40-60 px tag, most of a cell: the cell read then fails on a quad the CNN
+called the pad at 0.97-1.00 (``bench --hard --severe``, low contrast with glare or
+occlusion). The layer's printed picture is known, its code cells included, so every pixel of
+the tag can place it: OpenCV's ``findTransformECC`` fits the homography that maximises the
+correlation between the layer's raster (its inner layers drawn in its hole) and the frame,
+with the pixels that show something in front of the pad (a foggy frame's ``unknown`` mask)
+left out, starting from the corners at hand.
+
+It only proposes corners. A layer found this way still needs its cells to read as its code
+on the new corners, by the same rule as any other read.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+
+from nestedtag.geometry.quad import mean_side
+from nestedtag.pad import PadSpec
+from nestedtag.pad.texture import pad_cells, pixels_from_pad
+
+__all__ = ["align_to_code"]
+
+_MIN_PPC, _MAX_PPC = 3, 12  # template pixels per cell: about the frame's, within these
+_ITERATIONS, _EPS = 60, 1e-5
+_GAUSS = 5  # ECC smooths both images with this kernel: the frames it is for are noisy
+
+
+@lru_cache(maxsize=32)
+def _template(spec: PadSpec, layer: int, ppc: int) -> tuple[np.ndarray, np.ndarray]:
+    """(raster (10 ppc, 10 ppc) float32 in grey levels, the layer's corners (4, 2) in its pixels):
+    the layer's whole printed tag, its inner layers in the hole."""
+    import cv2
+
+    grid = pad_cells(spec)  # the pad at one pixel per innermost cell
+    n = grid.shape[0]
+    L = spec.layers[layer]
+    o = pixels_from_pad(L.outline_m, spec.size_m, n)
+    x0, y0 = int(round(o[:, 0].min() + 0.5)), int(round(o[:, 1].min() + 0.5))
+    w = int(round(o[:, 0].max() - o[:, 0].min()))
+    crop = grid[y0:y0 + w, x0:x0 + w]
+    size = 10 * ppc
+    interp = cv2.INTER_AREA if w > size else cv2.INTER_NEAREST
+    raster = cv2.resize(crop, (size, size), interpolation=interp) * 255.0
+    s = size / w
+    corners = (pixels_from_pad(L.corners_m, spec.size_m, n) - [x0, y0] + 0.5) * s - 0.5
+    return raster.astype(np.float32), corners
+
+
+def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: int,
+                  mask: np.ndarray | None = None, max_move: float = 0.35) -> tuple[np.ndarray, float] | None:
+    """(corners (4, 2), correlation) of the layer aligned to the frame from ``corners`` (the
+    layer's, in its order), or None where ECC does not converge or moves a corner by more than
+    ``max_move`` of the side (it went to another structure).
+
+    mask : (h, w) uint8, nonzero where the frame's pixels show the pad (None: all of them).
+    """
+    import cv2
+
+    c = np.asarray(corners, float)
+    side = mean_side(c)
+    ppc = int(np.clip(round(side / 6), _MIN_PPC, _MAX_PPC))
+    tpl, tc = _template(spec, layer, ppc)
+    warp = cv2.getPerspectiveTransform(tc.astype(np.float32), c.astype(np.float32))
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, _ITERATIONS, _EPS)
+    try:
+        cc, warp = cv2.findTransformECC(tpl, gray.astype(np.float32), warp.astype(np.float32),
+                                        cv2.MOTION_HOMOGRAPHY, criteria, mask, _GAUSS)
+    except cv2.error:  # no convergence, or a singular system (a flat patch)
+        return None
+    out = cv2.perspectiveTransform(tc.reshape(-1, 1, 2).astype(np.float32), warp).reshape(4, 2).astype(float)
+    if not np.all(np.isfinite(out)) or np.linalg.norm(out - c, axis=1).max() > max_move * side:
+        return None
+    return out, float(cc)
