@@ -69,8 +69,19 @@ def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: i
     tpl, tc = _template(spec, layer, ppc)
     warp = cv2.getPerspectiveTransform(tc.astype(np.float32), c.astype(np.float32))
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, _ITERATIONS, _EPS)
+    img = gray.astype(np.float32)
+    if mask is not None:
+        # ECC smooths the frame before it masks it: a masked blob's grey levels would bleed into
+        # the pixels beside it (a saturated one over a 4 %-contrast tag pulled the fit 2-4 px),
+        # so the masked pixels take the mean of those shown near the tag first
+        x0, y0 = np.maximum(np.floor(c.min(axis=0) - side).astype(int), 0)
+        x1, y1 = np.ceil(c.max(axis=0) + side).astype(int) + 1
+        near, shown = img[y0:y1, x0:x1], mask[y0:y1, x0:x1] > 0
+        if not shown.any():
+            return None
+        near[~shown] = near[shown].mean()
     try:
-        cc, warp = cv2.findTransformECC(tpl, gray.astype(np.float32), warp.astype(np.float32),
+        cc, warp = cv2.findTransformECC(tpl, img, warp.astype(np.float32),
                                         cv2.MOTION_HOMOGRAPHY, criteria, mask, _GAUSS)
     except cv2.error:  # no convergence, or a singular system (a flat patch)
         return None

@@ -1,0 +1,71 @@
+"""The layer's printed code aligned to the frame (detect/align.py): seeded renders with known corners."""
+
+import numpy as np
+import pytest
+
+from nestedtag import Camera
+from nestedtag.detect.align import align_to_code
+from nestedtag.detect.refine import refine_corners
+from nestedtag.scene.backgrounds import water_background
+from nestedtag.scene.render import render_pad
+from nestedtag.scene.views import random_view
+
+
+@pytest.fixture(scope="module")
+def cam():
+    return Camera.default()
+
+
+def _faint_view(spec, cam, rng, height_m):
+    """A 4 %-contrast render with sensor noise (sigma 5), as the severe bench's low-contrast class."""
+    R, t = random_view(rng, height_m, rng.uniform(0, 30), cam)
+    r = render_pad(spec, cam, R, t, water_background(cam.height, cam.width, rng))
+    img = (r.image / 255.0 - 0.5) * (0.04 * 255) + 120 + rng.normal(0, 5, r.image.shape)
+    return np.clip(img, 0, 255).astype(np.uint8), r
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_faint_noisy_tag_aligns_from_corners_most_of_a_cell_off(spec, cam, seed):
+    """A 50-80 px outer tag at 4 % contrast in noise, its corners 4-7 px off (most of a cell):
+    the code's alignment lands within 0.5 px, where the edge refinement from the same corners
+    does not (seeds 1-8: aligned 0.24-0.38 px, correlation 0.93-0.95; refined 6.5-6.9 px)."""
+    rng = np.random.default_rng(seed)
+    img, r = _faint_view(spec, cam, rng, rng.uniform(6.0, 9.0))
+    truth = r.layers[0].corners
+    start = truth + rng.uniform(4, 7, (4, 2)) * rng.choice([-1, 1], (4, 2))
+    found = align_to_code(img, start, spec, 0)
+    assert found is not None
+    corners, cc = found
+    assert cc > 0.8, cc
+    assert np.abs(corners - truth).max() < 0.5, np.abs(corners - truth).max()
+    assert np.abs(refine_corners(img, start) - truth).max() > 1.0
+
+
+def test_pixels_left_out_do_not_pull_the_alignment(spec, cam):
+    """A saturated blob over part of a faint tag, left out by the mask: within 0.7 px of the
+    truth (seeds 4-11: 0.2-0.5 px); with the blob's pixels in, the fit fails (those seeds: all)."""
+    rng = np.random.default_rng(4)
+    img, r = _faint_view(spec, cam, rng, 5.0)
+    truth = r.layers[0].corners
+    c = truth.mean(axis=0) + 0.3 * (truth[0] - truth.mean(axis=0))
+    yy, xx = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+    blob = (xx - c[0]) ** 2 + (yy - c[1]) ** 2 < (0.3 * np.linalg.norm(truth[0] - truth[1])) ** 2
+    img[blob] = 255
+    start = truth + rng.uniform(-5, 5, (4, 2))
+    mask = (~blob).astype(np.uint8)
+    corners, _ = align_to_code(img, start, spec, 0, mask)
+    assert np.abs(corners - truth).max() < 0.7
+    unmasked = align_to_code(img, start, spec, 0)
+    assert unmasked is None or np.abs(unmasked[0] - truth).max() > 1.0
+
+
+def test_no_alignment_on_water(spec, cam):
+    """Started on background, the alignment fails, leaves, or correlates weakly: never a tag."""
+    rng = np.random.default_rng(5)
+    img = (water_background(cam.height, cam.width, rng) * 255).astype(np.uint8)
+    for _ in range(5):
+        c = rng.uniform([200, 200], [1000, 500])
+        s = rng.uniform(30, 120)
+        start = c + s / 2 * np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]], float)
+        found = align_to_code(img, start, spec, 0)
+        assert found is None or found[1] < 0.5, found
