@@ -709,7 +709,7 @@ class Detector:
                 verdict = replace(verdict, layer=layers_of[q], oriented=True, corners=quads[q])
             elif not verdict.oriented:
                 if q >= len(layers_of):
-                    self._verify_unoriented(gray, verdict, dets, refined, cells, glare_cells)
+                    self._verify_unoriented(gray, verdict, dets, refined, cells, glare_cells, unknown)
                     continue
                 # a prediction: its layer and corner order are known, the rest is an oriented verdict's
                 verdict = replace(verdict, layer=layers_of[q], oriented=True)
@@ -751,11 +751,13 @@ class Detector:
                     self._second_opinions += 1
         return verdicts
 
-    def _verify_unoriented(self, gray, verdict, dets, refined, cells, glare_cells=None) -> None:
+    def _verify_unoriented(self, gray, verdict, dets, refined, cells, glare_cells=None, unknown=None) -> None:
         """An any-pad verdict on a quad nothing predicted: the cell read, on the edge-refined
         corners, names the layer and the tag's corner 0 (the best reading of the layers not yet
         found, in the four corner orders), or the quad is dropped. glare_cells: as for _verify
-        (a read that fails on ``cells`` may pass there, at most fog_glare_max_mismatch wrong)."""
+        (a read that fails on ``cells`` may pass there, at most fog_glare_max_mismatch wrong).
+        Where no reading passes, the two with the fewest wrong cells are tried again on the
+        corners of that layer's code aligned to the frame (_aligned)."""
         cfg = self.config
         corners = np.asarray(verdict.corners, float)
         if any(quad_overlaps(corners, d.corners) for d in dets):
@@ -765,11 +767,31 @@ class Detector:
         best = self._best_reading(cells, rc, have, cfg.code_max_mismatch)
         if best is None and glare_cells is not None:
             best = self._best_reading(glare_cells, rc, have, cfg.fog_glare_max_mismatch)
-        if best is None:
-            return
-        k, r = best
-        refined[len(dets)] = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
+        if best is not None:
+            k, r = best
+            rc = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
+        else:
+            best = self._aligned_reading(gray, rc, have, cells, glare_cells, unknown)
+            if best is None:
+                return
+            k, r, rc = best
+        refined[len(dets)] = rc
         dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, verdict.score))
+
+    def _aligned_reading(self, gray, corners, have, cells, glare_cells, unknown):
+        """(layer, corner order r, the layer's corners) where one of the quad's two readings with
+        the fewest wrong cells (layers not in ``have``) passes on the corners of that layer's code
+        aligned to the frame, else None."""
+        if self.config.code_align_min_cc > 1:
+            return None
+        reads = cell_agreement_any_order(cells, corners, self.pad.layers, occluded_unknown=self.config.code_occluded_unknown)
+        tries = sorted((reads[k, r, 1], -reads[k, r, 0], k, r) for k in range(len(self.pad.layers)) if k not in have
+                       for r in range(4))
+        for *_, k, r in tries[:2]:
+            ac = self._aligned(gray, np.roll(corners, -r, axis=0), k, unknown)
+            if ac is not None and (self._code_reads(cells, ac, k) or self._glare_read(glare_cells, ac, k)):
+                return k, r, ac
+        return None
 
     def _best_reading(self, cells: np.ndarray, corners: np.ndarray, have: set[int],
                       max_mismatch: int) -> tuple[int, int] | None:
