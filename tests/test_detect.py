@@ -635,6 +635,23 @@ def test_poses_from_adverse_frames_carry_a_covariance_that_covers_them(spec, cam
         DetectorConfig(adverse_range_sd=-0.1)
 
 
+def test_corners_from_the_printed_code_add_poses_where_nothing_decoded(spec, cam):
+    """Where nothing decoded, a CNN layer's corners come from its printed code aligned to the
+    frame (align.py, ECC), and a read that fails on the edge-refined corners is tried there.
+    Low contrast + glare, glare, low contrast + occlusion, 10 frames each: seeds 1-10 gave
+    +1 / +1 / +4 / +4 / +3 / +2 / +2 / +1 / +4 / +2 right poses and 0 / 0 / 0 / -1 / -1 / -1 /
+    0 / 0 / 0 / 0 wrong ones (2026-12-22); the test runs seed 3 and asks for the +2 that 7 of
+    the 10 seeds show. It fails with the alignment off (code_align_min_cc above 1)."""
+    classes = (("low_contrast", "glare"), ("glare",), ("low_contrast", "occlusion"))
+    counts = _severe_ab(cam, [(spec, 3, classes)], code_align_min_cc=(2.0, 0.8))
+    assert DetectorConfig().code_align_min_cc == 0.8
+    assert counts[0.8][0] >= counts[2.0][0] + 2 and counts[0.8][1] <= counts[2.0][1], counts
+    with pytest.raises(ConfigError, match="code_align_min_cc"):
+        DetectorConfig(code_align_min_cc=-0.1)
+    with pytest.raises(ConfigError, match="code_align_min_cc"):
+        DetectorConfig(code_align_min_cc=float("nan"))
+
+
 def test_config_validation():
     with pytest.raises(ValueError, match="layer_tol must be in"):
         DetectorConfig(layer_tol=2)
