@@ -28,7 +28,7 @@ def _faint_view(spec, cam, rng, height_m):
 def test_a_faint_noisy_tag_aligns_from_corners_most_of_a_cell_off(spec, cam, seed):
     """A 50-80 px outer tag at 4 % contrast in noise, its corners 4-7 px off (most of a cell):
     the code's alignment lands within 0.5 px, where the edge refinement from the same corners
-    does not (seeds 1-8: aligned 0.24-0.38 px, correlation 0.93-0.95; refined 6.5-6.9 px)."""
+    does not (seeds 1-8: aligned 0.13-0.27 px, correlation 0.94-0.95; refined 6.5-6.9 px)."""
     rng = np.random.default_rng(seed)
     img, r = _faint_view(spec, cam, rng, rng.uniform(6.0, 9.0))
     truth = r.layers[0].corners
@@ -43,7 +43,7 @@ def test_a_faint_noisy_tag_aligns_from_corners_most_of_a_cell_off(spec, cam, see
 
 def test_pixels_left_out_do_not_pull_the_alignment(spec, cam):
     """A saturated blob over part of a faint tag, left out by the mask: within 0.7 px of the
-    truth (seeds 4-11: 0.2-0.5 px); with the blob's pixels in, the fit fails (those seeds: all)."""
+    truth (seeds 4-11: 0.33-0.56 px); with the blob's pixels in, the fit fails (those seeds: all)."""
     rng = np.random.default_rng(4)
     img, r = _faint_view(spec, cam, rng, 5.0)
     truth = r.layers[0].corners
@@ -69,3 +69,35 @@ def test_no_alignment_on_water(spec, cam):
         start = c + s / 2 * np.array([[-1, 1], [1, 1], [1, -1], [-1, -1]], float)
         found = align_to_code(img, start, spec, 0)
         assert found is None or found[1] < 0.5, found
+
+
+def test_no_bias_on_clean_renders(spec, cam):
+    """On clean renders, started 2 px off, the aligned corners sit on the truth with no inward
+    pull: ECC's own smoothing blurred the template (drawn at another scale) by another width and
+    reflected its edge, which pulled the corners 0.15-0.25 px inwards, 0.24 % of range at 0.9 m
+    (measured: mean radial offset under 0.03 px, every corner within 0.11 px, at 34-326 px)."""
+    from nestedtag.scene.views import look_at
+
+    rng = np.random.default_rng(3)
+    radial, worst = [], 0.0
+    for pos in ((0.2, 0.1, 1.5), (0.0, 0.0, 2.0), (0.5, 0.3, 2.5), (0.0, 0.0, 3.0), (0.3, 0.1, 6.0)):
+        r = render_pad(spec, cam, *look_at(pos, (0, 0, 0)), 0.5)
+        for k in (0, 1):
+            truth = r.layers[k].corners
+            if np.linalg.norm(truth[0] - truth[1]) < 30:
+                continue
+            corners, cc = align_to_code(r.image, truth + rng.uniform(-2, 2, (4, 2)), spec, k)
+            e, m = corners - truth, truth.mean(axis=0)
+            radial += [float(e[i] @ (truth[i] - m) / np.linalg.norm(truth[i] - m)) for i in range(4)]
+            worst = max(worst, float(np.abs(e).max()))
+    assert len(radial) >= 32 and abs(np.mean(radial)) < 0.05 and worst < 0.2, (np.mean(radial), worst)
+
+
+def test_a_tag_cut_by_the_frame_is_not_aligned(spec, cam):
+    """The outer tag at 0.9 m runs out of the 720 px frame: what is left of it placed it 1.3 px
+    off, where the edges do better, so the alignment declines."""
+    from nestedtag.scene.views import look_at
+
+    r = render_pad(spec, cam, *look_at((0.05, 0.02, 0.9), (0, 0, 0)), 0.5)
+    assert align_to_code(r.image, r.layers[0].corners, spec, 0) is None
+    assert align_to_code(r.image, r.layers[1].corners, spec, 1) is not None

@@ -184,17 +184,24 @@ def test_large_cnn_layer_out_of_line_is_judged_on_the_decoded_pose(spec, cam, rn
 
 def test_implausible_pose_is_flagged_not_good(spec, cam, rng, tmp_path):
     """Two CNN-only layers that agree on the nesting but not on the pose: reprojection far beyond
-    corner noise. The pose is reported, flagged, not good, and says why in the JSON."""
+    corner noise. The pose is reported, flagged, not good, and says why in the JSON. On this clean
+    frame the corners of the printed code aligned to the frame mend the shifted layer (align.py),
+    so the flag is tested with that off, and the mending with it on."""
     R, t = look_at((0.05, 0.02, 0.9), (0, 0, 0))
     r = render_pad(spec, cam, R, t, 0.5)
     for off in ({}, {2: rng.uniform(3.0, 4.0) * np.array([1.0, 0.0])}, {2: np.array([-2.5, 2.5])}):
-        det = Detector(spec, cam, verifier=_TruthVerifier(r.layers, off))
-        det._decoder = lambda gray, roi=None: []  # nothing decodes: the CNN alone
-        pose = det.detect(r.image).pose
-        assert pose is not None and pose.layers == (1, 2)
-        assert pose.good == (not off), (off, pose.reproj_px)
-        js = pose.to_json()
-        assert js["good"] == pose.good and (js["flags"][0].startswith("reprojection") if off else js["flags"] == [])
+        for align in (2.0, 0.8):
+            det = Detector(spec, cam, DetectorConfig(code_align_min_cc=align), verifier=_TruthVerifier(r.layers, off))
+            det._decoder = lambda gray, roi=None: []  # nothing decodes: the CNN alone
+            pose = det.detect(r.image).pose
+            assert pose is not None and pose.layers == (1, 2)
+            assert pose.good == (not off or align <= 1), (off, align, pose.reproj_px)
+            js = pose.to_json()
+            flagged = bool(off) and align > 1
+            assert js["good"] == pose.good and (js["flags"][0].startswith("reprojection") if flagged else js["flags"] == [])
+            if off and align <= 1:
+                # measured: 0.17 px, 0.035 % of range (the true corners: 0.015 %)
+                assert pose.reproj_px < 0.5 and np.linalg.norm(pose.t_cp - r.t_cp) < 0.001 * np.linalg.norm(r.t_cp)
 
 
 def test_small_layers_weigh_less_in_the_joint_pose(spec, cam, seed):

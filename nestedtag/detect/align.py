@@ -29,7 +29,10 @@ __all__ = ["align_to_code"]
 
 _MIN_PPC, _MAX_PPC = 3, 12  # template pixels per cell: about the frame's, within these
 _ITERATIONS, _EPS = 60, 1e-5
-_GAUSS = 5  # ECC smooths both images with this kernel: the frames it is for are noisy
+_SIGMA = 1.1  # frame pixels: both images are smoothed by the same physical width (the frames are
+# noisy). ECC's own smoothing (one kernel in each image's pixels) blurred the template, drawn at
+# another scale, by another width, and pulled the corners 0.15-0.25 px inwards on clean renders
+# (0.24 % of range at 0.9 m); a template blurred to the frame's scale: see test_align.py
 
 
 @lru_cache(maxsize=32)
@@ -65,27 +68,49 @@ def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: i
 
     c = np.asarray(corners, float)
     side = mean_side(c)
-    ppc = int(np.clip(round(side / 6), _MIN_PPC, _MAX_PPC))
+    ppc = int(np.clip(round(side / 6), _MIN_PPC, _MAX_PPC))  # the corners span 6 cells
     tpl, tc = _template(spec, layer, ppc)
-    warp = cv2.getPerspectiveTransform(tc.astype(np.float32), c.astype(np.float32))
-    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, _ITERATIONS, _EPS)
-    img = gray.astype(np.float32)
+    n = tpl.shape[0] - 0.5
+    outline = cv2.perspectiveTransform(np.float32([[[-0.5, -0.5], [n, -0.5], [n, n], [-0.5, n]]]),
+                                       cv2.getPerspectiveTransform(tc.astype(np.float32), c.astype(np.float32)))[0]
+    if (outline < 0).any() or (outline[:, 0] > gray.shape[1] - 1).any() or (outline[:, 1] > gray.shape[0] - 1).any():
+        return None  # the printed tag runs out of the frame: what is left of it placed a 550 px one 1.3 px off
+    # the frame near the tag (a side around it): ECC differentiates and warps all it is given
+    x0, y0 = np.maximum(np.floor(c.min(axis=0) - side).astype(int), 0)
+    x1, y1 = np.ceil(c.max(axis=0) + side).astype(int) + 1
+    img = gray[y0:y1, x0:x1].astype(np.float32)
+    if img.shape[0] < 8 or img.shape[1] < 8:
+        return None
     if mask is not None:
-        # ECC smooths the frame before it masks it: a masked blob's grey levels would bleed into
-        # the pixels beside it (a saturated one over a 4 %-contrast tag pulled the fit 2-4 px),
-        # so the masked pixels take the mean of those shown near the tag first
-        x0, y0 = np.maximum(np.floor(c.min(axis=0) - side).astype(int), 0)
-        x1, y1 = np.ceil(c.max(axis=0) + side).astype(int) + 1
-        near, shown = img[y0:y1, x0:x1], mask[y0:y1, x0:x1] > 0
+        # the masked pixels take the mean of those shown before the smoothing, so that a masked
+        # blob's grey levels do not bleed into the pixels beside it (a saturated one over a
+        # 4 %-contrast tag pulled the fit 2-4 px)
+        mask = np.ascontiguousarray(mask[y0:y1, x0:x1])
+        shown = mask > 0
         if not shown.any():
             return None
-        near[~shown] = near[shown].mean()
+        img[~shown] = img[shown].mean()
+    img = cv2.GaussianBlur(img, (0, 0), _SIGMA)
+    # the template, smoothed as the frame is, on a grey margin (what lies around the printed tag
+    # is unknown), then cut to the tag's inside by two of the smoothing's sigmas: its edge pixels
+    # are the tag's own, not a reflection of the edge the smoothing invents (that pulled the fit
+    # 0.05-0.2 px). Cut by half a cell instead: severe seeds 100 / 101 1 and 1 pose fewer
+    sigma = max(_SIGMA * ppc / (side / 6), 0.3)
+    pad = ppc
+    cut = pad + max(1, int(np.ceil(2 * sigma)))
+    tpl = cv2.copyMakeBorder(tpl, pad, pad, pad, pad, cv2.BORDER_CONSTANT, value=127.5)
+    tpl = cv2.GaussianBlur(tpl, (0, 0), sigma)
+    tpl = np.ascontiguousarray(tpl[cut:-cut, cut:-cut])
+    tc = tc + pad - cut
+    warp = cv2.getPerspectiveTransform(tc.astype(np.float32), (c - [x0, y0]).astype(np.float32))
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, _ITERATIONS, _EPS)
     try:
         cc, warp = cv2.findTransformECC(tpl, img, warp.astype(np.float32),
-                                        cv2.MOTION_HOMOGRAPHY, criteria, mask, _GAUSS)
+                                        cv2.MOTION_HOMOGRAPHY, criteria, mask, 1)
     except cv2.error:  # no convergence, or a singular system (a flat patch)
         return None
-    out = cv2.perspectiveTransform(tc.reshape(-1, 1, 2).astype(np.float32), warp).reshape(4, 2).astype(float)
+    out = cv2.perspectiveTransform(tc.reshape(-1, 1, 2).astype(np.float32), warp).reshape(4, 2) + [x0, y0]
+    out = out.astype(float)
     if not np.all(np.isfinite(out)) or np.linalg.norm(out - c, axis=1).max() > max_move * side:
         return None
     return out, float(cc)

@@ -569,8 +569,11 @@ class Detector:
         if dets and not any(d.decoded for d in dets) and cfg.code_align_min_cc <= 1:
             # nothing decoded: each CNN layer's corners from its printed code aligned to the frame,
             # where its cells read no worse there (align.py: the edge refinement leaves a small
-            # tag under noise, glare or an occluder a few px off, and layers disagree)
+            # tag under noise, glare or an occluder a few px off, and layers disagree). Not a tracked
+            # layer: the flow's corners were within 0.5 px, the alignment's up to 1.06 (glare videos)
             for i, d in enumerate(dets):
+                if d.tracked:
+                    continue
                 ac = self._aligned(gray, d.corners, d.layer, unknown)
                 if ac is not None and self._reads_no_worse(cells, ac, d.corners, d.layer):
                     dets[i] = replace(d, corners=ac)
