@@ -21,11 +21,11 @@ from nestedtag.geometry.pnp import PnPConfig, PnPResult, reprojection_rms, solve
 from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
 from nestedtag.pad import PadSpec
 
+from .align import align_to_code
 from .candidates import CandidateConfig, find_candidates, quad_overlaps
 from .cells import best_other_code, cell_agreement, cell_agreement_any_order
 from .decode import Decoder, LayerDetection
 from .layers import consistent_layers
-from .align import align_to_code
 from .lines import line_quads
 from .refine import refine_corners
 from .verify import Verdict, Verifier
@@ -545,7 +545,8 @@ class Detector:
                     and not any(_same_corners(q, o) for o in quads)]
             if more:
                 quads += more
-                self._verify(gray, more[:cfg.max_verify], dets, refined, cells=cells, glare_cells=glare_cells, unknown=unknown)
+                self._verify(gray, more[:cfg.max_verify], dets, refined, cells=cells, glare_cells=glare_cells,
+                             unknown=unknown)
         if cfg.nest_from_verified and self.verifier is not None and cfg.candidates.enabled and dets \
                 and not any(d.decoded for d in dets) and len({d.layer for d in dets}) < len(self.pad.layers):
             # nothing decoded, a layer accepted: the nesting says where the others are, as it does
@@ -733,7 +734,8 @@ class Detector:
                 and mean_side(rc) >= cfg.line_code_min_side_px else None
             if not (self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer)):
                 rc = self._aligned(gray, rc, d.layer, unknown)
-                if rc is None or not (self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer)):
+                if rc is None or not (self._code_reads(cells, rc, d.layer, sure)
+                                      or self._glare_read(glare_cells, rc, d.layer)):
                     continue
             refined[len(dets)] = rc
             dets.append(d)
