@@ -1249,6 +1249,25 @@ def test_another_pad_under_glare_and_fog_is_named_by_its_unknown_cells(cam):
     assert counts[2][0] >= counts[-1][0] + 2 and counts[2][1] <= counts[-1][1], counts
 
 
+def test_another_pads_line_quad_the_cnn_is_sure_of_is_named_by_a_clear_reading(cam):
+    """The any-pad model's line quads the CNN is sure of may read line_code_max_mismatch (8)
+    cells wrong where every other reading (layer, corner order) has line_code_margin (6) more:
+    an occluder or glare over the code reads cells white, and the read still names one layer.
+    Glare + occlusion, occlusion, motion blur + occlusion, 10 frames each, seeds 1-5: ids 7, 23,
+    101 +2 / +3 / +1 / +1 / +2 right poses, ids 0, 10 +2 / +5 / +4 / +0 / +2, no more wrong ones
+    (2026-12-22); the test runs seed 1 of both (+4) and asks for +3, which 4 of the 5 seed pairs
+    show. It fails with the rule off (-1)."""
+    from nestedtag import PadSpec
+
+    classes = (("glare", "occlusion"), ("occlusion",), ("motion_blur", "occlusion"))
+    draws = [(PadSpec.nested(ids=ids), 1, classes) for ids in ((7, 23, 101), (0, 10))]
+    counts = _severe_ab(cam, draws, line_code_margin=(-1, 6))
+    assert DetectorConfig().line_code_margin == 6
+    assert counts[6][0] >= counts[-1][0] + 3 and counts[6][1] <= counts[-1][1], counts
+    with pytest.raises(ConfigError, match="line_code_margin"):
+        DetectorConfig(line_code_margin=-2)
+
+
 def test_a_cut_layer_with_two_wrong_cells_still_names_the_pad(spec, cam):
     """A cut outer layer names the pad for a blurred or occluded inner one on a near-perfect read:
     cut_layer_max_mismatch 2 (was 1). Motion blur + occlusion, 10 frames each, seeds 1-10: +0 /

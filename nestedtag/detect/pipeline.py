@@ -108,6 +108,11 @@ class DetectorConfig:
     # error is 8 % of such a side): hence the side floor. Fresh seeds 7001 / 7002 / 7003: 230 / 231 /
     # 219 -> 236 / 235 / 224 right, 1 / 4 / 7 -> 3 / 4 / 8 wrong (docs/detector.md, "Broken borders")
     line_code_min_side_px: float = 60.0
+    line_code_margin: int = 6  # the any-pad model's line quads the CNN is sure of (as above) may read
+    # line_code_max_mismatch cells wrong where every other reading (layer, corner order) has this
+    # many more wrong: the read then still names one layer and order; -1: off. Chosen on severe
+    # seed 21: ids 7, 23, 101 244 -> 246 right, ids 0, 10 239 -> 243, no more wrong; fresh 8705 /
+    # 8706 231 -> 235 / 247 -> 250, no more wrong; 0 false poses in 2000 clutter frames each pad
     fog_glare_max_mismatch: int = 2  # on a foggy frame's normalised copy a glare blob takes the local
     # mean; a read that fails with its cells as white (wrong) may pass with them unknown, at most
     # this many wrong: tuned on low contrast + glare frames of seeds 1-3, 7, 11, 21, 12345 (at 5:
@@ -252,7 +257,8 @@ class DetectorConfig:
         if not 0 <= self.nest_agree < 1:
             raise ConfigError(f"nest_agree must be in [0, 1) (a share of the side; 0: always refine), got {self.nest_agree}")
         for name, lo, hi in (("cut_layer_max_mismatch", 0, 48), ("code_other_known", 0, 48), ("code_other_max", -1, 48),
-                             ("line_code_max_mismatch", 0, 48), ("fog_glare_max_mismatch", -1, 48)):
+                             ("line_code_max_mismatch", 0, 48), ("fog_glare_max_mismatch", -1, 48),
+                             ("line_code_margin", -1, 48)):
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
                 raise ConfigError(f"{name} must be a whole number of code cells in [{lo}, {hi}], got {v!r}")
@@ -715,7 +721,9 @@ class Detector:
                 verdict = replace(verdict, layer=layers_of[q], oriented=True, corners=quads[q])
             elif not verdict.oriented:
                 if q >= len(layers_of):
-                    self._verify_unoriented(gray, verdict, dets, refined, cells, glare_cells, unknown)
+                    sure = sure_max_mismatch if sure_max_mismatch is not None and verdict.score >= cfg.verifier_threshold \
+                        else None
+                    self._verify_unoriented(gray, verdict, dets, refined, cells, glare_cells, unknown, sure)
                     continue
                 # a prediction: its layer and corner order are known, the rest is an oriented verdict's
                 verdict = replace(verdict, layer=layers_of[q], oriented=True)
@@ -758,13 +766,16 @@ class Detector:
                     self._second_opinions += 1
         return verdicts
 
-    def _verify_unoriented(self, gray, verdict, dets, refined, cells, glare_cells=None, unknown=None) -> None:
+    def _verify_unoriented(self, gray, verdict, dets, refined, cells, glare_cells=None, unknown=None,
+                           sure_max_mismatch=None) -> None:
         """An any-pad verdict on a quad nothing predicted: the cell read, on the edge-refined
         corners, names the layer and the tag's corner 0 (the best reading of the layers not yet
         found, in the four corner orders), or the quad is dropped. glare_cells: as for _verify
         (a read that fails on ``cells`` may pass there, at most fog_glare_max_mismatch wrong).
         Where no reading passes, the two with the fewest wrong cells are tried again on the
-        corners of that layer's code aligned to the frame (_aligned)."""
+        corners of that layer's code aligned to the frame (_aligned). sure_max_mismatch (a line
+        quad the CNN is sure of): a read with this many wrong may pass where every other reading
+        has line_code_margin more (_clear_reading), its sides line_code_min_side_px or more."""
         cfg = self.config
         corners = np.asarray(verdict.corners, float)
         if any(quad_overlaps(corners, d.corners) for d in dets):
@@ -774,6 +785,9 @@ class Detector:
         best = self._best_reading(cells, rc, have, cfg.code_max_mismatch)
         if best is None and glare_cells is not None:
             best = self._best_reading(glare_cells, rc, have, cfg.fog_glare_max_mismatch)
+        if best is None and sure_max_mismatch is not None and cfg.line_code_margin >= 0 \
+                and mean_side(rc) >= cfg.line_code_min_side_px:
+            best = self._clear_reading(cells, rc, have, sure_max_mismatch, cfg.line_code_margin)
         if best is not None:
             k, r = best
             rc = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
@@ -799,6 +813,19 @@ class Detector:
             if ac is not None and (self._code_reads(cells, ac, k) or self._glare_read(glare_cells, ac, k)):
                 return k, r, ac
         return None
+
+    def _clear_reading(self, cells: np.ndarray, corners: np.ndarray, have: set[int], max_mismatch: int,
+                       margin: int) -> tuple[int, int] | None:
+        """(layer, corner order r) of the quad's best reading where it has at most max_mismatch wrong
+        cells and every other reading of every layer at least ``margin`` more, else None."""
+        cfg = self.config
+        reads = cell_agreement_any_order(cells, corners, self.pad.layers, occluded_unknown=cfg.code_occluded_unknown)
+        order = sorted((int(reads[k, r, 1]), -int(reads[k, r, 0]), k, r) for k in range(len(self.pad.layers))
+                       for r in range(4))
+        (mism, neg_known, k, r), runner_up = order[0], order[1]
+        if k in have or -neg_known < cfg.code_min_known or mism > max_mismatch or runner_up[0] < mism + margin:
+            return None
+        return k, r
 
     def _best_reading(self, cells: np.ndarray, corners: np.ndarray, have: set[int],
                       max_mismatch: int) -> tuple[int, int] | None:
