@@ -59,8 +59,9 @@ def _template(spec: PadSpec, layer: int, ppc: int) -> tuple[np.ndarray, np.ndarr
 def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: int,
                   mask: np.ndarray | None = None, max_move: float = 0.35) -> tuple[np.ndarray, float] | None:
     """(corners (4, 2), correlation) of the layer aligned to the frame from ``corners`` (the
-    layer's, in its order), or None where ECC does not converge or moves a corner by more than
-    ``max_move`` of the side (it went to another structure).
+    layer's, in its order), or None where ECC does not converge, moves a corner by more than
+    ``max_move`` of the side (it went to another structure), or where the layer's printed tag
+    runs out of the frame.
 
     mask : (h, w) uint8, nonzero where the frame's pixels show the pad (None: all of them).
     """

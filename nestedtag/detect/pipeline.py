@@ -121,8 +121,9 @@ class DetectorConfig:
     code_align_min_cc: float = 0.8  # a read that fails on the CNN's refined corners is tried again
     # on the corners of the layer's printed code aligned to the frame (align.py, ECC) where their
     # correlation reaches this, and where nothing decoded every CNN layer takes such corners;
-    # > 1: off. Severe seeds 100 / 101 (chosen there): 240 -> 250 and 237 -> 244 right of 300,
-    # wrong 4 -> 0 and 4 -> 1; fresh 8401 / 8402 241 -> 250 / 238 -> 254 (docs/detector.md)
+    # > 1: off. Severe seeds 100 / 101 (chosen there): 240 -> 250 and 237 -> 242 right of 300,
+    # wrong 4 -> 0 and 4 -> 1; fresh 8601 / 8602 232 -> 236 / 234 -> 251, wrong 2 / 3 -> 0
+    # (docs/detector.md, "Corners from the printed code")
     code_occluded_unknown: bool = True  # code cells a dark occluder covers, as the tag's white ring
     # shows, are unknown, not wrong (cells.py); analysis seeds 100/101 of the severe bench: +1 and
     # +4 poses of 300 on the default pad, +0 and +1 on ids 7/23/101, no more wrong, 0 false
