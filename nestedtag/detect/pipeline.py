@@ -704,6 +704,8 @@ class Detector:
         cfg = self.config
         unsure = []  # candidates refused without much conviction: tried again on refined corners
         for q, verdict in enumerate(self._verdicts(gray, quads)):
+            # the CNN is sure of it: a read may have sure_max_mismatch wrong (sides permitting)
+            sure_score = sure_max_mismatch if verdict.score >= cfg.verifier_threshold else None
             # only the oriented model's refusals: with the any-pad model (seed 100, ids 7, 23, 101)
             # the retry added one wrong pose and no right one
             if retry and not tracked and q >= len(layers_of) and verdict.corners is None and verdict.oriented \
@@ -722,9 +724,7 @@ class Detector:
                 verdict = replace(verdict, layer=layers_of[q], oriented=True, corners=quads[q])
             elif not verdict.oriented:
                 if q >= len(layers_of):
-                    sure = sure_max_mismatch if sure_max_mismatch is not None and verdict.score >= cfg.verifier_threshold \
-                        else None
-                    self._verify_unoriented(gray, verdict, dets, refined, cells, glare_cells, unknown, sure)
+                    self._verify_unoriented(gray, verdict, dets, refined, cells, glare_cells, unknown, sure_score)
                     continue
                 # a prediction: its layer and corner order are known, the rest is an oriented verdict's
                 verdict = replace(verdict, layer=layers_of[q], oriented=True)
@@ -739,8 +739,7 @@ class Detector:
                 dets.append(d)
                 continue
             rc = d.corners if tracked or keep is not None else refine_corners(gray, d.corners)
-            sure = sure_max_mismatch if sure_max_mismatch is not None and verdict.score >= cfg.verifier_threshold \
-                and mean_side(rc) >= cfg.line_code_min_side_px else None
+            sure = sure_score if mean_side(rc) >= cfg.line_code_min_side_px else None
             if not (self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer)):
                 rc = self._aligned(gray, rc, d.layer, unknown)
                 if rc is None or not (self._code_reads(cells, rc, d.layer, sure)
@@ -783,65 +782,58 @@ class Detector:
             return
         rc = refine_corners(gray, corners)
         have = {d.layer for d in dets}
-        best = self._best_reading(cells, rc, have, cfg.code_max_mismatch)
+        ranked = self._ranked_readings(cells, rc)
+        best = self._best_reading(ranked, have, cfg.code_max_mismatch)
         if best is None and glare_cells is not None:
-            best = self._best_reading(glare_cells, rc, have, cfg.fog_glare_max_mismatch)
+            best = self._best_reading(self._ranked_readings(glare_cells, rc), have, cfg.fog_glare_max_mismatch)
         if best is None and sure_max_mismatch is not None and cfg.line_code_margin >= 0 \
                 and mean_side(rc) >= cfg.line_code_min_side_px:
-            best = self._clear_reading(cells, rc, have, sure_max_mismatch, cfg.line_code_margin)
+            best = self._clear_reading(ranked, have, sure_max_mismatch, cfg.line_code_margin)
         if best is not None:
             k, r = best
             rc = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
         else:
-            best = self._aligned_reading(gray, rc, have, cells, glare_cells, unknown)
+            best = self._aligned_reading(gray, rc, ranked, have, cells, glare_cells, unknown)
             if best is None:
                 return
             k, r, rc = best
         refined[len(dets)] = rc
         dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, verdict.score))
 
-    def _aligned_reading(self, gray, corners, have, cells, glare_cells, unknown):
-        """(layer, corner order r, the layer's corners) where one of the quad's two readings with
-        the fewest wrong cells (layers not in ``have``) passes on the corners of that layer's code
-        aligned to the frame, else None."""
+    def _ranked_readings(self, cells: np.ndarray, corners: np.ndarray) -> list[tuple[int, int, int, int]]:
+        """The quad's cell reads as every layer in every corner order r, best first:
+        [(wrong cells, -known cells, layer, r)]."""
+        reads = cell_agreement_any_order(cells, corners, self.pad.layers, occluded_unknown=self.config.code_occluded_unknown)
+        return sorted((int(reads[k, r, 1]), -int(reads[k, r, 0]), k, r) for k in range(len(self.pad.layers))
+                      for r in range(4))
+
+    def _best_reading(self, ranked, have: set[int], max_mismatch: int) -> tuple[int, int] | None:
+        """(layer, corner order r) of the best reading (``_ranked_readings``) among the layers not
+        in ``have`` with code_min_known cells known and at most max_mismatch wrong, else None."""
+        for mism, neg_known, k, r in ranked:
+            if k not in have and -neg_known >= self.config.code_min_known and mism <= max_mismatch:
+                return k, r
+        return None
+
+    def _clear_reading(self, ranked, have: set[int], max_mismatch: int, margin: int) -> tuple[int, int] | None:
+        """(layer, corner order r) of the best reading where it has at most max_mismatch wrong cells
+        and every other reading of every layer at least ``margin`` more, else None."""
+        (mism, neg_known, k, r), runner_up = ranked[0], ranked[1]
+        if k in have or -neg_known < self.config.code_min_known or mism > max_mismatch or runner_up[0] < mism + margin:
+            return None
+        return k, r
+
+    def _aligned_reading(self, gray, corners, ranked, have, cells, glare_cells, unknown):
+        """(layer, corner order r, the layer's corners) where one of the two best readings of the
+        layers not in ``have`` passes on the corners of that layer's code aligned to the frame,
+        else None."""
         if self.config.code_align_min_cc > 1:
             return None
-        reads = cell_agreement_any_order(cells, corners, self.pad.layers, occluded_unknown=self.config.code_occluded_unknown)
-        tries = sorted((reads[k, r, 1], -reads[k, r, 0], k, r) for k in range(len(self.pad.layers)) if k not in have
-                       for r in range(4))
-        for *_, k, r in tries[:2]:
+        for *_, k, r in [x for x in ranked if x[2] not in have][:2]:
             ac = self._aligned(gray, np.roll(corners, -r, axis=0), k, unknown)
             if ac is not None and (self._code_reads(cells, ac, k) or self._glare_read(glare_cells, ac, k)):
                 return k, r, ac
         return None
-
-    def _clear_reading(self, cells: np.ndarray, corners: np.ndarray, have: set[int], max_mismatch: int,
-                       margin: int) -> tuple[int, int] | None:
-        """(layer, corner order r) of the quad's best reading where it has at most max_mismatch wrong
-        cells and every other reading of every layer at least ``margin`` more, else None."""
-        cfg = self.config
-        reads = cell_agreement_any_order(cells, corners, self.pad.layers, occluded_unknown=cfg.code_occluded_unknown)
-        order = sorted((int(reads[k, r, 1]), -int(reads[k, r, 0]), k, r) for k in range(len(self.pad.layers))
-                       for r in range(4))
-        (mism, neg_known, k, r), runner_up = order[0], order[1]
-        if k in have or -neg_known < cfg.code_min_known or mism > max_mismatch or runner_up[0] < mism + margin:
-            return None
-        return k, r
-
-    def _best_reading(self, cells: np.ndarray, corners: np.ndarray, have: set[int],
-                      max_mismatch: int) -> tuple[int, int] | None:
-        """(layer, corner order r) of the quad's best cell read among the layers not in ``have``
-        (fewest wrong cells, then most known), or None where none reads within max_mismatch."""
-        cfg = self.config
-        reads = cell_agreement_any_order(cells, corners, self.pad.layers, occluded_unknown=cfg.code_occluded_unknown)
-        best = None  # reads: (layer, order, (known, mismatching))
-        for k in range(len(self.pad.layers)):
-            for r in range(4):
-                known, mism = reads[k, r]
-                if k not in have and known >= cfg.code_min_known and mism <= max_mismatch \
-                        and (best is None or (mism, -known) < best[0]):
-                    best = ((mism, -known), k, r)
-        return None if best is None else best[1:]
 
     def _predicted_quads(self, gray: np.ndarray, dets: list[LayerDetection], cam: Camera,
                          agree: float = 0.0) -> list[tuple[int, np.ndarray]]:
