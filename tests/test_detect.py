@@ -893,6 +893,8 @@ def test_bench_reports_every_figure_it_promises():
     assert "640x360" in r["timing"] and r["ratio_tuned"] > 0
     text = format_report(r)
     assert "ratio" in text and "wrong poses" in text and "worse than libapriltag+IPPE" in text
+    w = r["worse_than_peer"]
+    assert "where it is worse than ours" in text and 0 <= w["ambiguous"] <= w["frames"] and w["peer_worse"] >= 0
     assert "each alone, frame after frame" in text and r["timing"]["640x360"]["detect_ms_noisy_alone"] > 0
 
 

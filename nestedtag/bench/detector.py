@@ -103,6 +103,8 @@ def _median_ms(ts):
 BANDS_M = ((0.0, 0.5), (0.5, 1.5), (1.5, 5.0), (5.0, 15.0), (15.0, float("inf")))
 WRONG_RANGE_PCT, WRONG_ROT_DEG = 5.0, 5.0  # a wrong pose: more than 5 % of range or 5 deg off
 WORSE_RANGE_PP, WORSE_ROT_DEG = 0.5, 2.0  # a frame where ours is worse than a peer on the same frame
+AMBIGUOUS_TWIN_PROB = 0.25  # a pose whose planar twin is at least this likely: the corners do not decide
+BOOTSTRAP_DRAWS = 1000
 
 
 def _errors(R, t, f) -> tuple[float, float]:
@@ -113,19 +115,38 @@ def _errors(R, t, f) -> tuple[float, float]:
     return abs(float(np.linalg.norm(t)) - true) / true * 100, float(np.degrees(angle_between(R, f.R_cp)))
 
 
+def _band_name(lo: float, hi: float) -> str:
+    return f"<{hi:g}" if lo == 0 else f">{lo:g}" if hi == float("inf") else f"{lo:g}-{hi:g}"
+
+
 def _band_stats(rows, key):
     """Per range band and overall: frames with a pose, median / p95 of range and rotation error."""
     out = {}
     for lo, hi in BANDS_M + ((0.0, float("inf")),):
         sel = [r[key] for r in rows if r[key] is not None and lo <= r["range"] < hi]
-        name = "all" if (lo, hi) == (0.0, float("inf")) else (f"<{hi:g}" if lo == 0 else
-                                                               f">{lo:g}" if hi == float("inf") else f"{lo:g}-{hi:g}")
+        name = "all" if (lo, hi) == (0.0, float("inf")) else _band_name(lo, hi)
         e = np.array(sel).reshape(-1, 2)
         out[name] = {"poses": len(sel), "frames": sum(lo <= r["range"] < hi for r in rows),
                      "range_median_pct": float(np.median(e[:, 0])) if len(e) else None,
                      "range_p95_pct": float(np.percentile(e[:, 0], 95)) if len(e) else None,
                      "rot_median_deg": float(np.median(e[:, 1])) if len(e) else None,
                      "rot_p95_deg": float(np.percentile(e[:, 1], 95)) if len(e) else None}
+    return out
+
+
+def _p95_diff_ci(rows, peer, seed) -> dict:
+    """Per range band: a 95 % paired bootstrap interval of p95(ours) - p95(peer) range error
+    (percentage points) on the frames both solve. A band's p95 is its 3rd-8th worst frame:
+    an interval across 0 says the two differ by less than the draw of frames decides."""
+    rng = np.random.default_rng([seed, 2])
+    out = {}
+    for lo, hi in BANDS_M:
+        e = np.array([(r["ours"][0], r[peer][0]) for r in rows if lo <= r["range"] < hi]).reshape(-1, 2)
+        if len(e) < 10:
+            continue
+        idx = rng.integers(0, len(e), (BOOTSTRAP_DRAWS, len(e)))
+        d = np.percentile(e[idx, 0], 95, axis=1) - np.percentile(e[idx, 1], 95, axis=1)
+        out[_band_name(lo, hi)] = [float(np.percentile(d, 2.5)), float(np.percentile(d, 97.5))]
     return out
 
 
@@ -281,7 +302,8 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
                "raw_layers": [spec.layers[k].tag_id in peer_out[0].ids for k in range(n_layers)],
                "our_layers": [res.layer(k) is not None for k in range(n_layers)],
                "pose_layers": () if res.pose is None else res.pose.layers,
-               "ours": None if res.pose is None or not res.pose.good else _errors(res.pose.R_cp, res.pose.t_cp, f)}
+               "ours": None if res.pose is None or not res.pose.good else _errors(res.pose.R_cp, res.pose.t_cp, f),
+               "twin_prob": 0.0 if res.pose is None else res.pose.twin_prob}
         for p, o in zip(peers, peer_out):
             row[p.name] = None if o.t_cp is None else _errors(o.R_cp, o.t_cp, f)
             row[f"t_{p.name}"] = o.seconds
@@ -338,15 +360,20 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
     out["same_frames"] = {}
     for p in peers:
         both = [r for r in rows if r["ours"] is not None and r[p.name] is not None]
-        out["same_frames"][p.name] = {"ours": _band_stats(both, "ours"), "peer": _band_stats(both, p.name)}
+        out["same_frames"][p.name] = {"ours": _band_stats(both, "ours"), "peer": _band_stats(both, p.name),
+                                      "p95_diff_ci": _p95_diff_ci(both, p.name, cfg.seed)}
     peer = peers[0].name
 
-    def worse(m):
-        return [i for i, r in enumerate(rows) if r[m] is not None and r[peer] is not None
-                and (r[m][0] > r[peer][0] + WORSE_RANGE_PP or r[m][1] > r[peer][1] + WORSE_ROT_DEG)]
+    def worse(m, than=peer):
+        return [i for i, r in enumerate(rows) if r[m] is not None and r[than] is not None
+                and (r[m][0] > r[than][0] + WORSE_RANGE_PP or r[m][1] > r[than][1] + WORSE_ROT_DEG)]
 
     w = worse("ours")
-    out["worse_than_peer"] = {"peer": peer, "frames": len(w), "which": w[:20]}
+    # the same test the other way round, and how many of our worse frames were a planar twin the
+    # corners cannot tell apart (twin_prob >= 0.25): there the pick is a coin flip for both
+    out["worse_than_peer"] = {"peer": peer, "frames": len(w), "which": w[:20],
+                              "ambiguous": sum(rows[i]["twin_prob"] >= AMBIGUOUS_TWIN_PROB for i in w),
+                              "peer_worse": len(worse(peer, "ours"))}
     w = worse("ours+up")
     out["with_up"] = {"up_error_deg": cfg.up_error_deg, "accuracy": _band_stats(rows, "ours+up"),
                       "wrong_poses": wrong("ours+up"),
@@ -402,12 +429,17 @@ def format_report(r: dict) -> str:
         cells = []
         for band, b in sf["ours"].items():
             a, p = b["range_p95_pct"], sf["peer"][band]["range_p95_pct"]
-            cells.append(f"{band} " + ("-" if a is None else f"{a:.3f}/{p:.3f}{'' if a <= p else ' (worse)'}"))
+            ci = sf.get("p95_diff_ci", {}).get(band)
+            note = "" if a is None or a <= p else " (worse" + (
+                f"; difference in [{ci[0]:+.3f}, {ci[1]:+.3f}] pp" if ci else "") + ")"
+            cells.append(f"{band} " + ("-" if a is None else f"{a:.3f}/{p:.3f}{note}"))
         L.append(f"  p95 range error %, ours/{peer} on the frames both solve: " + ", ".join(cells))
     L.append("  wrong poses (> 5 % or > 5 deg): " + ", ".join(f"{m} {v}" for m, v in r["wrong_poses"].items()))
     w = r["worse_than_peer"]
     L.append(f"  frames where ours is worse than {w['peer']} (> 0.5 pp of range or > 2 deg): {w['frames']}"
-             + (f" {w['which']}" if w["frames"] else ""))
+             + (f" {w['which']}" if w["frames"] else "")
+             + (f", {w['ambiguous']} of them planar twins the corners cannot tell apart" if w.get("ambiguous") else "")
+             + (f"; where it is worse than ours: {w['peer_worse']}" if "peer_worse" in w else ""))
     if "with_up" in r:
         u, w = r["with_up"], r["with_up"]["worse_than_peer"]
         far = lambda acc: acc[">15"]["rot_p95_deg"]
