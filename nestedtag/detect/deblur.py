@@ -19,8 +19,9 @@ frame itself (blind), in two steps:
 
 The detector runs it last (``DetectorConfig.deblur_retry``, on by default): only on a frame
 that every stage left without a good pose; a restored copy that decodes is then detected again
-from the start (docs/detector.md, "Undoing motion blur"; run first, on every frame where
-nothing decoded, it made the median severe frame 1.8x slower).
+from the start, and where none decodes, the first one tried is, for the CNN and the cell reads
+(``deblur_undecoded_pass``; docs/detector.md, "Undoing motion blur"; run first, on every frame
+where nothing decoded, it made the median severe frame 1.8x slower).
 """
 
 from __future__ import annotations

@@ -213,6 +213,13 @@ class DetectorConfig:
     # pad is when the retry pays (severe videos, docs/detector.md "Undoing motion blur")
     deblur_while_recent: bool = True
     deblur_min_coherence: float = 0.15
+    # where no candidate length's restoration decodes, the first one tried (the deepest cepstrum
+    # dip; on a foggy frame the denoised copy's) goes through every stage all the same: the CNN,
+    # the cell reads and the alignment find layers libapriltag cannot decode there (a sharp
+    # glare blob or occluder over the smeared tag rings through the filter). Severe tuning seeds
+    # 100 / 101: 250 -> 255 and 242 -> 245 right poses, one wrong more (5.2 % off); blurred
+    # clutter 168 -> 278 ms a frame (docs/detector.md, "Undoing motion blur")
+    deblur_undecoded_pass: bool = True
     layer_weight_power: float = 2.0  # a layer's corners weigh (its side / the largest's)^this in the joint
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
     # pull the range: p95 range error at 0.5-1.5 m 0.037-0.074 % -> 0.020-0.050 % (6 bench seeds, offline)
@@ -416,8 +423,8 @@ class Detector:
                 self._fallback = fallback
         res.timings_ms["deblur"] = 0.0
         if self.config.deblur_retry and (res.pose is None or not res.pose.good) and self._deblur_due(t):
-            # no stage found the pad: a frame smeared along one direction, its blur undone, that
-            # decodes goes through every stage again (deblur.py)
+            # no stage found the pad: a frame smeared along one direction, its blur undone, goes
+            # through every stage again where it decodes or deblur_undecoded_pass (deblur.py)
             self._frames_since_deblur = 0
             t0 = time.perf_counter()
             restored = self._deblurred(as_gray_u8(image))
@@ -1015,20 +1022,24 @@ class Detector:
 
     def _deblurred(self, gray: np.ndarray) -> np.ndarray | None:
         """The restored frame when the frame is smeared along one direction and the Wiener filter
-        for the estimated blur (each candidate length) lets a layer decode; else None (deblur.py).
+        for the estimated blur (each candidate length) lets a layer decode; else, with
+        ``deblur_undecoded_pass``, the first restoration tried; else None (deblur.py).
         A foggy frame gets a second try on a denoised copy (below)."""
         import cv2
 
         from .deblur import estimate_motion_blur, wiener_deblur
 
         cfg = self.config
+        first = None  # the first restoration tried: every stage's, where none decodes
         lengths, angle, _ = estimate_motion_blur(gray, min_coherence=cfg.deblur_min_coherence)
         for length in lengths:
             restored = wiener_deblur(gray, length, angle)
             if self._decoder(restored):
                 return restored
+            first = restored if first is None else first
+        undecoded = first if cfg.deblur_undecoded_pass else None
         if not (cfg.low_contrast_retry and _low_contrast(gray, cfg.low_contrast_span)):
-            return None
+            return undecoded
         # fog and blur together: sensor noise (sigma 3-8) swamps the faint smear's gradients
         # (coherence 0.00-0.05 on such frames), so the estimate and the filter work on a denoised
         # copy, and its restoration, as faint as the frame and below the decoder's contrast
@@ -1041,7 +1052,8 @@ class Detector:
                 restored = wiener_deblur(denoised, length, angle, nsr)
                 if self._retry_decoder(self._enhanced(restored)[0]):
                     return restored
-        return None
+                first = restored if first is None else first
+        return first if cfg.deblur_undecoded_pass else None
 
     def _pad_inside(self, dets, roi, cam: Camera, shape) -> bool:
         """Whether the whole pad, where the largest decoded layer says it is, lies in the region
