@@ -217,8 +217,9 @@ class DetectorConfig:
     # dip; on a foggy frame the denoised copy's) goes through every stage all the same: the CNN,
     # the cell reads and the alignment find layers libapriltag cannot decode there (a sharp
     # glare blob or occluder over the smeared tag rings through the filter). Severe tuning seeds
-    # 100 / 101: 250 -> 255 and 242 -> 245 right poses, one wrong more (5.2 % off); blurred
-    # clutter 168 -> 278 ms a frame (docs/detector.md, "Undoing motion blur")
+    # 100 / 101: 250 -> 255 and 242 -> 245 right poses, one wrong more (5.2 % off); fresh 8901 /
+    # 8902 253 -> 259, 239 -> 242, none more; blurred clutter 168 -> 278 ms a frame, 0 false
+    # poses either way (docs/detector.md, "Undoing motion blur")
     deblur_undecoded_pass: bool = True
     layer_weight_power: float = 2.0  # a layer's corners weigh (its side / the largest's)^this in the joint
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
