@@ -214,8 +214,8 @@ class DetectorConfig:
     deblur_while_recent: bool = True
     deblur_min_coherence: float = 0.15
     # where no candidate length's restoration decodes, the first one tried (the deepest cepstrum
-    # dip; on a foggy frame the denoised copy's) goes through every stage all the same: the CNN,
-    # the cell reads and the alignment find layers libapriltag cannot decode there (a sharp
+    # dip; on a foggy frame below the coherence gate, the denoised copy's) goes through every stage:
+    # the CNN, the cell reads and the alignment find layers libapriltag cannot decode there (a sharp
     # glare blob or occluder over the smeared tag rings through the filter). Severe tuning seeds
     # 100 / 101: 250 -> 255 and 242 -> 245 right poses, one wrong more (5.2 % off); fresh 8901 /
     # 8902 253 -> 259, 239 -> 242, none more; blurred clutter 168 -> 278 ms a frame, 0 false
