@@ -898,6 +898,19 @@ def test_bench_reports_every_figure_it_promises():
     assert "each alone, frame after frame" in text and r["timing"]["640x360"]["detect_ms_noisy_alone"] > 0
 
 
+def test_the_bench_interval_on_a_p95_difference_holds_the_difference():
+    """bench: the paired bootstrap interval of p95(ours) - p95(peer) per band holds 0 where the
+    two are the same errors, and holds (and is near) the shift where ours are the peer's + 0.2 pp."""
+    from nestedtag.bench.detector import _p95_diff_ci
+
+    rng = np.random.default_rng(0)
+    rows = [{"range": r, "peer": (e, 0.0)} for r, e in zip(rng.uniform(0.6, 1.4, 80), rng.exponential(0.05, 80))]
+    same = _p95_diff_ci([dict(r, ours=r["peer"]) for r in rows], "peer", 1)
+    assert set(same) == {"0.5-1.5"} and same["0.5-1.5"] == [0.0, 0.0]
+    lo, hi = _p95_diff_ci([dict(r, ours=(r["peer"][0] + 0.2, 0.0)) for r in rows], "peer", 1)["0.5-1.5"]
+    assert 0.19 < lo <= 0.2 <= hi < 0.21, (lo, hi)
+
+
 @pytest.mark.parametrize("seed", [5, 6])
 @pytest.mark.parametrize("ids", [(7, 23, 101), (0, 10)])
 def test_bundled_any_pad_model_finds_other_pads_under_glare_and_occlusion(cam, ids, seed):
@@ -1618,17 +1631,22 @@ def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec
         DetectorConfig(deblur_every=0)
 
 
-@pytest.mark.parametrize("seed", [4, 6])
-def test_a_restoration_that_does_not_decode_still_goes_through_every_stage(spec, cam, seed):
+def test_a_restoration_that_does_not_decode_still_goes_through_every_stage(spec, cam):
     """deblur_undecoded_pass: a sharp glare blob or occluder over a smeared pad rings through the
     Wiener filter, so libapriltag decodes nothing on the restoration, while the CNN and the cell
-    reads still find the pad there. Motion blur + glare and + occlusion, 10 frames each: seeds 4
-    and 6 9 -> 12 right poses each (seeds 1-6: +0 to +3), no wrong pose either way."""
+    reads still find the pad there. Motion blur + glare and + occlusion, 10 frames each, seeds
+    1-12: +1 / +0 / +0 / +3 / +2 / +3 / +0 / +3 / +3 / +2 / +1 / +0 right poses, wrong +1 on seed
+    11 only. The test sums seeds 1-4 (+4) and asks for +3, no wrong pose more."""
     from nestedtag.bench import severe
 
-    frames = severe.severe_frames(spec, cam, 10, seed, classes=(("motion_blur", "glare"), ("motion_blur", "occlusion")))
-    counts = {on: _severe_counts(spec, cam, frames, deblur_retry=True, deblur_undecoded_pass=on) for on in (False, True)}
-    assert counts[True][0] >= counts[False][0] + 2 and counts[True][1] <= counts[False][1], counts
+    counts = {False: [0, 0], True: [0, 0]}
+    for seed in (1, 2, 3, 4):
+        frames = severe.severe_frames(spec, cam, 10, seed, classes=(("motion_blur", "glare"), ("motion_blur", "occlusion")))
+        for on in (False, True):
+            right, wrong = _severe_counts(spec, cam, frames, deblur_retry=True, deblur_undecoded_pass=on)
+            counts[on][0] += right
+            counts[on][1] += wrong
+    assert counts[True][0] >= counts[False][0] + 3 and counts[True][1] <= counts[False][1], counts
 
 
 def test_the_blur_retry_restores_foggy_blurred_frames(spec, cam):

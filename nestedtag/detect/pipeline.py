@@ -1038,9 +1038,8 @@ class Detector:
             if self._decoder(restored):
                 return restored
             first = restored if first is None else first
-        undecoded = first if cfg.deblur_undecoded_pass else None
         if not (cfg.low_contrast_retry and _low_contrast(gray, cfg.low_contrast_span)):
-            return undecoded
+            return first if cfg.deblur_undecoded_pass else None
         # fog and blur together: sensor noise (sigma 3-8) swamps the faint smear's gradients
         # (coherence 0.00-0.05 on such frames), so the estimate and the filter work on a denoised
         # copy, and its restoration, as faint as the frame and below the decoder's contrast
