@@ -403,14 +403,14 @@ def test_line_quads_find_a_border_an_occluder_cuts():
         return min(float(np.abs(np.roll(q, k, axis=0) - truth).max()) for k in range(4))
 
     assert all(err(q) > 5 for q in find_candidates(img))
-    found = line_quads(img)
+    found = line_quads(img).sides
     assert found and min(err(q) for q in found) < 2.5
     q = min(found, key=err)
     assert cv2.contourArea(q.astype(np.float32), oriented=True) < 0  # libapriltag's sense
     # a large frame is searched at a bounded width (640 px); corners come back in its pixels
     big = cv2.resize(img, (1920, 1440), interpolation=cv2.INTER_LINEAR)
     truth = (truth + 0.5) * 4 - 0.5
-    assert min(err(q) for q in line_quads(big)) < 10.0
+    assert min(err(q) for q in line_quads(big).sides) < 10.0
 
 
 def test_line_quads_pair_only_the_longest_segments(seed):
@@ -431,7 +431,7 @@ def test_line_quads_pair_only_the_longest_segments(seed):
     capped = lines._segments(small, 100)[3]
     assert len(every) > 1000 and len(capped) == 100
     np.testing.assert_allclose(np.sort(capped), np.sort(every)[-100:])
-    found = lines.line_quads(img)  # the default cap, 400
+    found = lines.line_quads(img).sides  # the default cap, 400
     assert found and min(min(float(np.abs(np.roll(q, k, axis=0) - truth).max()) for k in range(4))
                          for q in found) < 5.0
 
@@ -450,8 +450,33 @@ def test_line_quads_complete_a_border_with_one_side_hidden():
     def err(q):
         return min(float(np.abs(np.roll(q, k, axis=0) - truth).max()) for k in range(4))
 
-    found = lines.line_quads(img)
+    found = lines.line_quads(img).sides
     assert found and min(err(q) for q in found) < 0.1 * 140 + 2
+
+
+def test_line_quads_guess_a_square_from_two_sides():
+    """Glare over one side and a bright bar over the next leave two adjacent sides of the border:
+    only the corner quads (two sides and the longer one's reach) come near the square, and only
+    when asked for."""
+    from nestedtag.detect import lines
+
+    img = np.full((360, 480), 120, np.uint8)
+    cv2.rectangle(img, (140, 80), (340, 280), 25, -1)
+    cv2.rectangle(img, (170, 110), (310, 250), 235, -1)
+    cv2.rectangle(img, (290, 40), (420, 320), 255, -1)  # glare over the right side ...
+    cv2.rectangle(img, (60, 235), (420, 300), 235, -1)  # ... and a bright bar over the bottom one
+    truth = np.array([[170, 110], [170, 250], [310, 250], [310, 110]], float) - 0.5
+
+    def err(q):
+        return min(float(np.abs(np.roll(q, k, axis=0) - truth).max()) for k in range(4))
+
+    found = lines.line_quads(img, max_corner_quads=8)
+    assert all(err(q) > 0.1 * 140 for q in found.sides)
+    # the square's side is the longer reach (here 125 of 140 px): the CNN places the corners
+    assert found.corners and min(err(q) for q in found.corners) < 0.15 * 140
+    q = min(found.corners, key=err)
+    assert cv2.contourArea(q.astype(np.float32), oriented=True) < 0  # libapriltag's sense
+    assert lines.line_quads(img).corners == []  # none unless asked for
 
 
 def test_line_stage_runs_on_every_third_video_frame(spec, cam, monkeypatch):
@@ -555,6 +580,20 @@ def test_a_line_quad_the_cnn_is_sure_of_may_read_a_few_more_cells_wrong(spec, ca
         DetectorConfig(line_code_min_side_px=-1)
     with pytest.raises(ConfigError, match="line_code_max_mismatch"):
         DetectorConfig(line_code_max_mismatch=49)
+
+
+def test_squares_guessed_from_two_sides_find_pads_under_glare_and_a_bar(spec, cam):
+    """A glare blob and a bar (or fog, with the blob normalised away) can leave two adjacent
+    sides of the border: the line stage's squares guessed from them (line_corner_quads), read as
+    any quad, find pads no other stage does. Glare + occlusion and low contrast + glare, 10
+    frames each, seeds 1-12: -1 / +0 / +3 / +1 / +2 / +0 / +1 / +1 / +0 / +0 / +0 / +0 right
+    poses, one more wrong on seed 1; the test sums seeds 1-5 (+5)."""
+    classes = (("glare", "occlusion"), ("low_contrast", "glare"))
+    counts = _severe_ab(cam, [(spec, seed, classes) for seed in (1, 2, 3, 4, 5)], line_corner_quads=(0, 8))
+    assert DetectorConfig().line_corner_quads == 8
+    assert counts[8][0] >= counts[0][0] + 3 and counts[8][1] <= counts[0][1] + 1, counts
+    with pytest.raises(ConfigError, match="line_corner_quads"):
+        DetectorConfig(line_corner_quads=-1)
 
 
 def test_a_faint_pad_under_glare_reads_its_glared_cells_as_unknown(spec, cam):

@@ -12,7 +12,11 @@ read accept the true quad, but no contour comes near it). Here the sides are fou
    or, with the fourth side hidden, one pair and a segment across it, the fourth line parallel
    to that segment as far from it as the pair is apart (a square seen almost head-on; the
    CNN's corners and the edge refinement correct the rest). Each segment must lie on its side,
-   and the segments must cover enough of the perimeter; four-sided quads come first.
+   and the segments must cover enough of the perimeter; four-sided quads come first;
+4. where asked (``max_corner_quads``): squares on two adjacent sides alone, for a bar and a
+   glare blob that hide the other two (two about perpendicular segments, each bright towards
+   the other; the side the longer one's reach from the corner). A guess: the CNN places the
+   corners, and the pipeline reads their cells as any quad's (``LineQuads.corners``).
 
 Only run when nothing decoded or verified (about 10 ms on a noisy 720p frame, the same at
 any size: the segments are found at most 640 px wide). The quads go to the verifier CNN, and a layer from
@@ -22,12 +26,13 @@ one needs its cells to read as the layer's code; they are never a pose by themse
 from __future__ import annotations
 
 import threading
+from typing import NamedTuple
 
 import numpy as np
 
-from .candidates import NEAR_DUPLICATE, quad_overlaps
+from .candidates import NEAR_DUPLICATE
 
-__all__ = ["line_quads"]
+__all__ = ["LineQuads", "line_quads"]
 
 _MIN_SEG_PX = 5.0  # half-resolution pixels
 _MIN_STEP = 12.0  # grey levels across a segment (bright side minus dark side)
@@ -36,6 +41,7 @@ _PERP_COS = np.cos(np.radians(50))  # adjacent sides: 50-130 deg apart
 _MAX_PAIRS = 80  # opposite pairs kept (longest first): bounds the pair-of-pairs search
 _MIN_COVER = 0.45  # of the perimeter, by the four segments
 _LSD_SCALE = 0.8  # LSD's own down-scaling of the half-resolution frame
+_MIN_CORNER_COVER = 0.5  # of a corner quad's two sides, by their segments
 
 
 _LOCAL = threading.local()
@@ -123,10 +129,20 @@ def _quads(P, D, seglen, seen, min_side):
     return corners[good], (cover / np.maximum(perim, 1e-9))[good]
 
 
-def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
-               max_width_px: int = 640, max_segments: int | None = 400) -> list[np.ndarray]:
+class LineQuads(NamedTuple):
     """Quads (4, 2) in full-resolution pixels, best covered first, in libapriltag's rotational
-    sense (negative oriented area in image coordinates).
+    sense (negative oriented area in image coordinates). sides: from three or four sides;
+    corners: squares guessed from two adjacent sides (``max_corner_quads``), which need more of
+    their cells to read (the pipeline reads them as any quad, not as a line quad the CNN is sure of)."""
+
+    sides: list[np.ndarray]
+    corners: list[np.ndarray]
+
+
+def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
+               max_width_px: int = 640, max_segments: int | None = 400, max_corner_quads: int = 0) -> LineQuads:
+    """Quads from straight edge segments (``LineQuads``), at most ``max_quads`` from three or
+    four sides and ``max_corner_quads`` from two.
 
     The segments are found on the frame scaled down by an integer factor, at least 2, to at
     most ``max_width_px`` wide (1280 and 1920 px: 640 px): LSD's cost grows with the pixels (at
@@ -151,12 +167,10 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
     min_side = max(min_side_px * scale, 4.0)  # shortest side, in the scaled frame's pixels
     seg = _segments(small, max_segments)
-    if seg is None:
-        return []
+    if seg is None or len(seg[0]) < 2:
+        return LineQuads([], [])
     p, d, nrm, length = seg
     n = len(p)
-    if n < 4:
-        return []
     mid = p + 0.5 * length[:, None] * d
     # every test below is on dot products of one segment's direction or normal with another's
     # midpoint or direction: (n, n) matrices from three products, cheaper than gathering pairs
@@ -170,8 +184,6 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
         & (np.abs(along) < across)  # facing, not offset
     i, j = np.nonzero(np.triu(ok, 1))
     sep = across[i, j]
-    if len(i) < 2:
-        return []
     order = np.argsort(-np.minimum(length[i], length[j]))[:_MAX_PAIRS]
     i, j, sep = i[order], j[order], sep[order]
     # two opposite pairs, about perpendicular, about as far apart: a quad
@@ -194,18 +206,75 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     c3, s3 = _quads(P, D, Ls, seen, min_side)
     corners = np.concatenate([c4, c3])
     score = np.concatenate([s4, s3 - 1.0])  # any four-sided quad first
-    if len(corners) == 0:
-        return []
+    out = _best(corners, score, scale, min_side, max_quads, [])
+    if max_corner_quads <= 0:
+        return LineQuads(out, [])
+    cq, cs = _corner_quads(p, d, nrm, length, dd, min_side)
+    return LineQuads(out, _best(cq, cs, scale, min_side, max_corner_quads, out))
+
+
+def _best(corners, score, scale, min_side, limit, before) -> list[np.ndarray]:
+    """Up to ``limit`` convex quads among ``corners``, best ``score`` first, in full-resolution
+    pixels and libapriltag's rotational sense, none a near duplicate of another or of ``before``
+    (``quad_overlaps`` with NEAR_DUPLICATE, here on arrays: corner quads come by the hundred, most
+    of them near duplicates, and the pairwise calls took 6 ms a frame)."""
+    import cv2
+
     out: list[np.ndarray] = []
+    if limit <= 0 or len(corners) == 0:
+        return out
+    full = (corners + 0.5) / scale - 0.5
+
+    def size_centre(q):  # (m, 4, 2) -> sizes (m,), centres (m, 2), as quad_overlaps has them
+        a, b = q[:, 2] - q[:, 0], q[:, 3] - q[:, 1]
+        return np.sqrt(np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) / 2), q.mean(axis=1)
+
+    size, centre = size_centre(full)
+    if before:
+        kept_size, kept_centre = size_centre(np.asarray(before, float))
+    else:
+        kept_size, kept_centre = np.zeros(0), np.zeros((0, 2))
+    tol_c, tol_s = NEAR_DUPLICATE["centre_tol"], NEAR_DUPLICATE["scale_tol"]
     for k in np.argsort(-score):
-        q = corners[k]
-        area = cv2.contourArea(q.astype(np.float32), oriented=True)
-        if not cv2.isContourConvex(q.astype(np.float32)) or abs(area) < min_side ** 2:
-            continue
-        full = (q + 0.5) / scale - 0.5
-        if any(quad_overlaps(full, o, **NEAR_DUPLICATE) for o in out):
-            continue
-        out.append(full[::-1].copy() if area > 0 else full)
-        if len(out) >= max_quads:
+        if len(out) >= limit:
             break
+        big = np.maximum(size[k], kept_size)
+        dup = (size[k] > 0) & (kept_size > 0) & (big / np.maximum(np.minimum(size[k], kept_size), 1e-12) < tol_s) \
+            & (((centre[k] - kept_centre) ** 2).sum(axis=1) < (tol_c * big) ** 2)
+        if dup.any():
+            continue
+        q = corners[k].astype(np.float32)
+        area = cv2.contourArea(q, oriented=True)
+        if not cv2.isContourConvex(q) or abs(area) < min_side ** 2:
+            continue
+        out.append(full[k][::-1].copy() if area > 0 else full[k])
+        kept_size, kept_centre = np.append(kept_size, size[k]), np.vstack([kept_centre, centre[k]])
     return out
+
+
+def _corner_quads(p, d, nrm, length, dd, min_side):
+    """(corners (m, 4, 2), score (m,)): squares on two adjacent sides only (a bar and a glare blob
+    together hide the other two): two about perpendicular segments, each on one ray from where
+    their lines meet, each bright towards the other; the square's side the longer reach."""
+    i, k = np.nonzero(np.triu(np.abs(dd) <= _PERP_COS, 1))
+    if len(i) == 0:
+        return np.zeros((0, 4, 2)), np.zeros(0)
+    c, _ = _intersect(p[i], d[i], p[k], d[k])
+
+    def ray(a):  # unit vector from the corner along segment a, its near and far reach
+        s0 = ((p[a] - c) * d[a]).sum(axis=1)
+        s1 = s0 + length[a]
+        sign = np.where(s0 + s1 >= 0, 1.0, -1.0)
+        near = np.minimum(s0 * sign, s1 * sign)
+        return d[a] * sign[:, None], near, np.maximum(s0 * sign, s1 * sign)
+
+    ui, ni, fi = ray(i)
+    uk, nk, fk = ray(k)
+    side = np.maximum(fi, fk)
+    ok = ((nrm[i] * uk).sum(axis=1) > 0) & ((nrm[k] * ui).sum(axis=1) > 0) \
+        & (ni > -0.1 * side) & (nk > -0.1 * side) & (ni < 0.5 * side) & (nk < 0.5 * side) \
+        & (side >= min_side) & (length[i] + length[k] >= _MIN_CORNER_COVER * 2 * side)
+    c, ui, uk, side = c[ok], ui[ok], uk[ok], side[ok]
+    s = side[:, None]
+    q = np.stack([c, c + s * ui, c + s * (ui + uk), c + s * uk], axis=1)
+    return q, (length[i][ok] + length[k][ok]) / (2 * side)

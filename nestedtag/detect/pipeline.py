@@ -108,6 +108,11 @@ class DetectorConfig:
     # error is 8 % of such a side): hence the side floor. Fresh seeds 7001 / 7002 / 7003: 230 / 231 /
     # 219 -> 236 / 235 / 224 right, 1 / 4 / 7 -> 3 / 4 / 8 wrong (docs/detector.md, "Broken borders")
     line_code_min_side_px: float = 60.0
+    line_corner_quads: int = 8  # squares guessed from two adjacent sides of the line stage's
+    # segments (lines.py: a bar and a glare blob together hide the other two), read as any quad
+    # (code_max_mismatch); 0: none. Severe seeds 100 / 101 +2 / +5 right of 300, +0 / +1 wrong;
+    # fresh 8931 / 8932 +8 / +5, ids 7, 23, 101 (8933) +5, ids 0, 10 (8934) +8, no wrong more;
+    # clutter frames +6-8 ms median (docs/detector.md, "Broken borders")
     line_code_margin: int = 6  # the any-pad model's line quads the CNN is sure of (as above) may read
     # line_code_max_mismatch cells wrong where every other reading (layer, corner order) has this
     # many more wrong: the read then still names one layer and order; -1: off. Chosen on severe
@@ -271,6 +276,9 @@ class DetectorConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
                 raise ConfigError(f"{name} must be a whole number of code cells in [{lo}, {hi}], got {v!r}")
+        if not (isinstance(self.line_corner_quads, int) and 0 <= self.line_corner_quads <= 64):
+            raise ConfigError(f"line_corner_quads must be a whole number of quads in [0, 64] (0: none), "
+                              f"got {self.line_corner_quads!r}")
 
 
 @dataclass(frozen=True, eq=False)
@@ -512,7 +520,9 @@ class Detector:
         # started now, beside the contour stage and the CNN; if those find the pad it is not used
         lines_due = (not dets and self.verifier is not None and cfg.candidates.enabled and cfg.line_candidates
                      and (t is None or self._frames_since_lines + 1 >= cfg.line_every))
-        pending = self._line_worker().submit(line_quads, gray, cfg.candidates.min_side_px) \
+        line_args = (gray, cfg.candidates.min_side_px)
+        line_kw = {"max_corner_quads": cfg.line_corner_quads}
+        pending = self._line_worker().submit(line_quads, *line_args, **line_kw) \
             if lines_due and cfg.parallel_lines else None
         quads: list[np.ndarray] = []
         predicted: list[tuple[int, np.ndarray]] = []  # (layer, corners in its order) where the nesting says
@@ -543,14 +553,26 @@ class Detector:
             # nothing decoded or accepted: quads from straight edge segments, for a border that a
             # glare blob or an occluder breaks (lines.py; on these frames only)
             self._frames_since_lines = 0
-            found = pending.result() if pending is not None else line_quads(gray, cfg.candidates.min_side_px)
+            found = pending.result() if pending is not None else line_quads(*line_args, **line_kw)
             # a line quad is new unless it matches a candidate corner for corner: one at the same
             # place and size with other corners (a skewed contour the CNN refused) deserves its try
-            more = [q for q in found if not any(_same_corners(q, o) for o in quads)]
+            more = [q for q in found.sides if not any(_same_corners(q, o) for o in quads)]
             quads += more
             if more:
                 self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True, cells=cells,
                              sure_max_mismatch=cfg.line_code_max_mismatch, glare_cells=glare_cells, unknown=unknown)
+            if not dets:
+                # squares guessed from two sides: the CNN places their corners, and the cells must
+                # read as on any quad (severe seeds 100 / 101: with the sure read's 8 wrong cells
+                # 4 more wrong poses of 600, with 5 two). Only where the whole printed tag (10 / 6
+                # of the border square) would be in view: a guess cut by the frame edge made a
+                # layer a cell off, and a nested one after it a wrong pose
+                more = [q for q in found.corners if not any(_same_corners(q, o) for o in quads)
+                        and _inside(q.mean(0) + (q - q.mean(0)) * _OUTLINE_SCALE, gray.shape)]
+                quads += more
+                if more:
+                    self._verify(gray, more, dets, refined, code_always=True, cells=cells,
+                                 glare_cells=glare_cells, unknown=unknown)
         else:
             self._frames_since_lines += 1
         if not dets and self._proposer is not None and cfg.candidates.enabled:
@@ -1160,6 +1182,8 @@ def _same_corners(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
         return False
     return min(float(np.abs(np.roll(a, k, axis=0) - b).max()) for k in range(4)) < tol
 
+
+_OUTLINE_SCALE = 10 / 6  # the printed tag's width over its border square's (tagCustom48h12)
 
 # tracking (Detector._tracked_quads), chosen on severe videos of seeds 100 and 101
 # (docs/detector.md, "Video: tracking"): the pad's region must keep this share of its sharpness
