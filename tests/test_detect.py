@@ -1634,6 +1634,40 @@ def test_a_pose_the_second_cnn_spoils_is_solved_again_without_it(spec, cam):
     assert not det.detect(np.zeros((720, 1280), np.uint8)).pose.good and det.calls == [False]
 
 
+def test_a_sharp_bar_in_front_of_the_smear_does_not_turn_the_blur_direction(spec, cam):
+    """An occluder in front of a smeared scene (a bar the camera's motion does not blur, at any
+    angle) has the frame's sharpest edges: summed over the frame, the gradients' structure
+    tensor turned the blur's direction towards the bar's. One vote per 64 px tile keeps it.
+    On 16 frames each of seeds 1-8 (15-45 px blur, a bar as the severe bench's) the direction was
+    within 5 deg of the truth on 5 / 8 / 2 / 5 / 2 / 2 / 5 / 3 summed over the frame and 12 / 13 /
+    9 / 8 / 12 / 14 / 12 / 12 from the tiles; the test runs seeds 1 and 2 (13 and 25)."""
+    import importlib
+
+    from nestedtag.detect import deblur
+    from nestedtag.scene.backgrounds import water_background
+    from nestedtag.scene.render import render_pad
+    from nestedtag.scene.views import adverse_view
+
+    adverse = importlib.import_module("nestedtag.scene.degrade").adverse
+    ok = {"frame": 0, "tiles": 0}
+    for seed in (1, 2):
+        rng = np.random.default_rng(seed)
+        bg = water_background(cam.height, cam.width, np.random.default_rng(seed))
+        for _ in range(16):
+            R, t = adverse_view(spec, cam, rng, False)
+            r = render_pad(spec, cam, R, t, bg)
+            n, a = int(rng.integers(15, 46)), float(rng.uniform(0, 180))
+            img = adverse(_smeared(r.image, n, a), "occlusion", r.layers, rng)
+            img = np.clip(np.round(img + rng.normal(0, 2.5, img.shape)), 0, 255).astype(np.uint8)
+            g = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.0)
+            v = np.linalg.eigh(deblur._structure_tensor(*deblur._gradients(g)))[1]
+            whole = (180.0 - np.degrees(np.arctan2(v[1, 0], v[0, 0]))) % 180.0
+            tiles = deblur.estimate_motion_blur(img)[1]
+            for name, est in (("frame", whole), ("tiles", tiles)):
+                ok[name] += min(abs(est - a) % 180, 180 - abs(est - a) % 180) < 5
+    assert ok["tiles"] >= ok["frame"] + 8, ok
+
+
 def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec, cam):
     """deblur_every: frames without capture times get the motion-blur retry whenever they end
     without a good pose; in video, a run of such frames gets it on every deblur_every-th, except

@@ -7,8 +7,9 @@ decoded 40 after the filter with the true kernel, 13 before. The kernel is estim
 frame itself (blind), in two steps:
 
 1. direction: the blur removes gradients along the motion, so the gradients' structure tensor
-   (summed over the frame) has its smaller eigenvector along it; its coherence
-   (l1 - l2) / (l1 + l2) says how one-sided the gradients are;
+   has its smaller eigenvector along it (each 64 px tile's tensor over its trace, summed: one
+   vote a tile, so that a sharp bar in front of the smear does not turn it); the coherence
+   (l1 - l2) / (l1 + l2) of the tensor summed over the frame says how one-sided the gradients are;
 2. length: along the motion, the derivative of a frame blurred by a box of length L is the
    frame's own step at x minus the one at x - L, divided by L: its spectrum is the frame's
    times a comb with zeros every 1/L, so the cepstrum (the spectrum of the log spectrum,
@@ -34,15 +35,35 @@ __all__ = ["estimate_motion_blur", "gradient_coherence", "wiener_deblur"]
 
 _MIN_LAG, _MAX_LAG = 8, 70  # blur lengths looked for, px
 _MIN_SIDE = 160  # px: the cepstrum is read from the middle half of the frame, 2 lags a sample
+_TILE_PX = 64  # the direction's tiles (_tile_tensor); chosen on seed 100 (16: worse than the
+# whole frame, 64-180 alike)
 
 
-def _structure_tensor(g: np.ndarray) -> np.ndarray:
-    """(2, 2) mean structure tensor of a float32 frame's Sobel gradients."""
+def _gradients(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A float32 frame's Sobel gradients (x, y)."""
     import cv2
 
-    ix = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3)
-    iy = cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    return cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+
+
+def _structure_tensor(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+    """(2, 2) mean structure tensor of the gradients."""
     return np.array([[np.mean(ix * ix), np.mean(ix * iy)], [np.mean(ix * iy), np.mean(iy * iy)]])
+
+
+def _tile_tensor(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+    """(2, 2) sum over tiles of _TILE_PX of each tile's structure tensor over its trace: every
+    tile one vote on the direction. Summed over the frame instead, the sharp edges of a bar in
+    front of the smeared scene outweigh the smear and turn the direction towards the bar's
+    (severe seed 100, motion blur + occlusion: within 5 deg of the truth on 6 of 40 frames,
+    with 64 px tiles 27; motion blur alone 19 -> 28, + glare 15 -> 19, + partial 18 -> 26)."""
+    import cv2
+
+    h, w = ix.shape
+    size = (max(1, w // _TILE_PX), max(1, h // _TILE_PX))
+    a, b, c = (cv2.resize(p, size, interpolation=cv2.INTER_AREA) for p in (ix * ix, ix * iy, iy * iy))
+    trace = np.maximum(a + c, 1e-6)
+    return np.array([[np.sum(a / trace), np.sum(b / trace)], [np.sum(b / trace), np.sum(c / trace)]])
 
 
 def _coherence(w: np.ndarray) -> float:
@@ -57,7 +78,7 @@ def gradient_coherence(gray: np.ndarray) -> float:
     import cv2
 
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
-    return _coherence(np.linalg.eigvalsh(_structure_tensor(g)))
+    return _coherence(np.linalg.eigvalsh(_structure_tensor(*_gradients(g))))
 
 
 def estimate_motion_blur(gray: np.ndarray, candidates: int = 2,
@@ -73,8 +94,9 @@ def estimate_motion_blur(gray: np.ndarray, candidates: int = 2,
     if min(gray.shape[:2]) < _MIN_SIDE:
         return [], 0.0, 0.0
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
-    w, v = np.linalg.eigh(_structure_tensor(g))  # ascending: v[:, 0] along the motion
-    coherence = _coherence(w)
+    ix, iy = _gradients(g)
+    coherence = _coherence(np.linalg.eigvalsh(_structure_tensor(ix, iy)))
+    _, v = np.linalg.eigh(_tile_tensor(ix, iy))  # ascending: v[:, 0] along the motion
     screen = float(np.degrees(np.arctan2(v[1, 0], v[0, 0])) % 180)  # clockwise on screen (y down)
     if coherence < min_coherence:
         return [], (180.0 - screen) % 180.0, coherence
