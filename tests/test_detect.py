@@ -1640,7 +1640,7 @@ def test_a_sharp_bar_in_front_of_the_smear_does_not_turn_the_blur_direction(spec
     tensor turned the blur's direction towards the bar's. One vote per 64 px tile keeps it.
     On 16 frames each of seeds 1-8 (15-45 px blur, a bar as the severe bench's) the direction was
     within 5 deg of the truth on 5 / 8 / 2 / 5 / 2 / 2 / 5 / 3 summed over the frame and 12 / 13 /
-    9 / 8 / 12 / 14 / 12 / 12 from the tiles; the test runs seeds 1 and 2 (13 and 25)."""
+    9 / 8 / 11 / 14 / 11 / 12 from the tiles; the test runs seeds 1 and 2 (13 and 25)."""
     import importlib
 
     from nestedtag.detect import deblur

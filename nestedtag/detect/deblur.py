@@ -56,12 +56,18 @@ def _tile_tensor(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
     tile one vote on the direction. Summed over the frame instead, the sharp edges of a bar in
     front of the smeared scene outweigh the smear and turn the direction towards the bar's
     (severe seed 100, motion blur + occlusion: within 5 deg of the truth on 6 of 40 frames,
-    with 64 px tiles 27; motion blur alone 19 -> 28, + glare 15 -> 19, + partial 18 -> 26)."""
-    import cv2
-
+    with 64 px tiles 26; motion blur alone 19 -> 27, + glare 15 -> 19, + partial 18 -> 26). The
+    tiles are summed as whole blocks: resized to one pixel a tile (INTER_AREA at a fractional
+    factor) they cost 11 ms a 720p frame, here 2-3 ms."""
     h, w = ix.shape
-    size = (max(1, w // _TILE_PX), max(1, h // _TILE_PX))
-    a, b, c = (cv2.resize(p, size, interpolation=cv2.INTER_AREA) for p in (ix * ix, ix * iy, iy * iy))
+    n, m = max(1, h // _TILE_PX), max(1, w // _TILE_PX)
+    th, tw = h // n, w // m  # whole tiles (the frame's last rows and columns left out)
+
+    def tiles(p):  # each tile's sum
+        return p[:n * th, :m * tw].reshape(n, th, m, tw).sum(axis=(1, 3))
+
+    gx, gy = ix[:n * th, :m * tw], iy[:n * th, :m * tw]
+    a, b, c = tiles(gx * gx), tiles(gx * gy), tiles(gy * gy)
     trace = np.maximum(a + c, 1e-6)
     return np.array([[np.sum(a / trace), np.sum(b / trace)], [np.sum(b / trace), np.sum(c / trace)]])
 
@@ -87,7 +93,7 @@ def estimate_motion_blur(gray: np.ndarray, candidates: int = 2,
     counter-clockwise on screen from the x axis; coherence in [0, 1])
     of the straight motion blur that best explains the frame. No lengths when the frame's
     derivative shows no dip in 8-70 px, or when the coherence is under ``min_coherence`` (then
-    they are not looked for: the direction costs 7 ms at 720p here, the length 8 more); none,
+    they are not looked for: the direction costs 9-12 ms at 720p here, the length 8 more); none,
     and coherence 0, for a frame under 160 px a side."""
     import cv2
 
