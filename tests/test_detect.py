@@ -587,11 +587,12 @@ def test_squares_guessed_from_two_sides_find_pads_under_glare_and_a_bar(spec, ca
     sides of the border: the line stage's squares guessed from them (line_corner_quads), read as
     any quad, find pads no other stage does. Glare + occlusion and low contrast + glare, 10
     frames each, seeds 1-12: -1 / +0 / +3 / +1 / +2 / +0 / +1 / +1 / +0 / +0 / +0 / +0 right
-    poses, one more wrong on seed 1; the test sums seeds 1-5 (+5)."""
+    poses, one more wrong on seed 1; the test sums seeds 1-5 (+5) and asks +2, which every run of
+    five of those seeds gives but 8-12 (+1): the gain is a few frames in a hundred."""
     classes = (("glare", "occlusion"), ("low_contrast", "glare"))
     counts = _severe_ab(cam, [(spec, seed, classes) for seed in (1, 2, 3, 4, 5)], line_corner_quads=(0, 8))
     assert DetectorConfig().line_corner_quads == 8
-    assert counts[8][0] >= counts[0][0] + 3 and counts[8][1] <= counts[0][1] + 1, counts
+    assert counts[8][0] >= counts[0][0] + 2 and counts[8][1] <= counts[0][1] + 1, counts
     with pytest.raises(ConfigError, match="line_corner_quads"):
         DetectorConfig(line_corner_quads=-1)
 
@@ -1660,7 +1661,7 @@ def test_a_sharp_bar_in_front_of_the_smear_does_not_turn_the_blur_direction(spec
             img = adverse(_smeared(r.image, n, a), "occlusion", r.layers, rng)
             img = np.clip(np.round(img + rng.normal(0, 2.5, img.shape)), 0, 255).astype(np.uint8)
             g = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.0)
-            v = np.linalg.eigh(deblur._structure_tensor(*deblur._gradients(g)))[1]
+            v = np.linalg.eigh(deblur._structure_tensor(*deblur._products(g)))[1]
             whole = (180.0 - np.degrees(np.arctan2(v[1, 0], v[0, 0]))) % 180.0
             tiles = deblur.estimate_motion_blur(img)[1]
             for name, est in (("frame", whole), ("tiles", tiles)):

@@ -39,35 +39,35 @@ _TILE_PX = 64  # the direction's tiles (_tile_tensor); chosen on seed 100 (16: w
 # whole frame, 64-180 alike)
 
 
-def _gradients(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A float32 frame's Sobel gradients (x, y)."""
+def _products(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The products of a float32 frame's Sobel gradients: (x x, x y, y y), per pixel."""
     import cv2
 
-    return cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    ix, iy = cv2.Sobel(g, cv2.CV_32F, 1, 0, ksize=3), cv2.Sobel(g, cv2.CV_32F, 0, 1, ksize=3)
+    return ix * ix, ix * iy, iy * iy
 
 
-def _structure_tensor(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
-    """(2, 2) mean structure tensor of the gradients."""
-    return np.array([[np.mean(ix * ix), np.mean(ix * iy)], [np.mean(ix * iy), np.mean(iy * iy)]])
+def _structure_tensor(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
+    """(2, 2) mean structure tensor of the gradients' products (``_products``)."""
+    return np.array([[np.mean(xx), np.mean(xy)], [np.mean(xy), np.mean(yy)]])
 
 
-def _tile_tensor(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+def _tile_tensor(xx: np.ndarray, xy: np.ndarray, yy: np.ndarray) -> np.ndarray:
     """(2, 2) sum over tiles of _TILE_PX of each tile's structure tensor over its trace: every
     tile one vote on the direction. Summed over the frame instead, the sharp edges of a bar in
     front of the smeared scene outweigh the smear and turn the direction towards the bar's
     (severe seed 100, motion blur + occlusion: within 5 deg of the truth on 6 of 40 frames,
     with 64 px tiles 26; motion blur alone 19 -> 27, + glare 15 -> 19, + partial 18 -> 26). The
-    tiles are summed as whole blocks: resized to one pixel a tile (INTER_AREA at a fractional
-    factor) they cost 11 ms a 720p frame, here 2-3 ms."""
-    h, w = ix.shape
+    tiles are summed as whole blocks (1.4 ms at 720p): resized to one pixel a tile (INTER_AREA
+    at a fractional factor) they had cost 11 ms."""
+    h, w = xx.shape
     n, m = max(1, h // _TILE_PX), max(1, w // _TILE_PX)
     th, tw = h // n, w // m  # whole tiles (the frame's last rows and columns left out)
 
     def tiles(p):  # each tile's sum
         return p[:n * th, :m * tw].reshape(n, th, m, tw).sum(axis=(1, 3))
 
-    gx, gy = ix[:n * th, :m * tw], iy[:n * th, :m * tw]
-    a, b, c = tiles(gx * gx), tiles(gx * gy), tiles(gy * gy)
+    a, b, c = tiles(xx), tiles(xy), tiles(yy)
     trace = np.maximum(a + c, 1e-6)
     return np.array([[np.sum(a / trace), np.sum(b / trace)], [np.sum(b / trace), np.sum(c / trace)]])
 
@@ -84,7 +84,7 @@ def gradient_coherence(gray: np.ndarray) -> float:
     import cv2
 
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
-    return _coherence(np.linalg.eigvalsh(_structure_tensor(*_gradients(g))))
+    return _coherence(np.linalg.eigvalsh(_structure_tensor(*_products(g))))
 
 
 def estimate_motion_blur(gray: np.ndarray, candidates: int = 2,
@@ -93,16 +93,16 @@ def estimate_motion_blur(gray: np.ndarray, candidates: int = 2,
     counter-clockwise on screen from the x axis; coherence in [0, 1])
     of the straight motion blur that best explains the frame. No lengths when the frame's
     derivative shows no dip in 8-70 px, or when the coherence is under ``min_coherence`` (then
-    they are not looked for: the direction costs 9-12 ms at 720p here, the length 8 more); none,
+    they are not looked for: the direction costs 12 ms at 720p here, the length 8 more); none,
     and coherence 0, for a frame under 160 px a side."""
     import cv2
 
     if min(gray.shape[:2]) < _MIN_SIDE:
         return [], 0.0, 0.0
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
-    ix, iy = _gradients(g)
-    coherence = _coherence(np.linalg.eigvalsh(_structure_tensor(ix, iy)))
-    _, v = np.linalg.eigh(_tile_tensor(ix, iy))  # ascending: v[:, 0] along the motion
+    products = _products(g)  # computed once: the coherence and the direction both read them
+    coherence = _coherence(np.linalg.eigvalsh(_structure_tensor(*products)))
+    _, v = np.linalg.eigh(_tile_tensor(*products))  # ascending: v[:, 0] along the motion
     screen = float(np.degrees(np.arctan2(v[1, 0], v[0, 0])) % 180)  # clockwise on screen (y down)
     if coherence < min_coherence:
         return [], (180.0 - screen) % 180.0, coherence

@@ -19,7 +19,7 @@ from nestedtag.errors import ConfigError
 from nestedtag.geometry.camera import Camera
 from nestedtag.geometry.pnp import PnPConfig, PnPResult, reprojection_rms, solve_pnp, unit_vector
 from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
-from nestedtag.pad import PadSpec
+from nestedtag.pad import BORDER_CELLS, TOTAL_CELLS, PadSpec
 
 from .align import align_to_code
 from .candidates import CandidateConfig, find_candidates, quad_overlaps
@@ -1183,7 +1183,7 @@ def _same_corners(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
     return min(float(np.abs(np.roll(a, k, axis=0) - b).max()) for k in range(4)) < tol
 
 
-_OUTLINE_SCALE = 10 / 6  # the printed tag's width over its border square's (tagCustom48h12)
+_OUTLINE_SCALE = TOTAL_CELLS / BORDER_CELLS  # the printed tag's width over its border square's
 
 # tracking (Detector._tracked_quads), chosen on severe videos of seeds 100 and 101
 # (docs/detector.md, "Video: tracking"): the pad's region must keep this share of its sharpness
