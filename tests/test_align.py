@@ -101,3 +101,51 @@ def test_a_tag_cut_by_the_frame_is_not_aligned(spec, cam):
     r = render_pad(spec, cam, *look_at((0.05, 0.02, 0.9), (0, 0, 0)), 0.5)
     assert align_to_code(r.image, r.layers[0].corners, spec, 0) is None
     assert align_to_code(r.image, r.layers[1].corners, spec, 1) is not None
+
+
+def _smeared_view(spec, cam, seed):
+    """A 90-190 px outer tag at 2.5-5 m smeared by a 20-40 px straight motion blur at any angle
+    (the severe bench's range), sensor noise sigma 2.5; the view depends on the seed alone, so
+    pads of other ids come out alike."""
+    import cv2
+
+    from nestedtag.scene.degrade import motion_blur_kernel
+
+    rng = np.random.default_rng(seed)
+    R, t = random_view(rng, rng.uniform(2.5, 5.0), rng.uniform(0, 30), cam)
+    r = render_pad(spec, cam, R, t, water_background(cam.height, cam.width, np.random.default_rng(seed + 1000)))
+    blur = (int(rng.integers(20, 41)), float(rng.uniform(0, 180)))
+    img = cv2.filter2D(r.image.astype(np.float32), -1, motion_blur_kernel(*blur)) + rng.normal(0, 2.5, r.image.shape)
+    return np.clip(np.round(img), 0, 255).astype(np.uint8), r, blur, rng
+
+
+def test_a_smeared_tag_aligns_to_its_code_smeared_alike(spec, cam):
+    """Started 10 % of the side off, the code smeared by the frame's blur lands on the smeared
+    tag closer than the sharp code does (seeds 1-8: 0.1-0.5 % of the side, mean 0.18 %, against
+    0.1-2.4 %, mean 0.71 %); a smear at the wrong angle would fit worse than none."""
+    smeared, sharp = [], []
+    for seed in range(1, 9):
+        img, r, blur, rng = _smeared_view(spec, cam, seed)
+        truth = r.layers[0].corners
+        w = np.linalg.norm(truth[0] - truth[1])
+        start = truth + rng.uniform(-0.1 * w, 0.1 * w, (4, 2))
+        for out, b in ((smeared, blur), (sharp, None)):
+            found = align_to_code(img, start, spec, 0, blur=b)
+            assert found is not None
+            out.append(np.abs(found[0] - truth).max() / w)
+    assert max(smeared) < 0.01 and np.mean(smeared) < 0.5 * np.mean(sharp), (smeared, sharp)
+
+
+def test_the_code_margin_names_the_pad_under_motion_blur(spec, cam):
+    """At the true corners of a smeared pad the layer's own code, smeared alike, explains the
+    frame better than any of the 32 other codes (seeds 1-12: by 0.24-0.34); the same view of a
+    pad whose outer tag has another id leads for none of our code (-0.14 to -0.07)."""
+    from nestedtag.detect.align import code_margin
+    from nestedtag.pad import PadSpec
+
+    other = PadSpec.nested(ids=(5, 1, 2))
+    for seed in range(1, 5):
+        img, r, blur, _ = _smeared_view(spec, cam, seed)
+        assert code_margin(img, r.layers[0].corners, spec, 0, blur) > 0.15
+        img, r, blur, _ = _smeared_view(other, cam, seed)
+        assert code_margin(img, r.layers[0].corners, spec, 0, blur) < 0.0

@@ -21,7 +21,7 @@ from nestedtag.geometry.pnp import PnPConfig, PnPResult, reprojection_rms, solve
 from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
 from nestedtag.pad import BORDER_CELLS, TOTAL_CELLS, PadSpec
 
-from .align import align_to_code
+from .align import align_to_code, code_margin
 from .candidates import CandidateConfig, find_candidates, quad_overlaps
 from .cells import best_other_code, cell_agreement, cell_agreement_any_order
 from .decode import Decoder, LayerDetection
@@ -218,6 +218,25 @@ class DetectorConfig:
     # pad is when the retry pays (severe videos, docs/detector.md "Undoing motion blur")
     deblur_while_recent: bool = True
     deblur_min_coherence: float = 0.15
+    # a quad the CNN is sure of (verifier_threshold) whose cells do not read, on a frame smeared
+    # along one direction (the coherence gate above; the blur's length and direction as deblur.py
+    # estimates them, each candidate length tried): its layer's printed tag smeared by that blur is
+    # aligned to the frame (align.py, ECC), and the layer stands where the fit correlates at least
+    # blur_align_min_cc and its own code explains the frame better than every other code of the
+    # family in every turn, by more than blur_code_margin (align.code_margin); < 0: off, the
+    # default. A 15-45 px smear mixes every cell with its neighbours: the true corners of layers
+    # the CNN accepted at 1.00 read 6-19 cells wrong (motion blur + occlusion, seeds 100 / 101).
+    # Measured at 0 (2026-12-22, before the per-pass cap below): severe tuning seeds 100 / 101 (600
+    # frames each) +1 / +1 right, no wrong more; fresh 8961-8964 (all three pads, 300 each) +1 / +3
+    # / +0 / +1, none; test seeds 1-20 (40 frames each, with the cap) +5 right, +2 wrong; 0 false
+    # poses on 1000 frames each of clutter smeared by 15-45 px (seeds 8977 / 8978, both pads). Held
+    # against 32 codes instead of the family it gained +3 / +3 on 100 / 101, but made 8 false poses
+    # in the first 800 frames of two such draws (docs/detector.md, "Reading the smeared code").
+    # Off until its wrong poses are understood
+    blur_code_margin: float = -1.0
+    blur_align_min_cc: float = 0.55
+    blur_reads_per_pass: int = 3  # ... at most this many a pass over a frame (each about 50-100 ms:
+    # two fits and the family's codes; the any-pad model is sure of many quads on smeared water)
     # where no candidate length's restoration decodes, the first one tried (the deepest cepstrum
     # dip; on a foggy frame below the coherence gate, the denoised copy's) goes through every stage:
     # the CNN, the cell reads and the alignment find layers libapriltag cannot decode there (a sharp
@@ -276,6 +295,13 @@ class DetectorConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
                 raise ConfigError(f"{name} must be a whole number of code cells in [{lo}, {hi}], got {v!r}")
+        if not (np.isfinite(self.blur_code_margin) and -1 <= self.blur_code_margin <= 1):
+            raise ConfigError(f"blur_code_margin must be a correlation's lead in [0, 1] (< 0: off), "
+                              f"got {self.blur_code_margin}")
+        if not (isinstance(self.blur_reads_per_pass, int) and 0 <= self.blur_reads_per_pass <= 64):
+            raise ConfigError(f"blur_reads_per_pass must be a whole number in [0, 64], got {self.blur_reads_per_pass!r}")
+        if not (np.isfinite(self.blur_align_min_cc) and 0 <= self.blur_align_min_cc <= 1):
+            raise ConfigError(f"blur_align_min_cc must be a correlation in [0, 1], got {self.blur_align_min_cc}")
         if not (isinstance(self.line_corner_quads, int) and 0 <= self.line_corner_quads <= 64):
             raise ConfigError(f"line_corner_quads must be a whole number of quads in [0, 64] (0: none), "
                               f"got {self.line_corner_quads!r}")
@@ -397,6 +423,10 @@ class Detector:
         self._frames_since_lines = 0  # frames since the line stage last ran (video: line_every)
         self._second_opinions = 0  # this frame's verdicts from the fallback CNN
         self._frames_since_deblur = 0  # video: frames since the motion-blur retry last ran (deblur_every)
+        self._blur_memo: tuple[np.ndarray, list[tuple[int, float]]] | None = None  # (frame, its blurs): _blurs_of
+        self._blur_aligned: set[int] = set()  # the pass's layers placed by _blur_read (their corners stay)
+        self._blur_seen = True  # whether the pass's frame is as captured (smeared), not a restored copy
+        self._blur_reads = 0
 
     def camera_for(self, w: int, h: int) -> Camera:
         """The camera for frames of this size (K rescaled once per size, with a warning)."""
@@ -421,6 +451,7 @@ class Detector:
             up_c = unit_vector(up_c, "up_c (the world's up in the camera frame, from the vehicle's attitude)")
         before = self._state()
         self._second_opinions = 0
+        self._blur_memo = None
         res = self._detect(image, t, up_c)
         if self._second_opinions and res.pose is not None and not res.pose.good:
             # layers the any-pad CNN accepted made the pose implausible (each alone was right, the
@@ -485,6 +516,9 @@ class Detector:
         t0 = time.perf_counter()
         gray = as_gray_u8(image)
         cam = self.camera_for(gray.shape[1], gray.shape[0])
+        self._blur_aligned = set()  # this pass's layers placed by their code smeared as the frame (_blur_read)
+        self._blur_seen = seen_on != "deblurred"  # a restored copy is no longer smeared
+        self._blur_reads = 0  # this pass's _blur_read calls (blur_reads_per_pass)
         cells = gray  # the frame the tags' cells are read on (cells.py)
         glare_cells = None  # a foggy frame with glare: its copy with glare's cells unknown too
         unknown = None  # a foggy frame's pixels that show something in front of the fog
@@ -610,7 +644,7 @@ class Detector:
             # tag under noise, glare or an occluder a few px off, and layers disagree). Not a tracked
             # layer: the flow's corners were within 0.5 px, the alignment's up to 1.06 (glare videos)
             for i, d in enumerate(dets):
-                if d.tracked:
+                if d.tracked or i in self._blur_aligned:  # the sharp code's fit would undo the smeared one's
                     continue
                 ac = self._aligned(gray, d.corners, d.layer, unknown)
                 if ac is not None and self._reads_no_worse(cells, ac, d.corners, d.layer):
@@ -771,10 +805,15 @@ class Detector:
             rc = d.corners if tracked or keep is not None else refine_corners(gray, d.corners)
             sure = sure_score if mean_side(rc) >= cfg.line_code_min_side_px else None
             if not (self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer)):
-                rc = self._aligned(gray, rc, d.layer, unknown)
-                if rc is None or not (self._code_reads(cells, rc, d.layer, sure)
-                                      or self._glare_read(glare_cells, rc, d.layer)):
-                    continue
+                ac = self._aligned(gray, rc, d.layer, unknown)
+                if ac is None or not (self._code_reads(cells, ac, d.layer, sure)
+                                      or self._glare_read(glare_cells, ac, d.layer)):
+                    ac = None if tracked or keep is not None or d.score < cfg.verifier_threshold \
+                        else self._blur_read(gray, rc, d.layer)
+                    if ac is None:
+                        continue
+                    self._blur_aligned.add(len(dets))
+                rc = ac
             refined[len(dets)] = rc
             dets.append(d)
         if unsure:
@@ -825,7 +864,10 @@ class Detector:
         else:
             best = self._aligned_reading(gray, rc, ranked, have, cells, glare_cells, unknown)
             if best is None:
-                return
+                best = self._blur_reading(gray, rc, ranked, have) if verdict.score >= cfg.verifier_threshold else None
+                if best is None:
+                    return
+                self._blur_aligned.add(len(dets))
             k, r, rc = best
         refined[len(dets)] = rc
         dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, verdict.score))
@@ -852,6 +894,45 @@ class Detector:
         if k in have or -neg_known < self.config.code_min_known or mism > max_mismatch or runner_up[0] < mism + margin:
             return None
         return k, r
+
+    def _blur_read(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> np.ndarray | None:
+        """The layer's corners from its printed tag, smeared by the frame's motion blur, aligned to
+        the frame from ``corners`` where the fit and the code's lead stand (blur_align_min_cc,
+        blur_code_margin), else None (and always on a frame without a straight blur). Each of the
+        blur's candidate lengths is tried; the best fit stands or falls: a smear of the wrong
+        length fits a quad stretched along it (severe seed 100: 19 px for a 37 px blur, the pose
+        9 % off)."""
+        cfg = self.config
+        if cfg.blur_code_margin < 0 or not self._blur_seen or self._blur_reads >= cfg.blur_reads_per_pass:
+            return None
+        self._blur_reads += 1
+        fits = [(found, blur) for blur in self._blurs_of(gray)
+                if (found := align_to_code(gray, corners, self.pad, layer, blur=blur)) is not None]
+        if not fits:
+            return None
+        (found, cc), blur = max(fits, key=lambda f: f[0][1])
+        if cc < cfg.blur_align_min_cc:
+            return None
+        return found if code_margin(gray, found, self.pad, layer, blur) >= cfg.blur_code_margin else None
+
+    def _blurs_of(self, gray: np.ndarray) -> list[tuple[int, float]]:
+        """[(length px, angle deg)] of the frame's straight motion blur, a candidate length each
+        (deblur.py), or none where the frame passes no coherence gate; estimated once a frame."""
+        from .deblur import estimate_motion_blur
+
+        if self._blur_memo is None or self._blur_memo[0] is not gray:
+            lengths, angle, _ = estimate_motion_blur(gray, min_coherence=self.config.deblur_min_coherence)
+            self._blur_memo = (gray, [(n, angle) for n in lengths])
+        return self._blur_memo[1]
+
+    def _blur_reading(self, gray, corners, ranked, have):
+        """(layer, corner order r, the layer's corners) where one of the two best readings of the
+        layers not in ``have`` stands by its code smeared as the frame is (_blur_read), else None."""
+        for *_, k, r in [x for x in ranked if x[2] not in have][:2]:
+            bc = self._blur_read(gray, np.roll(corners, -r, axis=0), k)
+            if bc is not None:
+                return k, r, bc
+        return None
 
     def _aligned_reading(self, gray, corners, ranked, have, cells, glare_cells, unknown):
         """(layer, corner order r, the layer's corners) where one of the two best readings of the
