@@ -138,14 +138,15 @@ def test_a_smeared_tag_aligns_to_its_code_smeared_alike(spec, cam):
 
 def test_the_code_margin_names_the_pad_under_motion_blur(spec, cam):
     """At the true corners of a smeared pad the layer's own code, smeared alike, explains the
-    frame better than any of the 32 other codes (seeds 1-12: by 0.24-0.34); the same view of a
-    pad whose outer tag has another id leads for none of our code (-0.14 to -0.07)."""
+    frame better than every other code of the family in every turn (seeds 1-12: by 0.15-0.21);
+    the same view of a pad whose outer tag has another id puts our code far behind the best one
+    (its own: -0.42 to -0.32)."""
     from nestedtag.detect.align import code_margin
     from nestedtag.pad import PadSpec
 
     other = PadSpec.nested(ids=(5, 1, 2))
     for seed in range(1, 5):
         img, r, blur, _ = _smeared_view(spec, cam, seed)
-        assert code_margin(img, r.layers[0].corners, spec, 0, blur) > 0.15
+        assert code_margin(img, r.layers[0].corners, spec, 0, blur) > 0.1
         img, r, blur, _ = _smeared_view(other, cam, seed)
-        assert code_margin(img, r.layers[0].corners, spec, 0, blur) < 0.0
+        assert code_margin(img, r.layers[0].corners, spec, 0, blur) < -0.2

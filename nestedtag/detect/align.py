@@ -41,7 +41,8 @@ _SIGMA = 1.1  # frame pixels: both images are smoothed by the same physical widt
 # noisy). ECC's own smoothing (one kernel in each image's pixels) blurred the template, drawn at
 # another scale, by another width, and pulled the corners 0.15-0.25 px inwards on clean renders
 # (0.24 % of range at 0.9 m); a template blurred to the frame's scale: see test_align.py
-_MARGIN_PPC = 6  # code_margin's template pixels per cell at most (a blur spans cells: 12 gave the same leads)
+_MARGIN_PPC = 6  # code_margin's template pixels per cell at most (its cost grows with the square;
+# a smear spans cells: 6 and 12 gave leads within 0.011 on seed 100's smeared layers, vs 32 codes)
 
 
 @lru_cache(maxsize=32)
@@ -154,7 +155,7 @@ def code_margin(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: int
     Q = cells.reshape(len(cells), -1).astype(np.float64)
     Q -= Q.mean(axis=1, keepdims=True)
     r, h, G = Q @ seen, Q @ f, Q @ Q.T
-    bits, own = _code_bits(spec.layers[layer].tag_id)
+    bits, own = _family_bits(), spec.layers[layer].tag_id
     norm = max(float(np.sqrt(seen @ seen)), 1e-9)
     best_other, ours = -np.inf, 0.0
     for turn, perm in enumerate(_turns()):
@@ -187,14 +188,13 @@ def _turns() -> tuple[np.ndarray, ...]:
     return out
 
 
-@lru_cache(maxsize=4)
-def _code_bits(tag_id: int) -> tuple[np.ndarray, int]:
-    """((n, nbits) float32 0/1: every code of the family, bit k as in ``code_bit_cells``; this
-    tag's row)."""
+@lru_cache(maxsize=1)
+def _family_bits() -> np.ndarray:
+    """(n, nbits) float32 0/1: every code of the family, bit k as in ``code_bit_cells``."""
     from nestedtag.detect.cells import _code_book
 
     codes, _, _, weights = _code_book()
-    return ((codes[:, None] & weights[None, :]) > 0).astype(np.float32), tag_id
+    return ((codes[:, None] & weights[None, :]) > 0).astype(np.float32)
 
 
 def _code_parts(spec: PadSpec, layer: int, ppc: int, side: float, kernel: tuple[int, float] | None):
