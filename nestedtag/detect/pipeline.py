@@ -1135,8 +1135,7 @@ class Detector:
 
         cfg = self.config
         first = None  # the first restoration tried: every stage's, where none decodes
-        lengths, angle, _ = estimate_motion_blur(gray, min_coherence=cfg.deblur_min_coherence)
-        for length in lengths:
+        for length, angle in self._blurs_of(gray):  # the estimate a blur read made, if any
             restored = wiener_deblur(gray, length, angle)
             if self._decoder(restored):
                 return restored
