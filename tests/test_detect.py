@@ -992,6 +992,31 @@ def test_bundled_any_pad_model_finds_other_pads_under_glare_and_occlusion(cam, i
     assert counts["any"][0] >= counts["none"][0] + 4, counts
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("ids, least", [((7, 23, 101), 52), ((0, 10), 58)])
+def test_bundled_any_pad_model_finds_other_pads_in_fog_with_blur_glare_or_a_bar(cam, ids, least):
+    """The any-pad model's third step (2026-12-23, MODEL_CARD.md) trained it on low-contrast
+    frames seen through the detector's normalised copy, as it sees them in flight. On low
+    contrast + motion blur, + glare and + occlusion frames (seeds 5-8, 6 frames per pair: 72 per
+    pad) it poses 56 and 61; the model before that step, 48 and 54 on the same frames (1 and 0
+    wrong poses either way)."""
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import _judged, severe_frames
+
+    spec = PadSpec.nested(ids=ids)
+    det = Detector(spec, cam)
+    assert det.verifier.any_ids  # these pads get the bundled any-pad model
+    judged = []
+    for seed in (5, 6, 7, 8):
+        for _, img, r in severe_frames(spec, cam, 6, seed, classes=(("low_contrast", "motion_blur"),
+                                                                    ("low_contrast", "glare"),
+                                                                    ("low_contrast", "occlusion"))):
+            det.reset()
+            judged.append(_judged(det.detect(img).pose, r))
+    assert judged.count(True) >= least, (judged.count(True), judged.count(False))
+    assert judged.count(False) <= 2, judged.count(False)
+
+
 @pytest.mark.parametrize("up", [[0.0, 0.0], [0.0, 0.0, 0.0], [np.inf, 0.0, 1.0]])
 def test_bad_up_vector_is_one_clear_error(spec, cam, up):
     from nestedtag.errors import ConfigError
