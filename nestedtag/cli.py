@@ -170,7 +170,8 @@ def _bench_args(p):
                    help="--hard: background-only frames (default 1000; --severe 2000)")
     p.add_argument("--model", help="--hard: an ONNX verifier to measure instead of the bundled one")
     p.add_argument("--ids", type=_number(int, 0), nargs="+", default=None,
-                   help="--hard --severe: the pad's tag ids, outermost first (default 0 1 2)")
+                   help="the pad's tag ids, outermost first (default 0 1 2): for the plain bench and "
+                        "--hard --severe (the classic --hard set is the default pad's)")
     p.add_argument("--severe", action="store_true",
                    help="with --hard: adverse classes at a tester's severities and their pairs (--frames per class, "
                         "default 20), 95 %% intervals")
@@ -188,8 +189,9 @@ def _bench(a) -> int:
 
     if a.severe and not a.hard:
         raise ConfigError("--severe is a set of --hard frames: run `nestedtag bench --hard --severe`")
-    if a.ids is not None and not a.severe:
-        raise ConfigError("--ids is for `nestedtag bench --hard --severe` (the other benches use the default pad)")
+    if a.ids is not None and a.hard and not a.severe:
+        raise ConfigError("--ids is for `nestedtag bench` and `nestedtag bench --hard --severe` (the classic "
+                          "--hard set is the default pad's)")
     if a.video and not a.severe:
         raise ConfigError("--video is a form of the severe bench: run `nestedtag bench --hard --severe --video`")
     if a.video and (a.model is not None or a.clutter is not None):
@@ -226,9 +228,10 @@ def _bench(a) -> int:
         print(json_text(r) if a.json else format_hard(r))
         return 0
     from nestedtag.bench.detector import BenchConfig, format_report, run_bench
+    from nestedtag.pad import PadSpec
 
     cfg = BenchConfig(frames=a.frames or BenchConfig.frames, seed=7 if a.seed is None else a.seed)
-    r = run_bench(cfg, progress=not a.json)
+    r = run_bench(cfg, spec=PadSpec.nested(ids=a.ids) if a.ids is not None else None, progress=not a.json)
     print(json_text(r) if a.json else format_report(r))
     return 0
 

@@ -56,7 +56,7 @@ CASES = [
     # bench
     ("bench --frames 0", "argument --frames: 0 must be >= 1"),
     ("bench --seed -1", "argument --seed: -1 must be >= 0"),
-    ("bench --ids 7 23 101", "--ids is for `nestedtag bench --hard --severe`"),
+    ("bench --hard --ids 7 23 101", "--ids is for `nestedtag bench` and `nestedtag bench --hard --severe`"),
     ("bench --hard --frames 1 --clutter 0 --model {d}/none.onnx", "no such file"),
     ("bench --hard --frames 1 --clutter 0 --model {d}/text.onnx", "is not an ONNX model"),
     # land

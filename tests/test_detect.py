@@ -937,13 +937,18 @@ def test_without_times_the_rotation_prior_is_never_used(spec, cam):
     assert det._prior_R(1.2) is not None and det._prior_R(2.0) is None  # within / past prior_timeout_s
 
 
-def test_bench_reports_every_figure_it_promises():
+@pytest.mark.parametrize("ids", [(0, 1, 2), (0, 10)])
+def test_bench_reports_every_figure_it_promises(ids):
     """A small bench run: the report has the peers, the bands, wrong poses, worse frames, sizes
-    (no timing threshold here: timings are only printed, against peers in the same run)."""
+    (no timing threshold here: timings are only printed, against peers in the same run); for
+    another pad (`bench --ids`), that pad's layers."""
+    from nestedtag import PadSpec
     from nestedtag.bench.detector import BenchConfig, format_report, run_bench
 
-    r = run_bench(BenchConfig(frames=12, pnp_trials=20), progress=False, sizes=((640, 360),), size_frames=4,
-                  pyapriltags=False)
+    r = run_bench(BenchConfig(frames=12, pnp_trials=20), spec=PadSpec.nested(ids=ids), progress=False,
+                  sizes=((640, 360),), size_frames=4, pyapriltags=False)
+    assert r["ids"] == list(ids) and [L["id"] for L in r["layers"]] == list(ids)
+    assert f"pad ids {' '.join(map(str, ids))}" in format_report(r)
     assert set(r["accuracy"]) == {"ours", "libapriltag+IPPE"} and "5-15" in r["accuracy"]["ours"]
     assert r["accuracy"]["ours"]["all"]["frames"] == 12 and set(r["wrong_poses"]) == set(r["accuracy"])
     assert "640x360" in r["timing"] and r["ratio_tuned"] > 0

@@ -318,7 +318,8 @@ def run_bench(cfg: BenchConfig = BenchConfig(), spec: PadSpec | None = None, cam
     det.close()
     tuned.close()
     out = {
-        "frames": len(rows), "seed": cfg.seed, "image": f"{camera.width}x{camera.height}", "notes": notes,
+        "frames": len(rows), "seed": cfg.seed, "ids": [L.tag_id for L in spec.layers],
+        "image": f"{camera.width}x{camera.height}", "notes": notes,
         "detect_ms": _median_ms([r["t_det"] for r in rows]),
         "apriltag_ms": _median_ms([r["t_raw"] for r in rows]),
         "apriltag_tuned_ms": _median_ms([r["t_tuned"] for r in rows]),
@@ -387,8 +388,9 @@ _FPS_TARGET = {"1920x1080": 60, "3840x2160": 30}  # issue 13, noisy frames on 2 
 
 
 def format_report(r: dict) -> str:
+    ids = " ".join(map(str, r.get("ids", [0, 1, 2])))
     L = [f"nestedtag bench: {r['frames']} frames {r['image']}, heights 0.3-30 m, tilts to 30 deg, half blurred + "
-         f"noisy (seed {r['seed']})"]
+         f"noisy (seed {r['seed']}), pad ids {ids}"]
     L += [f"  note: {n}" for n in r.get("notes", [])]
     L.append(f"  detect        {r['detect_ms']:7.2f} ms/frame   libapriltag with the detector's settings "
              f"(min_white_black_diff {r['apriltag_tuned_min_white_black_diff']}) {r['apriltag_tuned_ms']:.2f} ms   "
