@@ -57,6 +57,7 @@ CASES = [
     ("bench --frames 0", "argument --frames: 0 must be >= 1"),
     ("bench --seed -1", "argument --seed: -1 must be >= 0"),
     ("bench --hard --ids 7 23 101", "--ids is for `nestedtag bench` and `nestedtag bench --hard --severe`"),
+    ("bench --ids 3 3 --frames 1", "tag id 3 is used twice"),
     ("bench --hard --frames 1 --clutter 0 --model {d}/none.onnx", "no such file"),
     ("bench --hard --frames 1 --clutter 0 --model {d}/text.onnx", "is not an ONNX model"),
     # land
