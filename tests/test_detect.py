@@ -1004,7 +1004,7 @@ def test_bundled_any_pad_model_finds_other_pads_in_fog_with_blur_glare_or_a_bar(
     frames seen through the detector's normalised copy, as it sees them in flight. On low
     contrast + motion blur, + glare and + occlusion frames (seeds 5-8, 6 frames per pair: 72 per
     pad) it poses 56 and 61; the model before that step, 48 and 54 on the same frames (1 and 0
-    wrong poses either way)."""
+    wrong poses either way). On seeds 9-12 alike: 56 and 63 against 50 and 53 (1 wrong more)."""
     from nestedtag import PadSpec
     from nestedtag.bench.severe import _judged, severe_frames
 

@@ -388,9 +388,8 @@ _FPS_TARGET = {"1920x1080": 60, "3840x2160": 30}  # issue 13, noisy frames on 2 
 
 
 def format_report(r: dict) -> str:
-    ids = " ".join(map(str, r.get("ids", [0, 1, 2])))
     L = [f"nestedtag bench: {r['frames']} frames {r['image']}, heights 0.3-30 m, tilts to 30 deg, half blurred + "
-         f"noisy (seed {r['seed']}), pad ids {ids}"]
+         f"noisy (seed {r['seed']}), pad ids {' '.join(map(str, r['ids']))}"]
     L += [f"  note: {n}" for n in r.get("notes", [])]
     L.append(f"  detect        {r['detect_ms']:7.2f} ms/frame   libapriltag with the detector's settings "
              f"(min_white_black_diff {r['apriltag_tuned_min_white_black_diff']}) {r['apriltag_tuned_ms']:.2f} ms   "
