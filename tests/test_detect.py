@@ -597,6 +597,26 @@ def test_squares_guessed_from_two_sides_find_pads_under_glare_and_a_bar(spec, ca
         DetectorConfig(line_corner_quads=-1)
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("ids, seed, frames", [((0, 1, 2), 101, (99, 177, 279)), ((0, 10), 100, (205, 222, 265))])
+def test_a_quad_an_occluder_cut_is_squared_until_its_cells_read(cam, ids, seed, frames):
+    """A CNN-accepted quad whose cells do not read, its one side on a bar's edge or cut by glare:
+    made square on each side in turn (squared_sides), one hypothesis reads and poses the pad.
+    Rare: on 2400 frames of seeds 100-102 and 9201-9203, three pads, +18 right poses, none lost,
+    no wrong one more. These are six of the 18 (the default pad's oriented CNN: a lone layer;
+    ids 0, 10: the any-pad CNN's quad, squared after every other stage); no pose without it."""
+    from nestedtag.bench.severe import _judged, severe_frames
+    from nestedtag.pad import PadSpec
+
+    spec = PadSpec.nested(ids=list(ids))
+    draw = severe_frames(spec, cam, 20, seed)
+    assert DetectorConfig().squared_sides
+    for on in (False, True):
+        det = Detector(spec, cam, DetectorConfig(squared_sides=on))
+        judged = [_judged(det.detect(draw[i][1]).pose, draw[i][2]) for i in frames]
+        assert judged == ([True] * 3 if on else [None] * 3), (on, judged)
+
+
 def test_a_smeared_pad_whose_cells_do_not_read_is_placed_by_its_smeared_code(spec, cam):
     """The opt-in blur read (blur_code_margin >= 0): a quad the CNN is sure of on a smeared frame,
     its cells unreadable, stands where its layer's code smeared by the frame's blur fits the

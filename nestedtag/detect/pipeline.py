@@ -18,7 +18,7 @@ from nestedtag.apriltag import DetectorParams, as_gray_u8
 from nestedtag.errors import ConfigError
 from nestedtag.geometry.camera import Camera
 from nestedtag.geometry.pnp import PnPConfig, PnPResult, reprojection_rms, solve_pnp, unit_vector
-from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side
+from nestedtag.geometry.quad import apply_homography, homography_from_quads, mean_side, squared_on_side
 from nestedtag.pad import BORDER_CELLS, TOTAL_CELLS, PadSpec
 
 from .align import align_to_code, code_margin
@@ -172,6 +172,8 @@ class DetectorConfig:
     # Last, not first: ahead of the contour quads they took the CNN's budget and skipped the line
     # stage (severe seed 100: 63.7 -> 61.7 % first, 66.0 % last)
     corner_proposals: bool = True
+    squared_sides: bool = True  # a lone CNN layer whose cells do not read: its quad made square on
+    # each side in turn (an occluder's edge may have taken one), read again (_squared_read)
     # the default pad: a candidate its own CNN refuses is judged again by the any-pad CNN, trained
     # on the severe bench's adverse classes; what it accepts enters only when its cells read as a
     # layer's code, and a pose its layers make implausible is solved again without it
@@ -427,6 +429,7 @@ class Detector:
         self._blur_aligned: set[int] = set()  # the pass's layers placed by _blur_read (their corners stay)
         self._blur_seen = True  # whether the pass's frame is as captured (smeared), not a restored copy
         self._blur_reads = 0
+        self._squared_due: list = []  # see _squared_last
 
     def camera_for(self, w: int, h: int) -> Camera:
         """The camera for frames of this size (K rescaled once per size, with a warning)."""
@@ -519,6 +522,7 @@ class Detector:
         self._blur_aligned = set()  # this pass's layers placed by their code smeared as the frame (_blur_read)
         self._blur_seen = seen_on != "deblurred"  # a restored copy is no longer smeared
         self._blur_reads = 0  # this pass's _blur_read calls (blur_reads_per_pass)
+        self._squared_due = []  # this pass's any-pad quads to square when all else is done (_squared_last)
         cells = gray  # the frame the tags' cells are read on (cells.py)
         glare_cells = None  # a foggy frame with glare: its copy with glare's cells unknown too
         unknown = None  # a foggy frame's pixels that show something in front of the fog
@@ -618,6 +622,8 @@ class Detector:
                 quads += more
                 self._verify(gray, more[:cfg.max_verify], dets, refined, cells=cells, glare_cells=glare_cells,
                              unknown=unknown)
+        if self._squared_due:
+            self._squared_last(gray, cells, dets, refined)
         if cfg.nest_from_verified and self.verifier is not None and cfg.candidates.enabled and dets \
                 and not any(d.decoded for d in dets) and len({d.layer for d in dets}) < len(self.pad.layers):
             # nothing decoded, a layer accepted: the nesting says where the others are, as it does
@@ -677,16 +683,22 @@ class Detector:
             rejected += other
             kept = [i for i in kept if i not in other]
             use = [i for i in use if i not in other]
+        sq = None  # a lone CNN layer's squared corners (_squared), where its own do not read
         if use and not any(dets[i].decoded for i in use) \
                 and len([i for i in use if i not in from_nesting]) < cfg.verified_alone_layers \
                 and not any(i in code_read or self._code_reads(cells, dets[i].corners, dets[i].layer)
                             or self._glare_read(glare_cells, dets[i].corners, dets[i].layer) for i in use) \
                 and not (cfg.cut_layers_name_the_pad and any(
                     self._code_reads(cells, dets[i].corners, dets[i].layer, cfg.cut_layer_max_mismatch)
-                    for i in sorted(partial))):
+                    for i in sorted(partial))) \
+                and not (cfg.squared_sides and len(use) == 1
+                         and (sq := self._squared(gray, cells, dets[use[0]].corners, unknown, dets[use[0]].layer))):
             rejected += use
             kept = [i for i in kept if i not in use]
             use = []
+        elif sq is not None:  # a lone CNN layer squared (_squared): its corners for the pose
+            dets[use[0]] = replace(dets[use[0]], corners=sq[2])
+            und[use[0]] = cam.undistort_pixels(sq[2])
         if use:
             prior_R = self._prior_R(t)
             res = self._solve(dets, und, use, cam, prior_R, up_c)
@@ -866,11 +878,67 @@ class Detector:
             if best is None:
                 best = self._blur_reading(gray, rc, ranked, have) if verdict.score >= cfg.verifier_threshold else None
                 if best is None:
+                    if cfg.squared_sides and verdict.score >= cfg.verifier_threshold:
+                        self._squared_due.append((rc, corners, verdict.score))  # tried last (_squared_last)
                     return
-                self._blur_aligned.add(len(dets))
+                else:
+                    self._blur_aligned.add(len(dets))
             k, r, rc = best
         refined[len(dets)] = rc
         dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, verdict.score))
+
+    def _squared_last(self, gray, cells, dets, refined) -> None:
+        """The any-pad CNN's sure quads whose cells named no layer (``_verify_unoriented``), squared
+        (_squared) once every other stage has had its turn: a guess, it must not take a layer a
+        better quad finds later (severe seed 9203: one squared 7 px off took the outer layer, and
+        the nested layer predicted from it made the pose implausible). Each that reads as a layer
+        not yet found is appended to ``dets`` (its corners in ``refined``)."""
+        for rc, corners, score in self._squared_due:
+            have = {d.layer for d in dets}
+            if any(quad_overlaps(corners, d.corners) for d in dets):
+                continue
+            best = self._squared(gray, cells, rc, have=have)
+            if best is not None:
+                k, r, q = best
+                refined[len(dets)] = q
+                dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, score))
+        self._squared_due = []
+
+    def _squared(self, gray, cells, corners, unknown=None, layer: int | None = None,
+                 have: set[int] = frozenset()) -> tuple[int, int, np.ndarray] | None:
+        """A quad the CNN accepted whose cells do not read, where an occluder's edge may have
+        taken one side (the CNN's corners follow the part in view: a bar's edge inside the tag,
+        or a bright bar merged with its white ring): the quad made square on each side in turn
+        (``squared_on_side``), edge-refined, read again. (layer, corner order r, corners) of the
+        hypothesis with the fewest wrong cells whose cells read (code_max_mismatch) and whose
+        printed tag is in view, else None. layer: the oriented CNN's layer, in its corner order
+        (a read that fails is tried again on the layer's code aligned to the frame); None: any
+        layer not in ``have``, in any order (the any-pad CNN). Not on a smeared frame's first pass:
+        its restored copy's pass tries, with sharper edges to refine on (without that wait,
+        severe seed 101: a frame the restored pass posed right was posed 10 % off here)."""
+        if self._blur_seen and self.config.deblur_retry and self._blurs_of(gray):
+            return None
+        cam = self.camera_for(gray.shape[1], gray.shape[0])
+        best = None
+        for k in range(4):
+            q = refine_corners(gray, squared_on_side(corners, k))
+            if layer is None:
+                found = self._best_reading(self._ranked_readings(cells, q), have, self.config.code_max_mismatch)
+            elif self._code_reads(cells, q, layer):
+                found = (layer, 0)
+            else:
+                q = self._aligned(gray, q, layer, unknown)
+                found = (layer, 0) if q is not None and self._code_reads(cells, q, layer) else None
+            if found is None:
+                continue
+            q = np.roll(q, -found[1], axis=0)
+            if not self._whole_tag_in_view(cam.undistort_pixels(q), found[0], cam, gray.shape):
+                continue
+            wrong = cell_agreement(cells, q, self.pad.layers[found[0]], data_only=True,
+                                   occluded_unknown=self.config.code_occluded_unknown)[1]
+            if best is None or wrong < best[0]:
+                best = (wrong, (found[0], found[1], q))
+        return None if best is None else best[1]
 
     def _ranked_readings(self, cells: np.ndarray, corners: np.ndarray) -> list[tuple[int, int, int, int]]:
         """The quad's cell reads as every layer in every corner order r, best first:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["homography_from_quads", "apply_homography", "mean_side"]
+__all__ = ["homography_from_quads", "apply_homography", "mean_side", "squared_on_side"]
 
 
 def homography_from_quads(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -31,3 +31,18 @@ def mean_side(quad: np.ndarray) -> float:
     q = np.asarray(quad, float)
     d = q - np.concatenate([q[-1:], q[:-1]])  # each vertex minus the one before (np.roll, 4x cheaper)
     return float(np.sqrt(np.einsum("ij,ij->i", d, d)).mean())
+
+
+def squared_on_side(quad: np.ndarray, k: int) -> np.ndarray:
+    """``quad`` (4, 2) with its side k (corner k to corner k + 1) moved to make a square: its two
+    corners slide along the adjacent sides, away from the opposite side (corners k + 2, k + 3),
+    to that side's length. For a square target seen about head-on whose side k an occluder's
+    edge took (a bar over the border: the quad found ends at the bar); under perspective the
+    result is an approximation for a refinement to correct."""
+    q = np.asarray(quad, float)
+    a, b, c, d = (q[(k + j) % 4] for j in range(4))  # side k is a-b; its opposite c-d
+    side = float(np.hypot(*(d - c)))
+    out = q.copy()
+    out[k % 4] = d + (a - d) / max(float(np.hypot(*(a - d))), 1e-9) * side
+    out[(k + 1) % 4] = c + (b - c) / max(float(np.hypot(*(b - c))), 1e-9) * side
+    return out
