@@ -918,6 +918,10 @@ class Detector:
         severe seed 101: a frame the restored pass posed right was posed 10 % off here)."""
         if self._blur_seen and self.config.deblur_retry and self._blurs_of(gray):
             return None
+        occ = self.config.code_occluded_unknown
+        if cell_agreement(cells, corners, self.pad.layers[0], data_only=True, occluded_unknown=occ)[0] \
+                < self.config.code_min_known:
+            return None  # too few cells known to tell (fog, an occluder), not cells read wrong: no cut side
         cam = self.camera_for(gray.shape[1], gray.shape[0])
         best = None
         for k in range(4):
@@ -934,8 +938,7 @@ class Detector:
             q = np.roll(q, -found[1], axis=0)
             if not self._whole_tag_in_view(cam.undistort_pixels(q), found[0], cam, gray.shape):
                 continue
-            wrong = cell_agreement(cells, q, self.pad.layers[found[0]], data_only=True,
-                                   occluded_unknown=self.config.code_occluded_unknown)[1]
+            wrong = cell_agreement(cells, q, self.pad.layers[found[0]], data_only=True, occluded_unknown=occ)[1]
             if best is None or wrong < best[0]:
                 best = (wrong, (found[0], found[1], q))
         return None if best is None else best[1]
