@@ -603,8 +603,9 @@ def test_a_quad_an_occluder_cut_is_squared_until_its_cells_read(cam, ids, seed, 
     """A CNN-accepted quad whose cells do not read, its one side on a bar's edge or cut by glare:
     made square on each side in turn (squared_sides), one hypothesis reads and poses the pad.
     Rare: on 2400 frames of seeds 100-102 and 9201-9203, three pads, +18 right poses, none lost,
-    no wrong one more. These are six of the 18 (the default pad's oriented CNN: a lone layer;
-    ids 0, 10: the any-pad CNN's quad, squared after every other stage); no pose without it."""
+    no wrong one more (docs/detector.md, "A quad an occluder cut"). These are six of the 18
+    (the default pad's oriented CNN: a lone layer; ids 0, 10: the any-pad CNN's quad, squared
+    after every other stage); no pose without it."""
     from nestedtag.bench.severe import _judged, severe_frames
     from nestedtag.pad import PadSpec
 

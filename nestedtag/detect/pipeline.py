@@ -172,8 +172,10 @@ class DetectorConfig:
     # Last, not first: ahead of the contour quads they took the CNN's budget and skipped the line
     # stage (severe seed 100: 63.7 -> 61.7 % first, 66.0 % last)
     corner_proposals: bool = True
-    squared_sides: bool = True  # a lone CNN layer whose cells do not read: its quad made square on
-    # each side in turn (an occluder's edge may have taken one), read again (_squared_read)
+    squared_sides: bool = True  # a CNN quad whose cells do not read (the oriented CNN's lone layer,
+    # the any-pad CNN's sure quad): made square on each side in turn, an occluder's edge may have
+    # taken one, and read again (_squared). Severe seeds 100-102 and 9201-9203, three pads: +18
+    # right of 2400, none lost, no wrong more; docs/detector.md, "A quad an occluder cut"
     # the default pad: a candidate its own CNN refuses is judged again by the any-pad CNN, trained
     # on the severe bench's adverse classes; what it accepts enters only when its cells read as a
     # layer's code, and a pose its layers make implausible is solved again without it
