@@ -917,7 +917,7 @@ class Detector:
         (a read that fails is tried again on the layer's code aligned to the frame); None: any
         layer not in ``have``, in any order (the any-pad CNN). Not on a smeared frame's first pass:
         its restored copy's pass tries, with sharper edges to refine on (without that wait,
-        severe seed 101: a frame the restored pass posed right was posed 10 % off here)."""
+        severe seed 101: a frame the restored pass posed right was posed 8 % off here)."""
         if self._blur_seen and self.config.deblur_retry and self._blurs_of(gray):
             return None
         occ = self.config.code_occluded_unknown
