@@ -1540,12 +1540,12 @@ def test_a_smeared_frame_decodes_once_the_blur_is_undone(spec, cam, seed):
         img = _smeared(render_pad(spec, cam, R, t, bg).image, n, a) + rng.normal(0, 2.5, (cam.height, cam.width))
         img = np.clip(np.round(img), 0, 255).astype(np.uint8)
         frames.append((img, t))
-        lengths, angle, coherence = estimate_motion_blur(img)
+        blurs, coherence = estimate_motion_blur(img)
         gated += coherence >= DetectorConfig().deblur_min_coherence
-        angle_ok += min(abs(angle - a), 180 - abs(angle - a)) < 10
-        length_ok += any(abs(L - n) <= 2 for L in lengths)
+        angle_ok += bool(blurs) and min(abs(blurs[0][1] - a), 180 - abs(blurs[0][1] - a)) < 10
+        length_ok += any(abs(L - n) <= 2 for L, _ in blurs)
         before += bool(dec.detect(img))
-        after += any(bool(dec.detect(wiener_deblur(img, L, angle))) for L in lengths)
+        after += any(bool(dec.detect(wiener_deblur(img, L, angle))) for L, angle in blurs)
     assert gated >= 9 and angle_ok >= 7 and length_ok >= 7, (gated, angle_ok, length_ok)
     assert after >= before + 3, (before, after)
     # the stage in a decoder-only detector (no CNN to fall back on): 5-7 right poses without it,
@@ -1559,11 +1559,11 @@ def test_a_smeared_frame_decodes_once_the_blur_is_undone(spec, cam, seed):
     assert counts[True][0] >= counts[False][0] + 2 and counts[True][1] <= counts[False][1], counts
     gate = DetectorConfig().deblur_min_coherence
     clutter = list(clutter_frames(cam, 40, seed))
-    assert sum(estimate_motion_blur(img)[2] >= gate for img in clutter) <= 2
-    # under the gate no length is looked for
+    assert sum(estimate_motion_blur(img)[1] >= gate for img in clutter) <= 2
+    # under the gate no blur is looked for
     assert all(estimate_motion_blur(img, min_coherence=gate)[0] == [] for img in clutter
-               if estimate_motion_blur(img)[2] < gate)
-    assert estimate_motion_blur(np.zeros((30, 40), np.uint8)) == ([], 0.0, 0.0)  # too small to tell
+               if estimate_motion_blur(img)[1] < gate)
+    assert estimate_motion_blur(np.zeros((30, 40), np.uint8)) == ([], 0.0)  # too small to tell
     with pytest.raises(ConfigError, match="deblur_min_coherence"):
         DetectorConfig(deblur_min_coherence=1.5)
 
@@ -1702,13 +1702,18 @@ def test_a_pose_the_second_cnn_spoils_is_solved_again_without_it(spec, cam):
     assert not det.detect(np.zeros((720, 1280), np.uint8)).pose.good and det.calls == [False]
 
 
+_BAR_SEEDS = (1, 2)
+
+
 def test_a_sharp_bar_in_front_of_the_smear_does_not_turn_the_blur_direction(spec, cam):
     """An occluder in front of a smeared scene (a bar the camera's motion does not blur, at any
     angle) has the frame's sharpest edges: summed over the frame, the gradients' structure
-    tensor turned the blur's direction towards the bar's. One vote per 64 px tile keeps it.
-    On 16 frames each of seeds 1-8 (15-45 px blur, a bar as the severe bench's) the direction was
-    within 5 deg of the truth on 5 / 8 / 2 / 5 / 2 / 2 / 5 / 3 summed over the frame and 12 / 13 /
-    9 / 8 / 11 / 14 / 11 / 12 from the tiles; the test runs seeds 1 and 2 (13 and 25)."""
+    tensor turns the blur's direction towards the bar's. The 2D cepstrum (deblur.py) reads the
+    direction and the length from the spectrum's zeros, which the bar does not fill. On 16
+    frames each of seeds 1-8 (15-45 px blur, a bar as the severe bench's) the direction was
+    within 5 deg of the truth on 2-8 from the frame's tensor, 8-14 from the 64 px tiles' tensors
+    (the estimate before, 25 on seeds 1 and 2) and 15-16 from the cepstrum, its length within
+    1 px on 14-16; the test runs seeds 1 and 2 (13, 32 and 30 of 32)."""
     import importlib
 
     from nestedtag.detect import deblur
@@ -1717,8 +1722,8 @@ def test_a_sharp_bar_in_front_of_the_smear_does_not_turn_the_blur_direction(spec
     from nestedtag.scene.views import adverse_view
 
     adverse = importlib.import_module("nestedtag.scene.degrade").adverse
-    ok = {"frame": 0, "tiles": 0}
-    for seed in (1, 2):
+    ok = {"frame": 0, "cepstrum": 0, "length": 0}
+    for seed in _BAR_SEEDS:
         rng = np.random.default_rng(seed)
         bg = water_background(cam.height, cam.width, np.random.default_rng(seed))
         for _ in range(16):
@@ -1730,10 +1735,11 @@ def test_a_sharp_bar_in_front_of_the_smear_does_not_turn_the_blur_direction(spec
             g = cv2.GaussianBlur(img.astype(np.float32), (0, 0), 1.0)
             v = np.linalg.eigh(deblur._structure_tensor(*deblur._products(g)))[1]
             whole = (180.0 - np.degrees(np.arctan2(v[1, 0], v[0, 0]))) % 180.0
-            tiles = deblur.estimate_motion_blur(img)[1]
-            for name, est in (("frame", whole), ("tiles", tiles)):
+            blurs = deblur.estimate_motion_blur(img)[0]
+            for name, est in (("frame", whole), ("cepstrum", blurs[0][1] if blurs else np.nan)):
                 ok[name] += min(abs(est - a) % 180, 180 - abs(est - a) % 180) < 5
-    assert ok["tiles"] >= ok["frame"] + 8, ok
+            ok["length"] += bool(blurs) and abs(blurs[0][0] - n) <= 1
+    assert ok["cepstrum"] >= 28 and ok["cepstrum"] >= ok["frame"] + 8 and ok["length"] >= 26, ok
 
 
 def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec, cam):

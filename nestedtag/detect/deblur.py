@@ -35,8 +35,9 @@ __all__ = ["estimate_motion_blur", "gradient_coherence", "wiener_deblur"]
 
 _MIN_LAG, _MAX_LAG = 8, 70  # blur lengths looked for, px
 _MIN_SIDE = 160  # px: the cepstrum is read from the middle half of the frame, 2 lags a sample
-_TILE_PX = 64  # the direction's tiles (_tile_tensor); chosen on seed 100 (16: worse than the
-# whole frame, 64-180 alike)
+_CEP_TILE = 192  # px: the 2D cepstrum's tiles (_cepstrum_blurs); 128-256 alike on seed 100
+_TILE_PX = 64  # a faint frame's direction tiles (_tile_tensor); chosen on seed 100 (16: worse than
+# the whole frame, 64-180 alike)
 
 
 def _products(g: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -87,25 +88,89 @@ def gradient_coherence(gray: np.ndarray) -> float:
     return _coherence(np.linalg.eigvalsh(_structure_tensor(*_products(g))))
 
 
-def estimate_motion_blur(gray: np.ndarray, candidates: int = 2,
-                         min_coherence: float = 0.0) -> tuple[list[int], float, float]:
-    """(lengths px, strongest first; angle deg as for ``scene.degrade.motion_blur_kernel``,
-    counter-clockwise on screen from the x axis; coherence in [0, 1])
-    of the straight motion blur that best explains the frame. No lengths when the frame's
-    derivative shows no dip in 8-70 px, or when the coherence is under ``min_coherence`` (then
-    they are not looked for: the direction costs 12 ms at 720p here, the length 8 more); none,
-    and coherence 0, for a frame under 160 px a side."""
+def _cepstrum_blurs(g: np.ndarray, candidates: int) -> list[tuple[int, float]]:
+    """[(length px, angle deg)] of the deepest dips of the frame's 2D cepstrum (the inverse
+    transform of its log power spectrum, averaged over _CEP_TILE px tiles that overlap by
+    half), at lags _MIN_LAG-_MAX_LAG px. A line kernel of length L at angle a multiplies the
+    spectrum by a sinc whose zeros run across the motion every 1/L, so the log spectrum is
+    periodic along the motion and the cepstrum dips at the lag (L cos a, -L sin a) on screen:
+    direction and length in one look (the textbook blind estimate of a straight blur)."""
+    import cv2
+
+    T = _CEP_TILE if min(g.shape) >= _CEP_TILE else _MIN_SIDE
+    win = np.outer(np.hanning(T), np.hanning(T)).astype(np.float32)
+    h, w = g.shape
+    logp = np.zeros((T, T // 2 + 1), np.float32)  # the half spectrum a real tile's is (rfft2's)
+    n = 0
+    for y in range(0, h - T + 1, T // 2):
+        for x in range(0, w - T + 1, T // 2):
+            t = g[y:y + T, x:x + T]
+            f = cv2.dft((t - t.mean()) * win, flags=cv2.DFT_COMPLEX_OUTPUT)[:, :T // 2 + 1]
+            m = cv2.magnitude(f[..., 0], f[..., 1])
+            logp += cv2.log(m * m + 1e-3)
+            n += 1
+    logp /= n
+    cep = np.fft.fftshift(np.fft.irfft2(logp - logp.mean(), s=(T, T)))
+    yy, xx = np.mgrid[-(T // 2):T - T // 2, -(T // 2):T - T // 2]
+    r = np.hypot(xx, yy)
+    search = np.where((r >= _MIN_LAG) & (r <= _MAX_LAG) & (yy >= 0), cep, np.inf)  # symmetric: half
+    out = []
+    for _ in range(candidates):
+        i, j = np.unravel_index(np.argmin(search), search.shape)
+        if not np.isfinite(search[i, j]):
+            break
+        dy, dx = float(yy[i, j]), float(xx[i, j])
+        if 0 < i < T - 1 and 0 < j < T - 1:  # the dip's centre to a fraction of a lag (a parabola each way)
+            for axis, (a, b, c) in (("y", cep[i - 1:i + 2, j]), ("x", cep[i, j - 1:j + 2])):
+                den = a - 2 * b + c
+                step = 0.5 * (a - c) / den if den > 0 else 0.0
+                if axis == "y":
+                    dy += float(np.clip(step, -0.5, 0.5))
+                else:
+                    dx += float(np.clip(step, -0.5, 0.5))
+        out.append((int(round(np.hypot(dx, dy))), float((180.0 - np.degrees(np.arctan2(dy, dx))) % 180.0)))
+        search[max(0, i - 3):i + 4, max(0, j - 3):j + 4] = np.inf  # the next dip elsewhere
+    return out
+
+
+def estimate_motion_blur(gray: np.ndarray, candidates: int = 2, min_coherence: float = 0.0,
+                         faint: bool = False) -> tuple[list[tuple[int, float]], float]:
+    """([(length px, angle deg)] strongest first, the angle as for
+    ``scene.degrade.motion_blur_kernel``: counter-clockwise on screen from the x axis;
+    coherence in [0, 1]) of the straight motion blur that best explains the frame. None
+    when the coherence is under ``min_coherence`` (then they are not looked for: the
+    gradients cost about 7 ms at 720p here, the cepstrum 15-20 more); none, and coherence 0,
+    for a frame under 160 px a side. faint: a denoised copy of a foggy frame, read by direction
+    then length (``_row_cepstrum_blurs``) rather than by the 2D cepstrum (``_cepstrum_blurs``)."""
     import cv2
 
     if min(gray.shape[:2]) < _MIN_SIDE:
-        return [], 0.0, 0.0
+        return [], 0.0
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), 1.0)
-    products = _products(g)  # computed once: the coherence and the direction both read them
+    products = _products(g)  # computed once: the coherence and a faint frame's direction read them
     coherence = _coherence(np.linalg.eigvalsh(_structure_tensor(*products)))
+    if coherence < min_coherence:
+        return [], coherence
+    if not faint:
+        return _cepstrum_blurs(gray.astype(np.float32), candidates), coherence
+    return _row_cepstrum_blurs(g, products, candidates), coherence
+
+
+def _row_cepstrum_blurs(g: np.ndarray, products, candidates: int) -> list[tuple[int, float]]:
+    """A faint frame's blur in two steps (the estimate before the 2D cepstrum, kept where that one
+    fails: on a denoised foggy copy, whose high frequencies the denoising removed, it found 7 of 40
+    blurs of seed 100's low contrast + motion blur frames, the 2D cepstrum 2-3):
+
+    1. direction: the blur removes gradients along the motion, so the gradients' structure tensor
+       has its smaller eigenvector along it (each 64 px tile's tensor over its trace, summed: one
+       vote a tile, so that a sharp bar in front of the smear does not turn it);
+    2. length: along the motion, the derivative of a frame blurred by a box of length L is the
+       frame's own step at x minus the one at x - L, divided by L: its spectrum is the frame's
+       times a comb with zeros every 1/L, so the cepstrum (averaged over the rows) dips at L."""
+    import cv2
+
     _, v = np.linalg.eigh(_tile_tensor(*products))  # ascending: v[:, 0] along the motion
     screen = float(np.degrees(np.arctan2(v[1, 0], v[0, 0])) % 180)  # clockwise on screen (y down)
-    if coherence < min_coherence:
-        return [], (180.0 - screen) % 180.0, coherence
     h, wd = g.shape
     # turn the frame so the motion runs along x, then the derivative along x, row by row
     r = cv2.warpAffine(g, cv2.getRotationMatrix2D((wd / 2, h / 2), screen, 1.0), (wd, h))
@@ -116,7 +181,8 @@ def estimate_motion_blur(gray: np.ndarray, candidates: int = 2,
     lags = np.arange(_MIN_LAG, _MAX_LAG)
     dips = [int(s) for s in lags if cep[s] < cep[s - 1] and cep[s] <= cep[s + 1]]
     dips.sort(key=lambda s: cep[s])
-    return dips[:candidates], (180.0 - screen) % 180.0, coherence
+    angle = (180.0 - screen) % 180.0
+    return [(n, angle) for n in dips[:candidates]]
 
 
 def wiener_deblur(gray: np.ndarray, length: int, angle_deg: float, nsr: float = 0.01) -> np.ndarray:

@@ -994,8 +994,7 @@ class Detector:
         from .deblur import estimate_motion_blur
 
         if self._blur_memo is None or self._blur_memo[0] is not gray:
-            lengths, angle, _ = estimate_motion_blur(gray, min_coherence=self.config.deblur_min_coherence)
-            self._blur_memo = (gray, [(n, angle) for n in lengths])
+            self._blur_memo = (gray, estimate_motion_blur(gray, min_coherence=self.config.deblur_min_coherence)[0])
         return self._blur_memo[1]
 
     def _blur_reading(self, gray, corners, ranked, have):
@@ -1221,8 +1220,7 @@ class Detector:
         # floor, is decoded on its normalised copy as _detect would. After the plain try: a
         # frame only smeared can be low in contrast too, and there the plain one decodes
         denoised = cv2.GaussianBlur(gray, (0, 0), _FOGGY_DENOISE_SIGMA)
-        lengths, angle, _ = estimate_motion_blur(denoised, min_coherence=cfg.deblur_min_coherence)
-        for length in lengths:
+        for length, angle in estimate_motion_blur(denoised, min_coherence=cfg.deblur_min_coherence, faint=True)[0]:
             for nsr in _FOGGY_NSR:
                 restored = wiener_deblur(denoised, length, angle, nsr)
                 if self._retry_decoder(self._enhanced(restored)[0]):
