@@ -4,19 +4,19 @@ A camera moving (or turning) during the exposure smears the frame along one dire
 line kernel of some length (15-45 px on ``bench --hard --severe``). With the kernel known, a
 Wiener filter restores the tag's edges well enough for libapriltag: on 40 such frames it
 decoded 40 after the filter with the true kernel, 13 before. The kernel is estimated from the
-frame itself (blind), in two steps:
-
-1. direction: the blur removes gradients along the motion, so the gradients' structure tensor
-   has its smaller eigenvector along it (each 64 px tile's tensor over its trace, summed: one
-   vote a tile, so that a sharp bar in front of the smear does not turn it); the coherence
-   (l1 - l2) / (l1 + l2) of the tensor summed over the frame says how one-sided the gradients are;
-2. length: along the motion, the derivative of a frame blurred by a box of length L is the
-   frame's own step at x minus the one at x - L, divided by L: its spectrum is the frame's
-   times a comb with zeros every 1/L, so the cepstrum (the spectrum of the log spectrum,
-   averaged over the rows) has a dip at L. The deepest dips (``candidates`` of them) are tried.
-   On the severe bench's motion-blur frames (seed 100) this put the length within 1 px of the
-   truth on 16 of 20 (the cepstrum of the frame itself 14, the derivative's autocorrelation
-   10); with glare, occlusion, a partial view 12, 6 and 10 of 20; under low contrast 0.
+frame itself (blind), from its 2D cepstrum (the inverse transform of the log power spectrum,
+averaged over 192 px tiles): a line kernel of length L at angle a puts zeros across the motion
+every 1/L in the spectrum, so the cepstrum dips at the lag (L cos a, -L sin a), direction and
+length in one look; the deepest dips (``candidates`` of them) are tried. On 200 frames of severe
+seed 100 (40 each of motion blur alone, with occlusion, glare, a partial view, low contrast) it
+put the kernel within 1 px and 5 deg of the truth on 39 / 39 / 40 / 40 / 2, where the estimate
+before it (direction from the gradients' structure tensor, then length from the cepstrum of the
+derivative along it, rows averaged) did on 24 / 15 / 24 / 28 / 5: a sharp bar or glare blob on
+top of the smear turned the tensor's direction, while in the log spectrum averaged over the
+frame's tiles the kernel's zeros still show (the bar crosses few tiles). The coherence of the gradients' structure tensor gates the stage (below the gate no
+blur is looked for). The old two-step estimate stays for the denoised copy of a foggy frame
+(``faint``), whose high frequencies the denoising removed: there it found 7 of those 40 low
+contrast blurs within 2 px and 10 deg, the 2D cepstrum (band-limited or not) 3 or fewer.
 
 The detector runs it last (``DetectorConfig.deblur_retry``, on by default): only on a frame
 that every stage left without a good pose; a restored copy that decodes is then detected again
