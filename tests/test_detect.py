@@ -1514,12 +1514,12 @@ def _smeared(image: np.ndarray, length: float, angle_deg: float, steps: int = 61
 
 
 def test_a_smeared_frame_decodes_once_the_blur_is_undone(spec, cam, seed):
-    """deblur.py: the blur's direction (structure tensor) and length (cepstrum of the derivative
-    along it) come from the frame itself, and the Wiener filter for them lets libapriltag decode
-    frames it could not. Seeds 1, 2, 7, 12345, 12 frames of 15-45 px blur each: 11-12 over the
-    coherence gate, the angle within 10 deg on 8-11, the length within 2 px on 8-11, decoded 5-7
-    before and 9-12 after; a decoder-only detector with the stage on poses 2-4 more of them
-    (seed 21: 5 more) and no more wrong ones.
+    """deblur.py: the blur's direction and length (the frame's 2D cepstrum) come from the frame
+    itself, and the Wiener filter for them lets libapriltag decode frames it could not. Seeds 1,
+    2, 7, 12345, 12 frames of 15-45 px blur each: 11-12 over the coherence gate, the angle within
+    10 deg and the length within 2 px on 12 (with the two-step estimate before it 8-11 each),
+    decoded 5-7 before and 12 after (9-12); a decoder-only detector with the stage on poses 5-7
+    more of them (2-4) and no more wrong ones (seed 21: 6 more, one wrong either way).
     Clutter frames (40) stay under the gate (0 on seeds 1, 2, 3, 7, 11, 12345), so they never
     pay for the stage."""
     from nestedtag.apriltag import AprilTagDetector
@@ -1546,17 +1546,18 @@ def test_a_smeared_frame_decodes_once_the_blur_is_undone(spec, cam, seed):
         length_ok += any(abs(L - n) <= 2 for L, _ in blurs)
         before += bool(dec.detect(img))
         after += any(bool(dec.detect(wiener_deblur(img, L, angle))) for L, angle in blurs)
-    assert gated >= 9 and angle_ok >= 7 and length_ok >= 7, (gated, angle_ok, length_ok)
-    assert after >= before + 3, (before, after)
+    assert gated >= 9 and angle_ok >= 11 and length_ok >= 11, (gated, angle_ok, length_ok)
+    assert after >= before + 4, (before, after)
     # the stage in a decoder-only detector (no CNN to fall back on): 5-7 right poses without it,
-    # 8-10 with it, none wrong (the same seeds); seed 21: 5 and 10, one wrong pose either way
+    # 12 with it (8-10 with the estimate before the 2D cepstrum), none wrong (the same seeds);
+    # seed 21: 5 and 11, one wrong pose either way
     counts = {}
     for on in (False, True):
         det = Detector(spec, cam, DetectorConfig(deblur_retry=on), verifier=None)
         poses = [(det.detect(img).pose, t) for img, t in frames]
         judged = [np.linalg.norm(p.t_cp - t) < 0.05 * np.linalg.norm(t) for p, t in poses if p is not None and p.good]
         counts[on] = (judged.count(True), judged.count(False))
-    assert counts[True][0] >= counts[False][0] + 2 and counts[True][1] <= counts[False][1], counts
+    assert counts[True][0] >= counts[False][0] + 4 and counts[True][1] <= counts[False][1], counts
     gate = DetectorConfig().deblur_min_coherence
     clutter = list(clutter_frames(cam, 40, seed))
     assert sum(estimate_motion_blur(img)[1] >= gate for img in clutter) <= 2

@@ -1,22 +1,23 @@
 """Stage 1c: undoing a straight motion blur, when nothing decodes in a frame smeared along one line.
 
-A camera moving (or turning) during the exposure smears the frame along one direction by a
-line kernel of some length (15-45 px on ``bench --hard --severe``). With the kernel known, a
-Wiener filter restores the tag's edges well enough for libapriltag: on 40 such frames it
-decoded 40 after the filter with the true kernel, 13 before. The kernel is estimated from the
-frame itself (blind), from its 2D cepstrum (the inverse transform of the log power spectrum,
-averaged over 192 px tiles): a line kernel of length L at angle a puts zeros across the motion
-every 1/L in the spectrum, so the cepstrum dips at the lag (L cos a, -L sin a), direction and
-length in one look; the deepest dips (``candidates`` of them) are tried. On 200 frames of severe
-seed 100 (40 each of motion blur alone, with occlusion, glare, a partial view, low contrast) it
-put the kernel within 1 px and 5 deg of the truth on 39 / 39 / 40 / 40 / 2, where the estimate
-before it (direction from the gradients' structure tensor, then length from the cepstrum of the
-derivative along it, rows averaged) did on 24 / 15 / 24 / 28 / 5: a sharp bar or glare blob on
-top of the smear turned the tensor's direction, while in the log spectrum averaged over the
-frame's tiles the kernel's zeros still show (the bar crosses few tiles). The coherence of the gradients' structure tensor gates the stage (below the gate no
-blur is looked for). The old two-step estimate stays for the denoised copy of a foggy frame
-(``faint``), whose high frequencies the denoising removed: there it found 7 of those 40 low
-contrast blurs within 2 px and 10 deg, the 2D cepstrum (band-limited or not) 3 or fewer.
+A camera moving (or turning) during the exposure smears the frame along one direction by a line
+kernel of some length (15-45 px on ``bench --hard --severe``). With the kernel known, a Wiener
+filter restores the tag's edges well enough for libapriltag: on 40 such frames it decoded 40
+after the filter with the true kernel, 13 before. The kernel is estimated from the frame itself
+(blind), from its 2D cepstrum (the inverse transform of the log power spectrum, averaged over
+192 px tiles): a line kernel of length L at angle a puts zeros across the motion every 1/L in
+the spectrum, so the cepstrum dips at the lag (L cos a, -L sin a), direction and length in one
+look; the deepest dips (``candidates`` of them) are tried. On 200 frames of severe seed 100 (40
+each of motion blur alone, with occlusion, glare, a partial view, low contrast) it put the
+kernel within 1 px and 5 deg of the truth on 39 / 39 / 40 / 40 / 2, where the estimate before it
+(direction from the gradients' structure tensor, then length from the cepstrum of the derivative
+along it, rows averaged) did on 24 / 15 / 24 / 28 / 5: a sharp bar or glare blob on top of the
+smear turned the tensor's direction, while in the log spectrum averaged over the frame's tiles
+the kernel's zeros still show (the bar crosses few tiles). The coherence of the gradients'
+structure tensor gates the stage (below the gate no blur is looked for). The old two-step
+estimate stays for the denoised copy of a foggy frame (``faint``), whose high frequencies the
+denoising removed: there it found 7 of those 40 low contrast blurs within 2 px and 10 deg, the
+2D cepstrum (band-limited or not) 3 or fewer.
 
 The detector runs it last (``DetectorConfig.deblur_retry``, on by default): only on a frame
 that every stage left without a good pose; a restored copy that decodes is then detected again
