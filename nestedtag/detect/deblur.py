@@ -35,7 +35,8 @@ from nestedtag.scene.degrade import motion_blur_kernel
 __all__ = ["estimate_motion_blur", "gradient_coherence", "wiener_deblur"]
 
 _MIN_LAG, _MAX_LAG = 8, 70  # blur lengths looked for, px
-_MIN_SIDE = 160  # px: the cepstrum is read from the middle half of the frame, 2 lags a sample
+_MIN_SIDE = 160  # px: the smallest frame read (the 2D cepstrum's tiles are at least this; the faint
+# frame's row cepstrum reads the middle half, 2 lags a sample)
 _CEP_TILE = 192  # px: the 2D cepstrum's tiles (_cepstrum_blurs); 128-256 alike on seed 100
 _TILE_PX = 64  # a faint frame's direction tiles (_tile_tensor); chosen on seed 100 (16: worse than
 # the whole frame, 64-180 alike)
@@ -140,7 +141,7 @@ def estimate_motion_blur(gray: np.ndarray, candidates: int = 2, min_coherence: f
     ``scene.degrade.motion_blur_kernel``: counter-clockwise on screen from the x axis;
     coherence in [0, 1]) of the straight motion blur that best explains the frame. None
     when the coherence is under ``min_coherence`` (then they are not looked for: the
-    gradients cost about 7 ms at 720p here, the cepstrum 15-20 more); none, and coherence 0,
+    gradients cost about 20 ms at 720p here, the 2D cepstrum about 16 more); none, and coherence 0,
     for a frame under 160 px a side. faint: a denoised copy of a foggy frame, read by direction
     then length (``_row_cepstrum_blurs``) rather than by the 2D cepstrum (``_cepstrum_blurs``)."""
     import cv2
