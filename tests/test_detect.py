@@ -598,14 +598,16 @@ def test_squares_guessed_from_two_sides_find_pads_under_glare_and_a_bar(spec, ca
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("ids, seed, frames", [((0, 1, 2), 101, (99, 177, 279)), ((0, 10), 100, (205, 222, 265))])
+@pytest.mark.parametrize("ids, seed, frames", [((0, 1, 2), 101, (24, 177)), ((0, 10), 100, (222,))])
 def test_a_quad_an_occluder_cut_is_squared_until_its_cells_read(cam, ids, seed, frames):
     """A CNN-accepted quad whose cells do not read, its one side on a bar's edge or cut by glare:
     made square on each side in turn (squared_sides), one hypothesis reads and poses the pad.
     Rare: on 2400 frames of seeds 100-102 and 9201-9203, three pads, +18 right poses, none lost,
-    no wrong one more (docs/detector.md, "A quad an occluder cut"). These are six of the 18
-    (the default pad's oriented CNN: a lone layer; ids 0, 10: the any-pad CNN's quad, squared
-    after every other stage); no pose without it."""
+    no wrong one more (docs/detector.md, "A quad an occluder cut"). These are the three frames of
+    those two draws where it makes the pose since the blur comes from the 2D cepstrum (the
+    default pad's oriented CNN: a lone layer; ids 0, 10: the any-pad CNN's quad, squared after
+    every other stage); no pose without it. Of the six the test took before that, two get a pose
+    without it now and two none with it (smeared frames: the restored copy changed)."""
     from nestedtag.bench.severe import _judged, severe_frames
     from nestedtag.pad import PadSpec
 
@@ -615,7 +617,7 @@ def test_a_quad_an_occluder_cut_is_squared_until_its_cells_read(cam, ids, seed, 
     for on in (False, True):
         det = Detector(spec, cam, DetectorConfig(squared_sides=on))
         judged = [_judged(det.detect(draw[i][1]).pose, draw[i][2]) for i in frames]
-        assert judged == ([True] * 3 if on else [None] * 3), (on, judged)
+        assert judged == [True if on else None] * len(frames), (on, judged)
 
 
 def test_a_smeared_pad_whose_cells_do_not_read_is_placed_by_its_smeared_code(spec, cam):
