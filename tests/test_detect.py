@@ -1705,9 +1705,6 @@ def test_a_pose_the_second_cnn_spoils_is_solved_again_without_it(spec, cam):
     assert not det.detect(np.zeros((720, 1280), np.uint8)).pose.good and det.calls == [False]
 
 
-_BAR_SEEDS = (1, 2)
-
-
 def test_a_sharp_bar_in_front_of_the_smear_does_not_turn_the_blur_direction(spec, cam):
     """An occluder in front of a smeared scene (a bar the camera's motion does not blur, at any
     angle) has the frame's sharpest edges: summed over the frame, the gradients' structure
@@ -1726,7 +1723,7 @@ def test_a_sharp_bar_in_front_of_the_smear_does_not_turn_the_blur_direction(spec
 
     adverse = importlib.import_module("nestedtag.scene.degrade").adverse
     ok = {"frame": 0, "cepstrum": 0, "length": 0}
-    for seed in _BAR_SEEDS:
+    for seed in (1, 2):
         rng = np.random.default_rng(seed)
         bg = water_background(cam.height, cam.width, np.random.default_rng(seed))
         for _ in range(16):

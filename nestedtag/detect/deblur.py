@@ -121,18 +121,19 @@ def _cepstrum_blurs(g: np.ndarray, candidates: int) -> list[tuple[int, float]]:
         i, j = np.unravel_index(np.argmin(search), search.shape)
         if not np.isfinite(search[i, j]):
             break
-        dy, dx = float(yy[i, j]), float(xx[i, j])
-        if 0 < i < T - 1 and 0 < j < T - 1:  # the dip's centre to a fraction of a lag (a parabola each way)
-            for axis, (a, b, c) in (("y", cep[i - 1:i + 2, j]), ("x", cep[i, j - 1:j + 2])):
-                den = a - 2 * b + c
-                step = 0.5 * (a - c) / den if den > 0 else 0.0
-                if axis == "y":
-                    dy += float(np.clip(step, -0.5, 0.5))
-                else:
-                    dx += float(np.clip(step, -0.5, 0.5))
+        # the dip's centre to a fraction of a lag, a parabola each way (lags <= _MAX_LAG < T / 2 - 1:
+        # its neighbours are in the array)
+        dy = float(yy[i, j]) + _vertex(*cep[i - 1:i + 2, j])
+        dx = float(xx[i, j]) + _vertex(*cep[i, j - 1:j + 2])
         out.append((int(round(np.hypot(dx, dy))), float((180.0 - np.degrees(np.arctan2(dy, dx))) % 180.0)))
         search[max(0, i - 3):i + 4, max(0, j - 3):j + 4] = np.inf  # the next dip elsewhere
     return out
+
+
+def _vertex(a: float, b: float, c: float) -> float:
+    """Offset in [-0.5, 0.5] of the minimum of the parabola through (-1, a), (0, b), (1, c)."""
+    den = a - 2 * b + c
+    return float(np.clip(0.5 * (a - c) / den, -0.5, 0.5)) if den > 0 else 0.0
 
 
 def estimate_motion_blur(gray: np.ndarray, candidates: int = 2, min_coherence: float = 0.0,

@@ -883,8 +883,7 @@ class Detector:
                     if cfg.squared_sides and verdict.score >= cfg.verifier_threshold:
                         self._squared_due.append((rc, corners, verdict.score))  # tried last (_squared_last)
                     return
-                else:
-                    self._blur_aligned.add(len(dets))
+                self._blur_aligned.add(len(dets))
             k, r, rc = best
         refined[len(dets)] = rc
         dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, verdict.score))
