@@ -1796,6 +1796,55 @@ def test_a_restoration_that_does_not_decode_still_goes_through_every_stage(spec,
     assert counts[True][0] >= counts[False][0] + 3 and counts[True][1] <= counts[False][1], counts
 
 
+def test_edges_the_blur_cannot_have_made_are_smeared_before_the_filter(spec, cam):
+    """deblur.sharp_edges_tapered: a frame only smeared (here by shifted copies, not the bench's
+    kernel) is left exactly as it is (32 of 32 frames, seeds 1-4); a sharp dark bar painted
+    across the motion on top of it is smeared by the kernel within half a kernel's length (and
+    the softening) of its edges, nowhere else (measured: at most n / 2 + 6 px from the bar)."""
+    from nestedtag.detect.deblur import sharp_edges_tapered
+    from nestedtag.scene.views import adverse_view
+
+    ratio = DetectorConfig().deblur_sharp_ratio
+    assert ratio > 0
+    touched = 0
+    for seed in (1, 2):
+        rng = np.random.default_rng(seed)
+        bg = water_background(cam.height, cam.width, np.random.default_rng(seed))
+        for _ in range(8):
+            R, t = adverse_view(spec, cam, rng, False)
+            n, a = int(rng.integers(15, 46)), float(rng.uniform(0, 180))
+            img = _smeared(render_pad(spec, cam, R, t, bg).image, n, a) + rng.normal(0, 2.5, (cam.height, cam.width))
+            img = np.clip(np.round(img), 0, 255).astype(np.uint8)
+            assert np.array_equal(sharp_edges_tapered(img, n, a, ratio), img.astype(np.float32)), (seed, n, a)
+            across = np.array([np.sin(np.radians(a)), np.cos(np.radians(a))])  # the motion is (cos a, -sin a)
+            ends = [tuple(np.int32(np.array([640, 360]) + s * 900 * across)) for s in (-1, 1)]
+            barred, bar = img.copy(), np.zeros_like(img)
+            cv2.line(barred, *ends, 10, 24)
+            cv2.line(bar, *ends, 255, 24)
+            changed = np.abs(sharp_edges_tapered(barred, n, a, ratio) - barred) > 0.5
+            if changed.any():
+                touched += 1
+                assert cv2.distanceTransform(255 - bar, cv2.DIST_L2, 5)[changed].max() <= n / 2 + 8, (seed, n)
+    assert touched >= 13, touched  # measured 15 of 16 (a 19 px blur's bar edge under the ratio)
+
+
+def test_a_sharp_occluder_or_glare_blob_over_the_smear_no_longer_rings_the_pose_away(spec, cam):
+    """deblur_sharp_ratio: the frames of motion blur + glare and + occlusion where the Wiener
+    filter's stripes from the sharp blob or bar kept every stage from the pose, and with the
+    edges smeared first the pose is right. Seeds 1-8, 10 frames a class: +9 right, +1 wrong
+    (seed 6); the test runs four of the nine frames gained (seed, class, frame)."""
+    from nestedtag.bench import severe
+    from nestedtag.bench.severe import _judged
+
+    dets = {on: Detector(spec, cam, DetectorConfig(deblur_sharp_ratio=DetectorConfig().deblur_sharp_ratio if on else 0.0))
+            for on in (False, True)}
+    for seed, cls, i in ((1, ("motion_blur", "glare"), 5), (1, ("motion_blur", "glare"), 8),
+                         (5, ("motion_blur", "occlusion"), 0), (6, ("motion_blur", "occlusion"), 3)):
+        _, img, r = severe.severe_frames(spec, cam, i + 1, seed, classes=(cls,))[i]
+        assert _judged(dets[False].detect(img).pose, r) is None, (seed, cls, i)
+        assert _judged(dets[True].detect(img).pose, r) is True, (seed, cls, i)
+
+
 def test_the_blur_retry_restores_foggy_blurred_frames(spec, cam):
     """Fog and motion blur together: the retry estimates the blur on a denoised copy and decodes
     the restoration's normalised copy (sensor noise hid the smear's direction, and the restored

@@ -32,7 +32,7 @@ import numpy as np
 
 from nestedtag.scene.degrade import motion_blur_kernel
 
-__all__ = ["estimate_motion_blur", "gradient_coherence", "wiener_deblur"]
+__all__ = ["estimate_motion_blur", "gradient_coherence", "sharp_edges_tapered", "wiener_deblur"]
 
 _MIN_LAG, _MAX_LAG = 8, 70  # blur lengths looked for, px
 _MIN_SIDE = 160  # px: the smallest frame read (the 2D cepstrum's tiles are at least this; the faint
@@ -188,19 +188,53 @@ def _row_cepstrum_blurs(g: np.ndarray, products, candidates: int) -> list[tuple[
     return [(n, angle) for n in dips[:candidates]]
 
 
-def wiener_deblur(gray: np.ndarray, length: int, angle_deg: float, nsr: float = 0.01) -> np.ndarray:
+def sharp_edges_tapered(gray: np.ndarray, length: int, angle_deg: float, ratio: float) -> np.ndarray:
+    """float32 frame with the edges the blur cannot have made smeared as if it had.
+
+    Something in front of the smear that did not move with the scene (a bar or a landing leg
+    fixed to the camera, a glare blob clipped at white) keeps sharp edges, and a Wiener filter
+    for the scene's blur turns each into stripes a kernel's length apart, over the tag beside it.
+    A frame blurred by a line of length L cannot change faster along the motion than its grey
+    range over L a pixel; where it does by more than ``ratio`` times that, within a kernel's
+    length along the motion, the frame is replaced by itself blurred once more by the kernel:
+    the filter then restores that part as the smeared edge it was, without the stripes.
+    Severe seeds 300 / 301 (100 frames each, true-kernel-free, the 2D cepstrum's blurs): motion
+    blur + occlusion 73 -> 79 right poses, + glare 77 -> 88, wrong as before (ratio 4; 2: 73 /
+    80, 3: 75 on occlusion, 6: 74 and a wrong pose more, 9: 74)."""
+    import cv2
+
+    g = gray.astype(np.float32)
+    k = motion_blur_kernel(int(length), angle_deg)
+    s = cv2.GaussianBlur(g, (0, 0), 1.0)  # against the sensor noise
+    a = np.radians(angle_deg)  # the motion on screen: (cos a, -sin a), y down
+    along = (cv2.Sobel(s, cv2.CV_32F, 1, 0, ksize=3) * np.cos(a) - cv2.Sobel(s, cv2.CV_32F, 0, 1, ksize=3) * np.sin(a)) / 8
+    lo, hi = np.percentile(g[::4, ::4], [1, 99])
+    sharp = (np.abs(along) > ratio * max(float(hi - lo), 1.0) / length).astype(np.float32)
+    if not sharp.any():
+        return g
+    # a kernel's length along the motion from a sharp pixel (two of them on the line: all of it), softened
+    weight = cv2.GaussianBlur(np.clip(cv2.filter2D(sharp, -1, k) * (length / 2), 0, 1), (0, 0), 2.0)
+    reblurred = cv2.filter2D(g, -1, k, borderType=cv2.BORDER_REPLICATE)
+    return g + weight * (reblurred - g)
+
+
+def wiener_deblur(gray: np.ndarray, length: int, angle_deg: float, nsr: float = 0.01,
+                  sharp_ratio: float = 0.0) -> np.ndarray:
     """The frame through a Wiener filter for a line kernel (``motion_blur_kernel``) of this
     length and angle: uint8.
     nsr: the noise-to-signal power ratio it assumes (0.003-0.01 decoded 40 of 40 true-kernel
-    frames, 0.03 35)."""
+    frames, 0.03 35).
+    sharp_ratio: > 0, edges the blur cannot have made are first smeared by it
+    (``sharp_edges_tapered``); 0: the frame as it is."""
     import cv2
 
     h, w = gray.shape
     k = motion_blur_kernel(int(length), angle_deg)
     n = k.shape[0]
+    src = sharp_edges_tapered(gray, length, angle_deg, sharp_ratio) if sharp_ratio > 0 else gray.astype(np.float32)
     # padded to sizes the DFT is fast at, the frame's edge replicated (less wrap-around ringing)
     H, W = cv2.getOptimalDFTSize(h + n), cv2.getOptimalDFTSize(w + n)
-    f = cv2.copyMakeBorder(gray.astype(np.float32), 0, H - h, 0, W - w, cv2.BORDER_REPLICATE)
+    f = cv2.copyMakeBorder(src, 0, H - h, 0, W - w, cv2.BORDER_REPLICATE)
     K = np.zeros((H, W), np.float32)
     K[:n, :n] = k
     K = np.roll(K, (-(n // 2), -(n // 2)), axis=(0, 1))  # centred on the origin: no shift

@@ -222,6 +222,10 @@ class DetectorConfig:
     # pad is when the retry pays (severe videos, docs/detector.md "Undoing motion blur")
     deblur_while_recent: bool = True
     deblur_min_coherence: float = 0.15
+    # an edge in front of the smear changing along the motion faster than this many times the frame's
+    # grey range over the blur's length (a sharp bar, a clipped glare blob) is smeared by the blur
+    # before the filter, which would ring there (deblur.sharp_edges_tapered); 0: off
+    deblur_sharp_ratio: float = 4.0
     # a quad the CNN is sure of (verifier_threshold) whose cells do not read, on a frame smeared
     # along one direction (the coherence gate above; the blur's length and direction as deblur.py
     # estimates them, each candidate length tried): its layer's printed tag smeared by that blur is
@@ -272,6 +276,8 @@ class DetectorConfig:
                                   f"got {tier!r}")
         if not 0 <= self.layer_weight_power <= 8:
             raise ConfigError(f"layer_weight_power must be in [0, 8], got {self.layer_weight_power}")
+        if not self.deblur_sharp_ratio >= 0:
+            raise ConfigError(f"deblur_sharp_ratio must be >= 0 (0: off), got {self.deblur_sharp_ratio}")
         if not 0 <= self.deblur_min_coherence <= 1:
             raise ConfigError(f"deblur_min_coherence must be in [0, 1], got {self.deblur_min_coherence}")
         if not 0 <= self.verifier_retry_below <= 1:
@@ -1207,7 +1213,7 @@ class Detector:
         cfg = self.config
         first = None  # the first restoration tried: every stage's, where none decodes
         for length, angle in self._blurs_of(gray):  # the estimate a blur read made, if any
-            restored = wiener_deblur(gray, length, angle)
+            restored = wiener_deblur(gray, length, angle, sharp_ratio=cfg.deblur_sharp_ratio)
             if self._decoder(restored):
                 return restored
             first = restored if first is None else first
