@@ -19,6 +19,10 @@ estimate stays for the denoised copy of a foggy frame (``faint``), whose high fr
 denoising removed: there it found 7 of those 40 low contrast blurs within 2 px and 10 deg, the
 2D cepstrum (band-limited or not) 3 or fewer.
 
+Before the filter, edges the blur cannot have made (a sharp bar or clipped glare blob in front of
+the smear, which the filter would turn into stripes) are smeared by the kernel
+(``sharp_edges_tapered``).
+
 The detector runs it last (``DetectorConfig.deblur_retry``, on by default): only on a frame
 that every stage left without a good pose; a restored copy that decodes is then detected again
 from the start, and where none decodes, the first one tried is, for the CNN and the cell reads
@@ -198,9 +202,10 @@ def sharp_edges_tapered(gray: np.ndarray, length: int, angle_deg: float, ratio: 
     range over L a pixel; where it does by more than ``ratio`` times that, within a kernel's
     length along the motion, the frame is replaced by itself blurred once more by the kernel:
     the filter then restores that part as the smeared edge it was, without the stripes.
-    Severe seeds 300 / 301 (100 frames each, true-kernel-free, the 2D cepstrum's blurs): motion
-    blur + occlusion 73 -> 79 right poses, + glare 77 -> 88, wrong as before (ratio 4; 2: 73 /
-    80, 3: 75 on occlusion, 6: 74 and a wrong pose more, 9: 74)."""
+    In the detector (the kernel as estimated), severe seeds 300 / 301, 100 frames each: motion
+    blur + occlusion 73 -> 78 right poses, + glare 77 -> 88, wrong as before (the ratio chosen
+    there: 2 gave 73 / 80, 3 75 on occlusion, 6 74 and a wrong pose more, 9 74); fresh seeds
+    9301-9303 (all classes, three pads, 300 frames each) +4 / +1 / +4, wrong -1 / -2 / 0."""
     import cv2
 
     g = gray.astype(np.float32)

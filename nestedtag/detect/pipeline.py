@@ -224,7 +224,10 @@ class DetectorConfig:
     deblur_min_coherence: float = 0.15
     # an edge in front of the smear changing along the motion faster than this many times the frame's
     # grey range over the blur's length (a sharp bar, a clipped glare blob) is smeared by the blur
-    # before the filter, which would ring there (deblur.sharp_edges_tapered); 0: off
+    # before the filter, which would ring there (deblur.sharp_edges_tapered); 0: off. Chosen on
+    # seeds 300 / 301 (motion blur + occlusion 73 -> 78, + glare 77 -> 88 of 100); fresh 9301-9303
+    # (three pads, all classes) +4 / +1 / +4 right of 300, wrong -1 / -2 / 0; smeared clutter
+    # (1000 frames each, seeds 9311 / 9312) 0 poses
     deblur_sharp_ratio: float = 4.0
     # a quad the CNN is sure of (verifier_threshold) whose cells do not read, on a frame smeared
     # along one direction (the coherence gate above; the blur's length and direction as deblur.py
