@@ -598,16 +598,18 @@ def test_squares_guessed_from_two_sides_find_pads_under_glare_and_a_bar(spec, ca
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("ids, seed, frames", [((0, 1, 2), 101, (24, 177)), ((0, 10), 100, (222,))])
+@pytest.mark.parametrize("ids, seed, frames", [((0, 1, 2), 101, (177,)), ((0, 10), 100, (205, 222, 265))])
 def test_a_quad_an_occluder_cut_is_squared_until_its_cells_read(cam, ids, seed, frames):
     """A CNN-accepted quad whose cells do not read, its one side on a bar's edge or cut by glare:
     made square on each side in turn (squared_sides), one hypothesis reads and poses the pad.
     Rare: on 2400 frames of seeds 100-102 and 9201-9203, three pads, +18 right poses, none lost,
-    no wrong one more (docs/detector.md, "A quad an occluder cut"). These are the three frames of
-    those two draws where it makes the pose since the blur comes from the 2D cepstrum (the
-    default pad's oriented CNN: a lone layer; ids 0, 10: the any-pad CNN's quad, squared after
-    every other stage); no pose without it. Of the six the test took before that, two get a pose
-    without it now and two none with it (smeared frames: the restored copy changed)."""
+    no wrong one more (docs/detector.md, "A quad an occluder cut"). These are the four frames of
+    those two draws where it makes the pose since sharp edges are smeared before the blur filter
+    (2026-12-24; the default pad's oriented CNN: a lone layer; ids 0, 10: the any-pad CNN's quad,
+    squared after every other stage); no pose without it. Frame 24 of seed 101, which the test
+    took before, gets its pose without squaring now; with the estimate before the 2D cepstrum, of
+    six frames then taken two got a pose without it and two none with it (smeared frames: the
+    restored copy changed)."""
     from nestedtag.bench.severe import _judged, severe_frames
     from nestedtag.pad import PadSpec
 
