@@ -1828,6 +1828,9 @@ def test_edges_the_blur_cannot_have_made_are_smeared_before_the_filter(spec, cam
                 touched += 1
                 assert cv2.distanceTransform(255 - bar, cv2.DIST_L2, 5)[changed].max() <= n / 2 + 8, (seed, n)
     assert touched >= 13, touched  # measured 15 of 16 (a 19 px blur's bar edge under the ratio)
+    for bad in (-1.0, float("nan")):
+        with pytest.raises(ConfigError, match="deblur_sharp_ratio"):
+            DetectorConfig(deblur_sharp_ratio=bad)
 
 
 def test_a_sharp_occluder_or_glare_blob_over_the_smear_no_longer_rings_the_pose_away(spec, cam):
