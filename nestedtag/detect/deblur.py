@@ -199,8 +199,8 @@ def sharp_edges_tapered(gray: np.ndarray, length: int, angle_deg: float, ratio: 
     fixed to the camera, a glare blob clipped at white) keeps sharp edges, and a Wiener filter
     for the scene's blur turns each into stripes a kernel's length apart, over the tag beside it.
     A frame blurred by a line of length L cannot change faster along the motion than its grey
-    range over L a pixel; where it does by more than ``ratio`` times that, within a kernel's
-    length along the motion, the frame is replaced by itself blurred once more by the kernel:
+    range over L a pixel; where it does by more than ``ratio`` times that, within half a kernel's
+    length of it along the motion, the frame is replaced by itself blurred once more by the kernel:
     the filter then restores that part as the smeared edge it was, without the stripes.
     In the detector (the kernel as estimated), severe seeds 300 / 301, 100 frames each: motion
     blur + occlusion 73 -> 78 right poses, + glare 77 -> 88, wrong as before (the ratio chosen
@@ -217,7 +217,7 @@ def sharp_edges_tapered(gray: np.ndarray, length: int, angle_deg: float, ratio: 
     sharp = (np.abs(along) > ratio * max(float(hi - lo), 1.0) / length).astype(np.float32)
     if not sharp.any():
         return g
-    # a kernel's length along the motion from a sharp pixel (two of them on the line: all of it), softened
+    # half a kernel's length either way along the motion from a sharp pixel (two on that line: all of it), softened
     weight = cv2.GaussianBlur(np.clip(cv2.filter2D(sharp, -1, k) * (length / 2), 0, 1), (0, 0), 2.0)
     reblurred = cv2.filter2D(g, -1, k, borderType=cv2.BORDER_REPLICATE)
     return g + weight * (reblurred - g)
