@@ -1841,8 +1841,7 @@ def test_a_sharp_occluder_or_glare_blob_over_the_smear_no_longer_rings_the_pose_
     from nestedtag.bench import severe
     from nestedtag.bench.severe import _judged
 
-    dets = {on: Detector(spec, cam, DetectorConfig(deblur_sharp_ratio=DetectorConfig().deblur_sharp_ratio if on else 0.0))
-            for on in (False, True)}
+    dets = {False: Detector(spec, cam, DetectorConfig(deblur_sharp_ratio=0.0)), True: Detector(spec, cam)}
     for seed, cls, i in ((1, ("motion_blur", "glare"), 5), (1, ("motion_blur", "glare"), 8),
                          (5, ("motion_blur", "occlusion"), 0), (6, ("motion_blur", "occlusion"), 3)):
         _, img, r = severe.severe_frames(spec, cam, i + 1, seed, classes=(cls,))[i]

@@ -204,7 +204,8 @@ def sharp_edges_tapered(gray: np.ndarray, length: int, angle_deg: float, ratio: 
     the filter then restores that part as the smeared edge it was, without the stripes.
     In the detector (the kernel as estimated), severe seeds 300 / 301, 100 frames each: motion
     blur + occlusion 73 -> 78 right poses, + glare 77 -> 88, wrong as before (the ratio chosen
-    there: 2 gave 73 / 80, 3 75 on occlusion, 6 74 and a wrong pose more, 9 74); fresh seeds
+    there on a prototype of this function, which gave 79 / 88 at 4: 2 gave 73 / 80, 3 75 on
+    occlusion, 6 74 and a wrong pose more, 9 74); fresh seeds
     9301-9303 (all classes, three pads, 300 frames each) +4 / +1 / +4, wrong -1 / -2 / 0."""
     import cv2
 
