@@ -1849,6 +1849,57 @@ def test_a_sharp_occluder_or_glare_blob_over_the_smear_no_longer_rings_the_pose_
         assert _judged(dets[True].detect(img).pose, r) is True, (seed, cls, i)
 
 
+def test_a_foggy_frames_blur_is_found_by_how_two_toned_the_restored_pad_is(spec, cam):
+    """deblur.faint_blurs: at 3-10 % contrast under sensor noise sigma 3-8 and a 15-45 px blur,
+    the kernel grid judged by how two-toned the restored window is finds the kernel (within 2 px
+    and 10 deg) far more often than the two-step estimate on the denoised copy. Measured on
+    these 24 frames (seeds 1-3): 15 against 5 (seed 4: 7 of 8 against 0)."""
+    from nestedtag.detect.deblur import _two_toned, estimate_motion_blur, faint_blurs
+    from nestedtag.scene.degrade import motion_blur_kernel
+    from nestedtag.scene.views import adverse_view
+
+    def near(blurs, n, a):
+        return any(abs(L - n) <= 2 and abs((s - a + 90) % 180 - 90) <= 10 for L, s in blurs)
+
+    found = {"search": 0, "two-step": 0}
+    for seed in (1, 2, 3):
+        rng = np.random.default_rng(seed)
+        bg = water_background(cam.height, cam.width, np.random.default_rng(seed))
+        for _ in range(8):
+            R, t = adverse_view(spec, cam, rng, False)
+            img = render_pad(spec, cam, R, t, bg).image.astype(np.float32)
+            img = (img / 255.0 - 0.5) * (rng.uniform(0.03, 0.10) * 255) + rng.uniform(60, 190)  # as the bench's
+            n, a = int(rng.integers(15, 46)), float(rng.uniform(0, 180))
+            img = cv2.filter2D(img, -1, motion_blur_kernel(n, a)) + rng.normal(0, rng.uniform(3, 8), img.shape)
+            img = np.clip(np.round(img), 0, 255).astype(np.uint8)
+            found["search"] += near(faint_blurs(img), n, a)
+            found["two-step"] += near(estimate_motion_blur(cv2.GaussianBlur(img, (0, 0), 4.0), faint=True)[0], n, a)
+    assert found["search"] >= 12 and found["search"] >= found["two-step"] + 7, found
+    # the measure: 1 for two grey levels, 0.75 for a uniform spread, under that for a bell
+    rng = np.random.default_rng(0)
+    two = np.where(rng.random((1, 4000)) < 0.4, 30.0, 200.0) + rng.normal(0, 1, (1, 4000))
+    spread = np.stack([rng.uniform(0, 1, 4000), rng.normal(0, 1, 4000)])
+    assert _two_toned(two)[0] > 0.98
+    np.testing.assert_allclose(_two_toned(spread), [0.75, 0.64], atol=0.03)
+    assert faint_blurs(np.zeros((120, 400), np.uint8)) == []  # under 160 px a side: not searched
+
+
+def test_the_searched_blur_poses_foggy_blurred_pads_the_estimate_missed(spec, cam):
+    """deblur_faint_search: low contrast + motion blur frames where the two-step estimate's
+    kernels restore nothing that poses, and the searched kernel's restoration poses right. Test
+    seeds 1-6, 10 frames each: 41 -> 44 right, none wrong either way; the test runs the three
+    frames gained (seed, frame)."""
+    from nestedtag.bench import severe
+    from nestedtag.bench.severe import _judged
+
+    assert DetectorConfig().deblur_faint_search
+    dets = {False: Detector(spec, cam, DetectorConfig(deblur_faint_search=False)), True: Detector(spec, cam)}
+    for seed, i in ((2, 5), (3, 1), (3, 6)):
+        _, img, r = severe.severe_frames(spec, cam, i + 1, seed, classes=(("low_contrast", "motion_blur"),))[i]
+        assert _judged(dets[False].detect(img).pose, r) is None, (seed, i)
+        assert _judged(dets[True].detect(img).pose, r) is True, (seed, i)
+
+
 def test_the_blur_retry_restores_foggy_blurred_frames(spec, cam):
     """Fog and motion blur together: the retry estimates the blur on a denoised copy and decodes
     the restoration's normalised copy (sensor noise hid the smear's direction, and the restored

@@ -17,7 +17,9 @@ the kernel's zeros still show (the bar crosses few tiles). The coherence of the 
 structure tensor gates the stage (below the gate no blur is looked for). The old two-step
 estimate stays for the denoised copy of a foggy frame (``faint``), whose high frequencies the
 denoising removed: there it found 7 of those 40 low contrast blurs within 2 px and 10 deg, the
-2D cepstrum (band-limited or not) 3 or fewer.
+2D cepstrum (band-limited or not) 3 or fewer. Beside it, a foggy frame's blur is searched for
+(``faint_blurs``): a grid of kernels, each judged by how two-toned (black and white) the
+window of the frame with the strongest gradients is once restored; 28 of those 40 kernels.
 
 Before the filter, edges the blur cannot have made (a sharp bar or clipped glare blob in front of
 the smear, which the filter would turn into stripes) are smeared by the kernel
@@ -36,12 +38,21 @@ import numpy as np
 
 from nestedtag.scene.degrade import motion_blur_kernel
 
-__all__ = ["estimate_motion_blur", "gradient_coherence", "sharp_edges_tapered", "wiener_deblur"]
+__all__ = ["estimate_motion_blur", "faint_blurs", "gradient_coherence", "sharp_edges_tapered", "wiener_deblur"]
 
 _MIN_LAG, _MAX_LAG = 8, 70  # blur lengths looked for, px
 _MIN_SIDE = 160  # px: the smallest frame read (the 2D cepstrum's tiles are at least this; the faint
 # frame's row cepstrum reads the middle half, 2 lags a sample)
 _CEP_TILE = 192  # px: the 2D cepstrum's tiles (_cepstrum_blurs); 128-256 alike on seed 100
+# a faint frame's blur searched (faint_blurs), each value chosen on seed 100's 40 low contrast + motion
+# blur frames on its prototype (kernels within 1 px and 5 deg / 2 px and 10 deg of the truth; the
+# search as it is: 17 / 28):
+_FAINT_ROI = 256  # px: the window searched (denoised at 4 px: 192 gave 10 / 15, 256 7 / 20)
+_FAINT_SIGMA = 3.0  # px: its denoising (2: 19 / 24, 2.5: 20 / 26, 3: 18 / 26, 4 as the foggy try's copy: 7 / 20)
+_FAINT_NSR = 0.05  # the Wiener filter's noise-to-signal ratio while searching (0.02 and 0.1 no better)
+_FAINT_LENGTHS = range(15, 47, 4)  # the coarse grid's lengths (px; the fine one goes 2 px further)
+_FAINT_ANGLE_STEP = 6  # deg, the coarse grid's
+_FAINT_TOPS = 2  # the coarse grid's best distinct kernels searched finely (3 and 4: no more found)
 _TILE_PX = 64  # a faint frame's direction tiles (_tile_tensor); chosen on seed 100 (16: worse than
 # the whole frame, 64-180 alike)
 
@@ -190,6 +201,87 @@ def _row_cepstrum_blurs(g: np.ndarray, products, candidates: int) -> list[tuple[
     dips.sort(key=lambda s: cep[s])
     angle = (180.0 - screen) % 180.0
     return [(n, angle) for n in dips[:candidates]]
+
+
+def faint_blurs(gray: np.ndarray, candidates: int = 2) -> list[tuple[int, float]]:
+    """[(length px, angle deg)] of a foggy frame's straight blur, best first, by search: the
+    kernels of a grid, each tried on the window of the frame where the gradients are strongest
+    (the pad, most likely), judged by how two-toned the window is once restored.
+
+    At 3-10 % contrast under sensor noise the blur leaves too little in the spectrum for the
+    cepstra to read (``estimate_motion_blur``), and the gradients' structure tensor on a tag
+    points along the tag's own edges, not the motion. A printed tag is black and white: restored
+    with the right kernel its window has two grey levels again, with a wrong one the filter's
+    ringing and the smear spread them. Two-toned is Otsu's measure (``_two_toned``). The window
+    (_FAINT_ROI) is the frame denoised (_FAINT_SIGMA); the grid is coarse on it at half size
+    (_FAINT_LENGTHS, every _FAINT_ANGLE_STEP deg), then fine at full size (1 px, 2 deg) around the
+    coarse grid's _FAINT_TOPS best distinct kernels: about 135 ms at 720p here.
+    On seed 100's 40 low contrast + motion blur frames (severe bench, where it was chosen) it put
+    the kernel within 2 px and 10 deg of the truth on 28, within 1 px and 5 deg on 17; the
+    two-step estimate for faint frames (``estimate_motion_blur(faint=True)``) on 7 and 2. The
+    lengths searched are the severe bench's (13-45 px): a shorter blur is the plain try's."""
+    import cv2
+
+    h, w = gray.shape[:2]
+    S = min(_FAINT_ROI, h, w) // 2 * 2
+    if S < _MIN_SIDE:
+        return []
+    g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), _FAINT_SIGMA)
+    gx, gy = cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1)
+    energy = cv2.boxFilter(gx * gx + gy * gy, -1, (S // 2, S // 2))
+    y, x = np.unravel_index(np.argmax(energy), energy.shape)
+    x0, y0 = int(np.clip(x - S // 2, 0, w - S)), int(np.clip(y - S // 2, 0, h - S))
+    win = g[y0:y0 + S, x0:x0 + S]
+
+    def best(kernels, scores, n, dl, da):  # the n best, each apart from the ones before it
+        out = []
+        for _, L, a in sorted(((sc, L, a) for sc, (L, a) in zip(scores, kernels)), reverse=True):
+            if all(abs(L - L2) > dl or abs((a - a2 + 90) % 180 - 90) > da for L2, a2 in out):
+                out.append((L, a))
+                if len(out) == n:
+                    break
+        return out
+
+    grid = [(L, float(a)) for L in _FAINT_LENGTHS for a in range(0, 180, _FAINT_ANGLE_STEP)]
+    small = cv2.resize(win, None, fx=0.5, fy=0.5, interpolation=cv2.INTER_AREA)
+    tops = best(grid, _restored_two_tones(small, [(L / 2, a) for L, a in grid]), _FAINT_TOPS, 4, 9)
+    grid = [(L, float(a % 180)) for L0, a0 in tops for L in range(L0 - 2, L0 + 3) for a in np.arange(a0 - 4, a0 + 5, 2)]
+    # at full size every other pixel is scored: as good, 4x fewer
+    return [(int(L), float(a)) for L, a in best(grid, _restored_two_tones(win, grid, step=2), candidates, 3, 6)]
+
+
+def _restored_two_tones(win: np.ndarray, kernels, step: int = 1) -> np.ndarray:
+    """(k,) how two-toned (``_two_toned``) the square window is restored by each kernel [(length
+    px, angle deg)]: a Wiener filter (_FAINT_NSR) through the kernel's spectrum, a line of length
+    L along the motion m = (cos a, -sin a) on screen: sinc(L f.m). The window's edge (an eighth a
+    side, where the taper and the wrap-around are) is left out, and only every ``step``-th pixel
+    scored."""
+    n = win.shape[0]
+    taper = (np.outer(np.hanning(n), np.hanning(n)) ** 0.25).astype(np.float32)
+    F = np.fft.rfft2((win - win.mean()) * taper)  # complex64 (numpy >= 2 keeps the precision)
+    fy, fx = np.fft.fftfreq(n).astype(np.float32)[:, None], np.fft.rfftfreq(n).astype(np.float32)[None, :]
+    L, a = (np.array(x, np.float32)[:, None, None] for x in zip(*kernels))
+    a = np.radians(a)
+    K = np.sinc(L * (fx * np.cos(a) - fy * np.sin(a)))  # (k, n, n // 2 + 1)
+    restored = np.fft.irfft2(F * (K / (K * K + np.float32(_FAINT_NSR))), s=(n, n))
+    m = n // 8
+    return _two_toned(restored[:, m:-m:step, m:-m:step].reshape(len(kernels), -1))
+
+
+def _two_toned(x: np.ndarray) -> np.ndarray:
+    """(k,) Otsu's measure of how two-toned each row of values (k, n) is: the best threshold's
+    between-class variance over the variance, in [0, 1] (1 for two levels, 0.75 for a uniform
+    spread; 64 bins between each row's extremes)."""
+    bins = 64
+    lo, hi = x.min(axis=1, keepdims=True), x.max(axis=1, keepdims=True)
+    span = np.maximum(hi - lo, 1e-9)
+    q = np.minimum(((x - lo) * (bins / span)).astype(np.int32), bins - 1)
+    hist = np.bincount((q + bins * np.arange(len(x))[:, None]).ravel(), minlength=bins * len(x)).reshape(len(x), bins)
+    p = hist / x.shape[1]
+    c = lo + (np.arange(bins) + 0.5) * span / bins
+    w0, m0 = np.cumsum(p, axis=1), np.cumsum(p * c, axis=1)
+    between = (m0[:, -1:] * w0 - m0) ** 2 / np.maximum(w0 * (1 - w0), 1e-12)
+    return between[:, :-1].max(axis=1) / np.maximum(x.var(axis=1), 1e-9)
 
 
 def sharp_edges_tapered(gray: np.ndarray, length: int, angle_deg: float, ratio: float) -> np.ndarray:

@@ -229,6 +229,15 @@ class DetectorConfig:
     # (three pads, all classes) +4 / +1 / +4 right of 300, wrong -1 / -2 / 0; smeared clutter
     # (1000 frames each, seeds 9311 / 9312) 0 poses
     deblur_sharp_ratio: float = 4.0
+    # a foggy frame's blur is also searched for (deblur.faint_blurs: a kernel grid, each judged by
+    # how two-toned the frame's strongest window is once restored), beside the two-step estimate:
+    # its best kernel is tried after that one's. Designed on seeds 100 / 330 (low contrast + motion
+    # blur), the filter's noise ratio for it chosen on 9421-9423; fresh 9425 / 9426 / 9427 (three
+    # pads, 60 frames each) 38 -> 44, 33 -> 36, 42 -> 49 right, wrong 0 / 3 / 0 as before. The price,
+    # on a foggy frame left without a pose: foggy clutter 167 -> 498 ms median (smeared too: 206 ->
+    # 683), for the search (about 135 ms), a filter and a decode, and the restored copy's pass
+    # (docs/detector.md, "Undoing motion blur")
+    deblur_faint_search: bool = True
     # a quad the CNN is sure of (verifier_threshold) whose cells do not read, on a frame smeared
     # along one direction (the coherence gate above; the blur's length and direction as deblur.py
     # estimates them, each candidate length tried): its layer's printed tag smeared by that blur is
@@ -1211,7 +1220,7 @@ class Detector:
         A foggy frame gets a second try on a denoised copy (below)."""
         import cv2
 
-        from .deblur import estimate_motion_blur, wiener_deblur
+        from .deblur import estimate_motion_blur, faint_blurs, wiener_deblur
 
         cfg = self.config
         first = None  # the first restoration tried: every stage's, where none decodes
@@ -1228,12 +1237,16 @@ class Detector:
         # floor, is decoded on its normalised copy as _detect would. After the plain try: a
         # frame only smeared can be low in contrast too, and there the plain one decodes
         denoised = cv2.GaussianBlur(gray, (0, 0), _FOGGY_DENOISE_SIGMA)
-        for length, angle in estimate_motion_blur(denoised, min_coherence=cfg.deblur_min_coherence, faint=True)[0]:
-            for nsr in _FOGGY_NSR:
-                restored = wiener_deblur(denoised, length, angle, nsr)
-                if self._retry_decoder(self._enhanced(restored)[0]):
-                    return restored
-                first = restored if first is None else first
+        blurs = estimate_motion_blur(denoised, min_coherence=cfg.deblur_min_coherence, faint=True)[0]
+        tries = [(length, angle, nsr) for length, angle in blurs for nsr in _FOGGY_NSR]
+        if cfg.deblur_faint_search:  # and the best kernel a search judged by the restored pad's two tones
+            tries += [(length, angle, _SEARCHED_NSR) for length, angle in faint_blurs(gray)
+                      if not any(abs(length - L) <= 2 and abs((angle - a + 90) % 180 - 90) <= 5 for L, a in blurs)][:1]
+        for length, angle, nsr in tries:
+            restored = wiener_deblur(denoised, length, angle, nsr)
+            if self._retry_decoder(self._enhanced(restored)[0]):
+                return restored
+            first = restored if first is None else first
         return first if cfg.deblur_undecoded_pass else None
 
     def _pad_inside(self, dets, roi, cam: Camera, shape) -> bool:
@@ -1385,6 +1398,8 @@ def _sharpness(img: np.ndarray, pts: np.ndarray) -> float:
 
 _FOGGY_DENOISE_SIGMA = 4.0  # px: the blur retry on a foggy frame (_deblurred); at 2 the smear's
 # coherence stayed under the gate on most low contrast + motion blur frames of seeds 100 / 101
+_SEARCHED_NSR = 0.01  # ... and for the searched kernel (deblur_faint_search): on fresh seeds 9421-9423
+# (180 frames) 0.01 alone posed 142, both 143, 0.05 alone 138 and a wrong pose more; two kernels 143
 _FOGGY_NSR = (0.01, 0.05)  # ... and the Wiener filter's noise-to-signal ratios it tries there
 
 
