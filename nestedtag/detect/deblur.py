@@ -52,6 +52,9 @@ _FAINT_SIGMA = 3.0  # px: its denoising (2: 19 / 24, 2.5: 20 / 26, 3: 18 / 26, 4
 _FAINT_NSR = 0.05  # the Wiener filter's noise-to-signal ratio while searching (0.02 and 0.1 no better)
 _FAINT_LENGTHS = range(15, 47, 4)  # the coarse grid's lengths (px; the fine one goes 2 px further)
 _FAINT_ANGLE_STEP = 6  # deg, the coarse grid's
+_FAINT_MIN_STANDOUT = 2.5  # the strongest window's gradient energy over the median window's, at least:
+# open water 1.6-2.4 (20 frames, with and without fog), low contrast + motion blur frames 1.8-34
+# (10 % under 2.5, seed 9425), foggy clutter 3.3-33
 _FAINT_TOPS = 2  # the coarse grid's best distinct kernels searched finely (3 and 4: no more found)
 _TILE_PX = 64  # a faint frame's direction tiles (_tile_tensor); chosen on seed 100 (16: worse than
 # the whole frame, 64-180 alike)
@@ -229,9 +232,13 @@ def faint_blurs(gray: np.ndarray, candidates: int = 2) -> list[tuple[int, float]
     g = cv2.GaussianBlur(gray.astype(np.float32), (0, 0), _FAINT_SIGMA)
     gx, gy = cv2.Sobel(g, cv2.CV_32F, 1, 0), cv2.Sobel(g, cv2.CV_32F, 0, 1)
     energy = cv2.boxFilter(gx * gx + gy * gy, -1, (S // 2, S // 2))
+    if energy.max() <= _FAINT_MIN_STANDOUT * float(np.median(energy)):
+        return []  # no window stands out from the rest (open water, fog, a blank frame): no pad to judge by
     y, x = np.unravel_index(np.argmax(energy), energy.shape)
     x0, y0 = int(np.clip(x - S // 2, 0, w - S)), int(np.clip(y - S // 2, 0, h - S))
     win = g[y0:y0 + S, x0:x0 + S]
+    if win.std() < 1.0:
+        return []  # under a grey level: nothing there (a black frame; a pad at 3 % contrast varies by 3-4)
 
     def best(kernels, scores, n, dl, da):  # the n best, each apart from the ones before it
         out = []

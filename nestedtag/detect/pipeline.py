@@ -233,10 +233,12 @@ class DetectorConfig:
     # how two-toned the frame's strongest window is once restored), beside the two-step estimate:
     # its best kernel is tried after that one's. Designed on seeds 100 / 330 (low contrast + motion
     # blur), the filter's noise ratio for it chosen on 9421-9423; fresh 9425 / 9426 / 9427 (three
-    # pads, 60 frames each) 38 -> 44, 33 -> 36, 42 -> 49 right, wrong 0 / 3 / 0 as before. The price,
-    # on a foggy frame left without a pose: foggy clutter 167 -> 498 ms median (smeared too: 206 ->
-    # 683), for the search (about 135 ms), a filter and a decode, and the restored copy's pass
-    # (docs/detector.md, "Undoing motion blur")
+    # pads, 60 frames each) 38 -> 44, 33 -> 36, 42 -> 49 right, wrong 0 / 3 / 0 as before (43 / 36 /
+    # 49 once the search skips frames where no window stands out, chosen on 9425 and open water);
+    # then fresh 9428 / 9429 37 -> 40, 42 -> 49, wrong 1 / 1 as before. The price, on a foggy frame
+    # left without a pose that has something standing out: foggy clutter 167 -> 498 ms median
+    # (smeared too: 206 -> 683), for the search (about 135 ms), a filter and a decode, and the
+    # restored copy's pass (docs/detector.md, "Undoing motion blur")
     deblur_faint_search: bool = True
     # a quad the CNN is sure of (verifier_threshold) whose cells do not read, on a frame smeared
     # along one direction (the coherence gate above; the blur's length and direction as deblur.py
