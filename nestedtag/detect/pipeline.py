@@ -1400,9 +1400,9 @@ def _sharpness(img: np.ndarray, pts: np.ndarray) -> float:
 
 _FOGGY_DENOISE_SIGMA = 4.0  # px: the blur retry on a foggy frame (_deblurred); at 2 the smear's
 # coherence stayed under the gate on most low contrast + motion blur frames of seeds 100 / 101
-_SEARCHED_NSR = 0.01  # ... and for the searched kernel (deblur_faint_search): on fresh seeds 9421-9423
-# (180 frames) 0.01 alone posed 142, both 143, 0.05 alone 138 and a wrong pose more; two kernels 143
 _FOGGY_NSR = (0.01, 0.05)  # ... and the Wiener filter's noise-to-signal ratios it tries there
+_SEARCHED_NSR = 0.01  # ... and the one for the searched kernel (deblur_faint_search): on seeds 9421-9423
+# (180 frames) 0.01 alone posed 142, both 143, 0.05 alone 138 and a wrong pose more; two kernels 143
 
 
 def _low_contrast(gray: np.ndarray, limit: float) -> bool:
