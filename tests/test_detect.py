@@ -1853,13 +1853,13 @@ def test_a_foggy_frames_blur_is_found_by_how_two_toned_the_restored_pad_is(spec,
     """deblur.faint_blurs: at 3-10 % contrast under sensor noise sigma 3-8 and a 15-45 px blur,
     the kernel grid judged by how two-toned the restored window is finds the kernel (within 2 px
     and 10 deg) far more often than the two-step estimate on the denoised copy. Measured on
-    these 24 frames (seeds 1-3): 15 against 5 (seed 4: 7 of 8 against 0)."""
-    from nestedtag.detect.deblur import _two_toned, estimate_motion_blur, faint_blurs
+    these 24 frames (seeds 1-3): 15 against 5 (seeds 4-6: 14 against 1; 7-9: 18 against 6)."""
+    from nestedtag.detect.deblur import _two_toned, estimate_motion_blur, faint_blurs, same_blur
     from nestedtag.scene.degrade import motion_blur_kernel
     from nestedtag.scene.views import adverse_view
 
     def near(blurs, n, a):
-        return any(abs(L - n) <= 2 and abs((s - a + 90) % 180 - 90) <= 10 for L, s in blurs)
+        return any(same_blur(b, (n, a), 2, 10) for b in blurs)
 
     found = {"search": 0, "two-step": 0}
     for seed in (1, 2, 3):

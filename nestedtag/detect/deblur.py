@@ -38,7 +38,8 @@ import numpy as np
 
 from nestedtag.scene.degrade import motion_blur_kernel
 
-__all__ = ["estimate_motion_blur", "faint_blurs", "gradient_coherence", "sharp_edges_tapered", "wiener_deblur"]
+__all__ = ["estimate_motion_blur", "faint_blurs", "gradient_coherence", "same_blur", "sharp_edges_tapered",
+           "wiener_deblur"]
 
 _MIN_LAG, _MAX_LAG = 8, 70  # blur lengths looked for, px
 _MIN_SIDE = 160  # px: the smallest frame read (the 2D cepstrum's tiles are at least this; the faint
@@ -243,7 +244,7 @@ def faint_blurs(gray: np.ndarray, candidates: int = 2) -> list[tuple[int, float]
     def best(kernels, scores, n, dl, da):  # the n best, each apart from the ones before it
         out = []
         for _, L, a in sorted(((sc, L, a) for sc, (L, a) in zip(scores, kernels)), reverse=True):
-            if all(abs(L - L2) > dl or abs((a - a2 + 90) % 180 - 90) > da for L2, a2 in out):
+            if not any(same_blur((L, a), b, dl, da) for b in out):
                 out.append((L, a))
                 if len(out) == n:
                     break
@@ -255,6 +256,12 @@ def faint_blurs(gray: np.ndarray, candidates: int = 2) -> list[tuple[int, float]
     grid = [(L, float(a % 180)) for L0, a0 in tops for L in range(L0 - 2, L0 + 3) for a in np.arange(a0 - 4, a0 + 5, 2)]
     # at full size every other pixel is scored: as good, 4x fewer
     return [(int(L), float(a)) for L, a in best(grid, _restored_two_tones(win, grid, step=2), candidates, 3, 6)]
+
+
+def same_blur(a: tuple[float, float], b: tuple[float, float], length_px: float, angle_deg: float) -> bool:
+    """Whether two blurs (length px, angle deg) are within length_px and angle_deg of each other
+    (the angle a line's: modulo 180 deg)."""
+    return abs(a[0] - b[0]) <= length_px and abs((a[1] - b[1] + 90) % 180 - 90) <= angle_deg
 
 
 def _restored_two_tones(win: np.ndarray, kernels, step: int = 1) -> np.ndarray:

@@ -236,9 +236,10 @@ class DetectorConfig:
     # pads, 60 frames each) 38 -> 44, 33 -> 36, 42 -> 49 right, wrong 0 / 3 / 0 as before (43 / 36 /
     # 49 once the search skips frames where no window stands out, chosen on 9425 and open water);
     # then fresh 9428 / 9429 37 -> 40, 42 -> 49, wrong 1 / 1 as before. The price, on a foggy frame
-    # left without a pose that has something standing out: foggy clutter 167 -> 498 ms median
-    # (smeared too: 206 -> 683), for the search (about 135 ms), a filter and a decode, and the
-    # restored copy's pass (docs/detector.md, "Undoing motion blur")
+    # left without a pose that has something standing out: foggy clutter 170 -> 488 ms median
+    # (smeared too: 208 -> 602; seed 9445), for the search (about 135 ms), a filter and a decode,
+    # and the restored copy's pass; open water 195 / 185 ms off / on (docs/detector.md, "Undoing
+    # motion blur")
     deblur_faint_search: bool = True
     # a quad the CNN is sure of (verifier_threshold) whose cells do not read, on a frame smeared
     # along one direction (the coherence gate above; the blur's length and direction as deblur.py
@@ -1222,7 +1223,7 @@ class Detector:
         A foggy frame gets a second try on a denoised copy (below)."""
         import cv2
 
-        from .deblur import estimate_motion_blur, faint_blurs, wiener_deblur
+        from .deblur import estimate_motion_blur, faint_blurs, same_blur, wiener_deblur
 
         cfg = self.config
         first = None  # the first restoration tried: every stage's, where none decodes
@@ -1243,7 +1244,7 @@ class Detector:
         tries = [(length, angle, nsr) for length, angle in blurs for nsr in _FOGGY_NSR]
         if cfg.deblur_faint_search:  # and the best kernel a search judged by the restored pad's two tones
             tries += [(length, angle, _SEARCHED_NSR) for length, angle in faint_blurs(gray)
-                      if not any(abs(length - L) <= 2 and abs((angle - a + 90) % 180 - 90) <= 5 for L, a in blurs)][:1]
+                      if not any(same_blur((length, angle), b, 2, 5) for b in blurs)][:1]
         for length, angle, nsr in tries:
             restored = wiener_deblur(denoised, length, angle, nsr)
             if self._retry_decoder(self._enhanced(restored)[0]):
