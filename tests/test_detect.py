@@ -617,7 +617,8 @@ def test_a_quad_an_occluder_cut_is_squared_until_its_cells_read(cam, ids, seed, 
     draw = severe_frames(spec, cam, 20, seed)
     assert DetectorConfig().squared_sides
     for on in (False, True):
-        det = Detector(spec, cam, DetectorConfig(squared_sides=on))
+        # the band read (band_max_mismatch) also poses some of these frames without squaring
+        det = Detector(spec, cam, DetectorConfig(squared_sides=on, band_max_mismatch=-1))
         judged = [_judged(det.detect(draw[i][1]).pose, draw[i][2]) for i in frames]
         assert judged == [True if on else None] * len(frames), (on, judged)
 
@@ -1020,6 +1021,77 @@ def test_bundled_any_pad_model_finds_other_pads_under_glare_and_occlusion(cam, i
         counts[name] = (right, wrong)
     assert counts["any"][1] == 0 and counts["none"][1] == 0
     assert counts["any"][0] >= counts["none"][0] + 4, counts
+
+
+def test_an_occluders_band_across_the_tag_is_read_as_unknown_from_the_rings(cam):
+    """cells.banded_readings: a bar across the tag (bright ones read white like the print over the
+    code cells) leaves the true corners of the outer layer reading 6-13 code cells wrong, too many
+    for any read; the rings every tag shares show where it crosses, and with the band through
+    them unknown the layer's own code reads (at least 24 known, at most 2 wrong, every other
+    layer and turn 6 more). Glare + occlusion and occlusion frames of seeds 1-2, both pads: 9 of
+    30 such layers read only this way (seed 3 adds 1 of 14). No band read names another layer or
+    turn at the true corners, and none passes on corners a cell (or half a cell both ways) off."""
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import severe_frames
+    from nestedtag.detect.cells import banded_readings, cell_agreement_any_order
+
+    def passes(reads, k, r):
+        others = np.delete(reads[..., 1].ravel(), k * 4 + r)
+        return reads[k, r, 0] >= 24 and reads[k, r, 1] <= 2 and others.min() >= reads[k, r, 1] + 6
+
+    gained = seen = 0
+    for ids in ((7, 23, 101), (0, 10)):
+        spec = PadSpec.nested(ids=ids)
+        hypotheses = [(k, r) for k in range(len(spec.layers)) for r in range(4)]
+        for seed in (1, 2):
+            for _, img, truth in severe_frames(spec, cam, 10, seed, classes=(("glare", "occlusion"), ("occlusion",))):
+                layer = truth.layers[0]
+                c = np.asarray(layer.corners, float)
+                side = np.linalg.norm(c[1] - c[0])
+                if not layer.in_view or side < 60:
+                    continue
+                seen += 1
+                plain = cell_agreement_any_order(img, c, spec.layers)[0, 0]
+                band = banded_readings(img, c, spec.layers)
+                assert band is not None
+                assert not any(passes(band, k, r) for k, r in hypotheses[1:]), (ids, seed)
+                gained += passes(band, 0, 0) and not (plain[0] >= 24 and plain[1] <= 5)
+                for shift in ([side / 6, 0], [0, side / 6], [side / 12, side / 12]):
+                    off = banded_readings(img, c + shift, spec.layers)
+                    assert off is None or not any(passes(off, k, r) for k, r in hypotheses), (ids, seed, shift)
+    assert seen == 30
+    assert gained >= 6, gained
+
+
+@pytest.mark.parametrize("ids, seed, frames", [((7, 23, 101), 1, (4, 12)), ((0, 10), 3, (1, 13))])
+def test_the_band_read_poses_other_pads_under_a_bar_the_plain_read_refused(cam, ids, seed, frames):
+    """band_max_mismatch: glare + occlusion and occlusion frames (test seeds 1-4, 10 frames a class
+    and pad: 7 of 160 gained, none lost, none wrong) where the any-pad CNN is sure of a quad near
+    the outer layer, no read names it, and its printed tag aligned to the frame and read with
+    the bar's band unknown does; the test runs four of them: no pose with the read off, a right
+    one with it on."""
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import _judged, severe_frames
+
+    spec = PadSpec.nested(ids=ids)
+    assert DetectorConfig().band_max_mismatch >= 0
+    dets = {False: Detector(spec, cam, DetectorConfig(band_max_mismatch=-1)), True: Detector(spec, cam)}
+    shown = severe_frames(spec, cam, max(frames) // 2 + 1, seed, classes=(("glare", "occlusion"), ("occlusion",)))
+    for i in frames:
+        _, img, r = shown[i]
+        assert _judged(dets[False].detect(img).pose, r) is None, i
+        assert _judged(dets[True].detect(img).pose, r) is True, i
+
+
+def test_a_clean_tag_has_no_occluders_band(spec, cam):
+    """No ring cell reads the other way on a clean view, so no band: the banded read is the plain one."""
+    from nestedtag.detect.cells import banded_readings, cell_agreement_any_order
+
+    r = render_pad(spec, cam, *look_at((0.1, -0.05, 2.0), (0, 0, 0)), water_background(720, 1280, np.random.default_rng(3)))
+    c = np.asarray(r.layers[0].corners, float)
+    band = banded_readings(r.image, c, spec.layers)
+    assert np.array_equal(band, cell_agreement_any_order(r.image, c, spec.layers))
+    assert band[0, 0, 1] == 0 and band[0, 0, 0] == 48
 
 
 @pytest.mark.slow
@@ -1841,7 +1913,9 @@ def test_a_sharp_occluder_or_glare_blob_over_the_smear_no_longer_rings_the_pose_
     from nestedtag.bench import severe
     from nestedtag.bench.severe import _judged
 
-    dets = {False: Detector(spec, cam, DetectorConfig(deblur_sharp_ratio=0.0)), True: Detector(spec, cam)}
+    # the band read (band_max_mismatch) poses one of them without the smearing: off in both
+    dets = {False: Detector(spec, cam, DetectorConfig(deblur_sharp_ratio=0.0, band_max_mismatch=-1)),
+            True: Detector(spec, cam, DetectorConfig(band_max_mismatch=-1))}
     for seed, cls, i in ((1, ("motion_blur", "glare"), 5), (1, ("motion_blur", "glare"), 8),
                          (5, ("motion_blur", "occlusion"), 0), (6, ("motion_blur", "occlusion"), 3)):
         _, img, r = severe.severe_frames(spec, cam, i + 1, seed, classes=(cls,))[i]

@@ -8,6 +8,8 @@ cells under an occluder where the tag's rings show one (``_occluded``). A quad
 with enough known cells and few mismatches carries the code; random boxes and
 tiles don't (tagCustom48h12 codes differ in at least 12 bits). The detector uses
 this to let a single CNN-verified layer make a pose without a decoded one.
+:func:`banded_readings` goes further where a bar crosses the tag: the straight band through
+the ring cells that read the other way is unknown as a whole (``_band``).
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ from nestedtag.geometry.quad import apply_homography, homography_from_quads
 from nestedtag.pad import HOLE, Layer
 from nestedtag.pad.spec import code_bit_cells
 
-__all__ = ["cell_agreement", "cell_agreement_any_order", "best_other_code"]
+__all__ = ["cell_agreement", "cell_agreement_any_order", "best_other_code", "banded_readings"]
 
 
 _RING = np.zeros((10, 10), bool)
@@ -91,6 +93,54 @@ def _reading(vals: np.ndarray, inside: np.ndarray, occluded_unknown: bool):
     if occluded_unknown:
         usable &= ~_occluded(white)
     return white, usable
+
+
+_BAND_SPAN = 4  # cells: rings' wrong cells this far apart along their axis lie on a band across the tag
+_BAND_MARGIN = 0.75  # cells beyond the farthest wrong ring cell's distance from the band's axis
+_MIN_BAND_HITS = 2
+
+
+def _band(white: np.ndarray, usable: np.ndarray) -> np.ndarray:
+    """(10, 10) bool: the cells an occluder across the tag covers, as the rings show it. Every
+    tag of the family has the same black and white rings, so a ring cell that reads the other
+    way is under something (a bright bar reads white on the black ring, a dark one black on the
+    white ring) whatever the code. Where such cells lie far apart (a bar across the tag) they
+    span a straight band: the line through them (their principal axis) and every cell within the
+    farthest one's distance of it, plus _BAND_MARGIN; where they lie together (a bar over one
+    side, a small blob), those cells and their 8 neighbours. A bright bar over the code cells
+    reads white like the print: only the black ring shows it, two cells from the inner code
+    (``_occluded``'s flood through cells reading black cannot follow it there)."""
+    import cv2
+
+    wrong = ((_RING & white) | (_WHITE & ~white)) & usable
+    ys, xs = np.nonzero(wrong)
+    if len(ys) < _MIN_BAND_HITS:
+        return np.zeros((10, 10), bool)
+    pts = np.stack([xs, ys], 1).astype(float)
+    mid = pts.mean(axis=0)
+    axis = np.linalg.svd(pts - mid)[2][0]
+    if np.ptp((pts - mid) @ axis) < _BAND_SPAN:
+        return cv2.dilate(wrong.view(np.uint8), np.ones((3, 3), np.uint8)).view(bool)
+    normal = np.array([-axis[1], axis[0]])
+    gy, gx = np.mgrid[0:10, 0:10]
+    across = np.abs((np.stack([gx, gy], -1) - mid) @ normal)
+    return across <= np.abs((pts - mid) @ normal).max() + _BAND_MARGIN
+
+
+def banded_readings(gray: np.ndarray, corners: np.ndarray, layers) -> np.ndarray | None:
+    """(len(layers), 4, 2) int as :func:`cell_agreement_any_order` (code cells only), with the
+    cells of an occluder's band across the tag (``_band``) unknown as well as those of
+    ``_reading``; None where the quad's cells do not read at all."""
+    read = _reading(*_sample(gray, corners, layers[0]), True)
+    if read is None:
+        return None
+    white, usable = read
+    usable = usable & ~_band(white, usable)
+    white, usable = (np.stack([np.rot90(x, -r) for r in range(4)]) for x in (white, usable))
+    want = np.stack([layer.cells() for layer in layers])[:, None]
+    out = np.zeros((len(layers), 4, 2), int)
+    out[..., 0], out[..., 1] = _compare(white, usable, want, True)
+    return out
 
 
 def _compare(white: np.ndarray, usable: np.ndarray, want: np.ndarray, data_only: bool):

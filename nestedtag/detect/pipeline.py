@@ -23,7 +23,7 @@ from nestedtag.pad import BORDER_CELLS, TOTAL_CELLS, PadSpec
 
 from .align import align_to_code, code_margin
 from .candidates import CandidateConfig, find_candidates, quad_overlaps
-from .cells import best_other_code, cell_agreement, cell_agreement_any_order
+from .cells import banded_readings, best_other_code, cell_agreement, cell_agreement_any_order
 from .decode import Decoder, LayerDetection
 from .layers import consistent_layers
 from .lines import line_quads
@@ -129,6 +129,28 @@ class DetectorConfig:
     # > 1: off. Severe seeds 100 / 101 (chosen there): 240 -> 250 and 237 -> 242 right of 300,
     # wrong 4 -> 0 and 4 -> 1; fresh 8601 / 8602 232 -> 236 / 234 -> 251, wrong 2 / 3 -> 0
     # (docs/detector.md, "Corners from the printed code")
+    band_max_mismatch: int = 2  # a quad the any-pad CNN is sure of whose cells name no layer, where
+    # an occluder crosses the tag and glare lifts or saturates its cells: the layer's printed tag
+    # aligned to the frame from each of its two best readings (ECC, the glare's pixels left out, a
+    # corner may move up to band_align_max_move of the side), and the code cells read there with
+    # the band an occluder covers unknown, as the rings show it (cells.banded_readings). It stands
+    # where at least code_min_known cells are known, at most this many wrong, every other reading
+    # (any layer, any turn) line_code_margin more, and its printed tag is in view; -1: off. Tried
+    # after the nesting has had its turn (_banded_last). On glare + occlusion misses of seed 320
+    # (ids 7, 23, 101) the CNN's quads were 10-40 % of the side off and their reads 6-17 wrong, but
+    # ECC from them reached the true corners (<= 2 px) on 16 of 26, where the band read then has
+    # 0-3 wrong. Seed 320, 60 glare + occlusion frames: ids 7, 23, 101 33 -> 39 right, ids 0, 10
+    # 32 -> 37, wrong 1 / 2 as before; fresh full draws (300 frames each) 9501 / 9503 (ids 7, 23,
+    # 101) 257 -> 260, 263 -> 268, 9502 / 9504 (ids 0, 10) 278 -> 280, 269 -> 273, no frame lost,
+    # wrong 2 / 6 / 1 / 2 as before; 0 false poses on 2000 clutter frames each pad (seeds 9511 /
+    # 9512). For the pad's own CNN, a lone layer whose cells do not read (_banded_lone): default
+    # pad seed 320 36 -> 40, fresh 9505 / 9506 266 -> 270, 267 -> 272, wrong 0 / 2 / 3 as before,
+    # 0 false poses on 2000 clutter frames (seed 9513) (docs/detector.md, "An occluder's band,
+    # from the rings")
+    band_align_max_move: float = 0.6
+    band_align_min_cc: float = 0.5
+    band_reads_per_pass: int = 4  # ... at most this many alignments a pass (each 25-60 ms for tags of
+    # 70-300 px here)
     code_occluded_unknown: bool = True  # code cells a dark occluder covers, as the tag's white ring
     # shows, are unknown, not wrong (cells.py); analysis seeds 100/101 of the severe bench: +1 and
     # +4 poses of 300 on the default pad, +0 and +1 on ids 7/23/101, no more wrong, 0 false
@@ -316,7 +338,7 @@ class DetectorConfig:
             raise ConfigError(f"nest_agree must be in [0, 1) (a share of the side; 0: always refine), got {self.nest_agree}")
         for name, lo, hi in (("cut_layer_max_mismatch", 0, 48), ("code_other_known", 0, 48), ("code_other_max", -1, 48),
                              ("line_code_max_mismatch", 0, 48), ("fog_glare_max_mismatch", -1, 48),
-                             ("line_code_margin", -1, 48)):
+                             ("line_code_margin", -1, 48), ("band_max_mismatch", -1, 48)):
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
                 raise ConfigError(f"{name} must be a whole number of code cells in [{lo}, {hi}], got {v!r}")
@@ -327,6 +349,12 @@ class DetectorConfig:
             raise ConfigError(f"blur_reads_per_pass must be a whole number in [0, 64], got {self.blur_reads_per_pass!r}")
         if not (np.isfinite(self.blur_align_min_cc) and 0 <= self.blur_align_min_cc <= 1):
             raise ConfigError(f"blur_align_min_cc must be a correlation in [0, 1], got {self.blur_align_min_cc}")
+        if not (isinstance(self.band_reads_per_pass, int) and 0 <= self.band_reads_per_pass <= 64):
+            raise ConfigError(f"band_reads_per_pass must be a whole number in [0, 64], got {self.band_reads_per_pass!r}")
+        if not (np.isfinite(self.band_align_max_move) and 0 < self.band_align_max_move <= 1):
+            raise ConfigError(f"band_align_max_move must be a share of the side in (0, 1], got {self.band_align_max_move}")
+        if not (np.isfinite(self.band_align_min_cc) and 0 <= self.band_align_min_cc <= 1):
+            raise ConfigError(f"band_align_min_cc must be a correlation in [0, 1], got {self.band_align_min_cc}")
         if not (isinstance(self.line_corner_quads, int) and 0 <= self.line_corner_quads <= 64):
             raise ConfigError(f"line_corner_quads must be a whole number of quads in [0, 64] (0: none), "
                               f"got {self.line_corner_quads!r}")
@@ -452,7 +480,9 @@ class Detector:
         self._blur_aligned: set[int] = set()  # the pass's layers placed by _blur_read (their corners stay)
         self._blur_seen = True  # whether the pass's frame is as captured (smeared), not a restored copy
         self._blur_reads = 0
+        self._band_reads = 0
         self._squared_due: list = []  # see _squared_last
+        self._band_due: list = []  # see _banded_last
 
     def camera_for(self, w: int, h: int) -> Camera:
         """The camera for frames of this size (K rescaled once per size, with a warning)."""
@@ -545,7 +575,9 @@ class Detector:
         self._blur_aligned = set()  # this pass's layers placed by their code smeared as the frame (_blur_read)
         self._blur_seen = seen_on != "deblurred"  # a restored copy is no longer smeared
         self._blur_reads = 0  # this pass's _blur_read calls (blur_reads_per_pass)
+        self._band_reads = 0  # this pass's _banded_reading alignments (band_reads_per_pass)
         self._squared_due = []  # this pass's any-pad quads to square when all else is done (_squared_last)
+        self._band_due = []  # ... and those left to read under an occluder's band (_banded_last)
         cells = gray  # the frame the tags' cells are read on (cells.py)
         glare_cells = None  # a foggy frame with glare: its copy with glare's cells unknown too
         unknown = None  # a foggy frame's pixels that show something in front of the fog
@@ -647,8 +679,8 @@ class Detector:
                              unknown=unknown)
         if self._squared_due:
             self._squared_last(gray, cells, dets, refined)
-        if cfg.nest_from_verified and self.verifier is not None and cfg.candidates.enabled and dets \
-                and not any(d.decoded for d in dets) and len({d.layer for d in dets}) < len(self.pad.layers):
+
+        def nest():
             # nothing decoded, a layer accepted: the nesting says where the others are, as it does
             # from a decoded layer (occluded or blurred pads: the inner tags are too small for the
             # edge stage, and the CNN alone never makes a pose from one layer)
@@ -658,8 +690,20 @@ class Detector:
                 n = len(dets)
                 self._verify(gray, [q for _, q in nested], dets, refined, layers_of=[k for k, _ in nested],
                              keep=keep, cells=cells, glare_cells=glare_cells, unknown=unknown)
-                quads += [q for _, q in nested]
+                quads.extend(q for _, q in nested)
                 from_nesting.update(range(n, len(dets)))
+
+        def nest_due() -> bool:
+            return (cfg.nest_from_verified and self.verifier is not None and cfg.candidates.enabled and bool(dets)
+                    and not any(d.decoded for d in dets) and len({d.layer for d in dets}) < len(self.pad.layers))
+
+        if nest_due():
+            nest()
+        if self._band_due:
+            n = len(dets)
+            self._banded_last(gray, cells, dets, refined, unknown)
+            if len(dets) > n and nest_due():
+                nest()  # from the layers the band reads found
         t3 = time.perf_counter()
         timings["verify"] = (t3 - t2) * 1e3
 
@@ -715,11 +759,13 @@ class Detector:
                     self._code_reads(cells, dets[i].corners, dets[i].layer, cfg.cut_layer_max_mismatch)
                     for i in sorted(partial))) \
                 and not (cfg.squared_sides and len(use) == 1
-                         and (sq := self._squared(gray, cells, dets[use[0]].corners, unknown, dets[use[0]].layer))):
+                         and (sq := self._squared(gray, cells, dets[use[0]].corners, unknown, dets[use[0]].layer))) \
+                and not (len(use) == 1 and (sq := self._banded_lone(gray, cells, dets[use[0]].corners,
+                                                                     dets[use[0]].layer, unknown))):
             rejected += use
             kept = [i for i in kept if i not in use]
             use = []
-        elif sq is not None:  # a lone CNN layer squared (_squared): its corners for the pose
+        elif sq is not None:  # a lone CNN layer squared (_squared) or read under a band: its corners for the pose
             dets[use[0]] = replace(dets[use[0]], corners=sq[2])
             und[use[0]] = cam.undistort_pixels(sq[2])
         if use:
@@ -901,7 +947,7 @@ class Detector:
             if best is None:
                 best = self._blur_reading(gray, rc, ranked, have) if verdict.score >= cfg.verifier_threshold else None
                 if best is None:
-                    if cfg.squared_sides and verdict.score >= cfg.verifier_threshold:
+                    if (cfg.squared_sides or cfg.band_max_mismatch >= 0) and verdict.score >= cfg.verifier_threshold:
                         self._squared_due.append((rc, corners, verdict.score))  # tried last (_squared_last)
                     return
                 self._blur_aligned.add(len(dets))
@@ -914,17 +960,36 @@ class Detector:
         (_squared) once every other stage has had its turn: a guess, it must not take a layer a
         better quad finds later (severe seed 9203: one squared 7 px off took the outer layer, and
         the nested layer predicted from it made the pose implausible). Each that reads as a layer
-        not yet found is appended to ``dets`` (its corners in ``refined``)."""
+        not yet found is appended to ``dets`` (its corners in ``refined``); the others wait for
+        _banded_last."""
         for rc, corners, score in self._squared_due:
             have = {d.layer for d in dets}
             if any(quad_overlaps(corners, d.corners) for d in dets):
                 continue
-            best = self._squared(gray, cells, rc, have=have)
+            best = self._squared(gray, cells, rc, have=have) if self.config.squared_sides else None
             if best is not None:
                 k, r, q = best
                 refined[len(dets)] = q
                 dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, score))
+            elif self.config.band_max_mismatch >= 0:
+                self._band_due.append((rc, corners, score))
         self._squared_due = []
+
+    def _banded_last(self, gray, cells, dets, refined, unknown) -> None:
+        """The sure quads _squared_last left, read under an occluder's band (_banded_reading) after
+        the nesting has predicted the layers from those found: a read that stands 30 px off took
+        the middle layer that the nesting then placed right (severe seed 9501 frame 298), and was
+        dropped with it. Each that reads as a layer not yet found is appended to ``dets``."""
+        for rc, corners, score in self._band_due:
+            have = {d.layer for d in dets}
+            if any(quad_overlaps(corners, d.corners) for d in dets):
+                continue
+            best = self._banded_reading(gray, rc, self._ranked_readings(cells, rc), have, cells, unknown)
+            if best is not None:
+                k, r, q = best
+                refined[len(dets)] = q
+                dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, score))
+        self._band_due = []
 
     def _squared(self, gray, cells, corners, unknown=None, layer: int | None = None,
                  have: set[int] = frozenset()) -> tuple[int, int, np.ndarray] | None:
@@ -987,6 +1052,38 @@ class Detector:
         if k in have or -neg_known < self.config.code_min_known or mism > max_mismatch or runner_up[0] < mism + margin:
             return None
         return k, r
+
+    def _banded_reading(self, gray, corners, ranked, have, cells, unknown):
+        """(layer, corner order r, the layer's corners) where one of the two best readings of the
+        layers not in ``have`` stands once its printed tag is aligned to the frame from ``corners``
+        (up to band_align_max_move of the side) and its code cells are read with an occluder's
+        band unknown (cells.banded_readings; band_max_mismatch in DetectorConfig), else None."""
+        cfg = self.config
+        if cfg.band_max_mismatch < 0 or cfg.code_align_min_cc > 1:
+            return None
+        cam = self.camera_for(gray.shape[1], gray.shape[0])
+        for *_, k, r in [x for x in ranked if x[2] not in have][:2]:
+            if self._band_reads >= cfg.band_reads_per_pass:
+                return None
+            self._band_reads += 1
+            ac = self._aligned(gray, np.roll(corners, -r, axis=0), k, unknown, cfg.band_align_max_move,
+                               cfg.band_align_min_cc)
+            if ac is None or not self._whole_tag_in_view(cam.undistort_pixels(ac), k, cam, gray.shape):
+                continue
+            reads = banded_readings(cells, ac, self.pad.layers)
+            if reads is None:
+                continue
+            known, wrong = reads[k, 0]
+            others = np.delete(reads[..., 1].ravel(), k * 4)
+            if known >= cfg.code_min_known and wrong <= cfg.band_max_mismatch \
+                    and others.min() >= wrong + max(cfg.line_code_margin, 0):
+                return k, r, ac
+        return None
+
+    def _banded_lone(self, gray, cells, corners, layer, unknown) -> tuple[int, int, np.ndarray] | None:
+        """(layer, 0, its corners) where a lone layer of the pad's own CNN (its layer and corner
+        order named), whose cells do not read, stands by _banded_reading, else None."""
+        return self._banded_reading(gray, corners, [(0, 0, layer, 0)], set(), cells, unknown)
 
     def _blur_read(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> np.ndarray | None:
         """The layer's corners from its printed tag, smeared by the frame's motion blur, aligned to
@@ -1149,7 +1246,7 @@ class Detector:
         return known >= self.config.code_min_known and mism <= limit
 
     def _aligned(self, gray: np.ndarray, corners: np.ndarray, layer: int,
-                 unknown: np.ndarray | None) -> np.ndarray | None:
+                 unknown: np.ndarray | None, max_move: float = 0.35, min_cc: float | None = None) -> np.ndarray | None:
         """The layer's corners with its printed code aligned to the frame from ``corners``
         (align.py), or None where the alignment fails or correlates under code_align_min_cc.
         Left out of it: ``unknown`` (a foggy frame), else clipped pixels and a margin (glare)."""
@@ -1160,8 +1257,9 @@ class Detector:
         if unknown is None and (gray >= 250).any():
             unknown = cv2.dilate((gray >= 250).view(np.uint8), np.ones((9, 9), np.uint8)).view(bool)
         mask = None if unknown is None else (~unknown).view(np.uint8)
-        found = align_to_code(gray, corners, self.pad, layer, mask)
-        return None if found is None or found[1] < self.config.code_align_min_cc else found[0]
+        found = align_to_code(gray, corners, self.pad, layer, mask, max_move=max_move)
+        min_cc = self.config.code_align_min_cc if min_cc is None else min_cc
+        return None if found is None or found[1] < min_cc else found[0]
 
     def _reads_no_worse(self, cells: np.ndarray, corners: np.ndarray, before: np.ndarray, layer: int) -> bool:
         """The layer's code cells read on ``corners`` with no more wrong cells than on ``before``,
