@@ -528,10 +528,12 @@ def test_a_line_quad_needs_its_code_to_read(spec, cam):
 def _severe_counts(spec, cam, frames, **config) -> tuple[int, int]:
     """(right, wrong) good poses of a detector with these settings on severe frames, each alone.
     The motion-blur retry is off unless asked for: it has its own test, and on every frame left
-    without a pose it costs a filter and a second pass (these tests each isolate another rule)."""
+    without a pose it costs a filter and a second pass (these tests each isolate another rule).
+    So is the band read (band_max_mismatch, its own tests): it poses some of the frames the
+    rules these tests isolate gain, and with it on four of them measured the overlap instead."""
     from nestedtag.bench.severe import _judged
 
-    det = Detector(spec, cam, DetectorConfig(**{"deblur_retry": False, **config}))
+    det = Detector(spec, cam, DetectorConfig(**{"deblur_retry": False, "band_max_mismatch": -1, **config}))
     judged = [_judged(det.detect(img).pose, r) for _, img, r in frames]
     return judged.count(True), judged.count(False)
 
