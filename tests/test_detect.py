@@ -1083,6 +1083,10 @@ def test_the_band_read_poses_other_pads_under_a_bar_the_plain_read_refused(cam, 
         _, img, r = shown[i]
         assert _judged(dets[False].detect(img).pose, r) is None, i
         assert _judged(dets[True].detect(img).pose, r) is True, i
+    for bad in ({"band_max_mismatch": -2}, {"band_margin": -1}, {"band_align_max_move": 0.0},
+                {"band_align_min_cc": 1.5}, {"band_reads_per_pass": -1}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            DetectorConfig(**bad)
 
 
 def test_a_clean_tag_has_no_occluders_band(spec, cam):

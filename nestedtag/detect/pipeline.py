@@ -135,7 +135,8 @@ class DetectorConfig:
     # corner may move up to band_align_max_move of the side), and the code cells read there with
     # the band an occluder covers unknown, as the rings show it (cells.banded_readings). It stands
     # where at least code_min_known cells are known, at most this many wrong, every other reading
-    # (any layer, any turn) line_code_margin more, and its printed tag is in view; -1: off. Tried
+    # (any layer, any turn) band_margin more, and its printed tag is in view; -1: off (and so where
+    # code_align_min_cc turns the code alignment off). Tried
     # after the nesting has had its turn (_banded_last). On glare + occlusion misses of seed 320
     # (ids 7, 23, 101) the CNN's quads were 10-40 % of the side off and their reads 6-17 wrong, but
     # ECC from them reached the true corners (<= 2 px) on 16 of 26, where the band read then has
@@ -147,6 +148,7 @@ class DetectorConfig:
     # pad seed 320 36 -> 40, fresh 9505 / 9506 266 -> 270, 267 -> 272, wrong 0 / 2 / 3 as before,
     # 0 false poses on 2000 clutter frames (seed 9513) (docs/detector.md, "An occluder's band,
     # from the rings")
+    band_margin: int = 6  # as line_code_margin: the family's codes differ in >= 12 cells
     band_align_max_move: float = 0.6
     band_align_min_cc: float = 0.5
     band_reads_per_pass: int = 4  # ... at most this many alignments a pass (each 25-60 ms for tags of
@@ -338,7 +340,8 @@ class DetectorConfig:
             raise ConfigError(f"nest_agree must be in [0, 1) (a share of the side; 0: always refine), got {self.nest_agree}")
         for name, lo, hi in (("cut_layer_max_mismatch", 0, 48), ("code_other_known", 0, 48), ("code_other_max", -1, 48),
                              ("line_code_max_mismatch", 0, 48), ("fog_glare_max_mismatch", -1, 48),
-                             ("line_code_margin", -1, 48), ("band_max_mismatch", -1, 48)):
+                             ("line_code_margin", -1, 48), ("band_max_mismatch", -1, 48),
+                             ("band_margin", 0, 48)):
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
                 raise ConfigError(f"{name} must be a whole number of code cells in [{lo}, {hi}], got {v!r}")
@@ -1076,7 +1079,7 @@ class Detector:
             known, wrong = reads[k, 0]
             others = np.delete(reads[..., 1].ravel(), k * 4)
             if known >= cfg.code_min_known and wrong <= cfg.band_max_mismatch \
-                    and others.min() >= wrong + max(cfg.line_code_margin, 0):
+                    and others.min() >= wrong + cfg.band_margin:
                 return k, r, ac
         return None
 
