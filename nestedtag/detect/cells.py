@@ -135,11 +135,17 @@ def banded_readings(gray: np.ndarray, corners: np.ndarray, layers) -> np.ndarray
     if read is None:
         return None
     white, usable = read
-    usable = usable & ~_band(white, usable)
+    return _any_order(white, usable & ~_band(white, usable), layers, True)
+
+
+def _any_order(white: np.ndarray, usable: np.ndarray, layers, data_only: bool) -> np.ndarray:
+    """(len(layers), 4, 2) int: (known, mismatching) of a reading as each layer in each corner
+    order r (see cell_agreement_any_order)."""
+    # the grid read at np.roll(corners, -r) is this reading turned by -r quarter turns: (4, 10, 10)
     white, usable = (np.stack([np.rot90(x, -r) for r in range(4)]) for x in (white, usable))
-    want = np.stack([layer.cells() for layer in layers])[:, None]
+    want = np.stack([layer.cells() for layer in layers])[:, None]  # (layers, 1, 10, 10)
     out = np.zeros((len(layers), 4, 2), int)
-    out[..., 0], out[..., 1] = _compare(white, usable, want, True)
+    out[..., 0], out[..., 1] = _compare(white, usable, want, data_only)
     return out
 
 
@@ -174,14 +180,9 @@ def cell_agreement_any_order(gray: np.ndarray, corners: np.ndarray, layers, data
     gives corners in the quad's own order). The cells are sampled once: every layer has the
     same 10x10 grid in its own units, and a cyclic shift of the corners turns it by 90 deg."""
     read = _reading(*_sample(gray, corners, layers[0]), occluded_unknown)
-    out = np.zeros((len(layers), 4, 2), int)
     if read is None:
-        return out
-    # the grid read at np.roll(corners, -r) is this reading turned by -r quarter turns: (4, 10, 10)
-    white, usable = (np.stack([np.rot90(x, -r) for r in range(4)]) for x in read)
-    want = np.stack([layer.cells() for layer in layers])[:, None]  # (layers, 1, 10, 10)
-    out[..., 0], out[..., 1] = _compare(white, usable, want, data_only)
-    return out
+        return np.zeros((len(layers), 4, 2), int)
+    return _any_order(*read, layers, data_only)
 
 
 _CODE_BOOK = None
