@@ -1031,8 +1031,9 @@ def test_an_occluders_band_across_the_tag_is_read_as_unknown_from_the_rings(cam)
     for any read; the rings every tag shares show where it crosses, and with the band through
     them unknown the layer's own code reads (at least 24 known, at most 2 wrong, every other
     layer and turn 6 more). Glare + occlusion and occlusion frames of seeds 1-2, both pads: 9 of
-    30 such layers read only this way (seed 3 adds 1 of 14). No band read names another layer or
-    turn at the true corners, and none passes on corners a cell (or half a cell both ways) off."""
+    30 such layers read only this way (seeds 5-6: 10 of 42; 6-7: 6 of 40, at the bound). No band
+    read names another layer or turn at the true corners, and none passes on corners a cell (or
+    half a cell both ways) off, on any of these seeds."""
     from nestedtag import PadSpec
     from nestedtag.bench.severe import severe_frames
     from nestedtag.detect.cells import banded_readings, cell_agreement_any_order

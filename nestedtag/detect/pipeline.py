@@ -951,7 +951,7 @@ class Detector:
                 best = self._blur_reading(gray, rc, ranked, have) if verdict.score >= cfg.verifier_threshold else None
                 if best is None:
                     if (cfg.squared_sides or cfg.band_max_mismatch >= 0) and verdict.score >= cfg.verifier_threshold:
-                        self._squared_due.append((rc, corners, verdict.score))  # tried last (_squared_last)
+                        self._squared_due.append((rc, corners, verdict.score, ranked))  # tried last (_squared_last)
                     return
                 self._blur_aligned.add(len(dets))
             k, r, rc = best
@@ -965,7 +965,7 @@ class Detector:
         the nested layer predicted from it made the pose implausible). Each that reads as a layer
         not yet found is appended to ``dets`` (its corners in ``refined``); the others wait for
         _banded_last."""
-        for rc, corners, score in self._squared_due:
+        for rc, corners, score, ranked in self._squared_due:
             have = {d.layer for d in dets}
             if any(quad_overlaps(corners, d.corners) for d in dets):
                 continue
@@ -975,7 +975,7 @@ class Detector:
                 refined[len(dets)] = q
                 dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, score))
             elif self.config.band_max_mismatch >= 0:
-                self._band_due.append((rc, corners, score))
+                self._band_due.append((rc, corners, score, ranked))
         self._squared_due = []
 
     def _banded_last(self, gray, cells, dets, refined, unknown) -> None:
@@ -983,11 +983,11 @@ class Detector:
         the nesting has predicted the layers from those found: a read that stands 30 px off took
         the middle layer that the nesting then placed right (severe seed 9501 frame 298), and was
         dropped with it. Each that reads as a layer not yet found is appended to ``dets``."""
-        for rc, corners, score in self._band_due:
+        for rc, corners, score, ranked in self._band_due:
             have = {d.layer for d in dets}
             if any(quad_overlaps(corners, d.corners) for d in dets):
                 continue
-            best = self._banded_reading(gray, rc, self._ranked_readings(cells, rc), have, cells, unknown)
+            best = self._banded_reading(gray, rc, ranked, have, cells, unknown)
             if best is not None:
                 k, r, q = best
                 refined[len(dets)] = q
@@ -1065,7 +1065,7 @@ class Detector:
         if cfg.band_max_mismatch < 0 or cfg.code_align_min_cc > 1:
             return None
         cam = self.camera_for(gray.shape[1], gray.shape[0])
-        for *_, k, r in [x for x in ranked if x[2] not in have][:2]:
+        for k, r in _two_best(ranked, have):
             if self._band_reads >= cfg.band_reads_per_pass:
                 return None
             self._band_reads += 1
@@ -1120,7 +1120,7 @@ class Detector:
     def _blur_reading(self, gray, corners, ranked, have):
         """(layer, corner order r, the layer's corners) where one of the two best readings of the
         layers not in ``have`` stands by its code smeared as the frame is (_blur_read), else None."""
-        for *_, k, r in [x for x in ranked if x[2] not in have][:2]:
+        for k, r in _two_best(ranked, have):
             bc = self._blur_read(gray, np.roll(corners, -r, axis=0), k)
             if bc is not None:
                 return k, r, bc
@@ -1132,7 +1132,7 @@ class Detector:
         else None."""
         if self.config.code_align_min_cc > 1:
             return None
-        for *_, k, r in [x for x in ranked if x[2] not in have][:2]:
+        for k, r in _two_best(ranked, have):
             ac = self._aligned(gray, np.roll(corners, -r, axis=0), k, unknown)
             if ac is not None and (self._code_reads(cells, ac, k) or self._glare_read(glare_cells, ac, k)):
                 return k, r, ac
@@ -1448,6 +1448,12 @@ class Detector:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def _two_best(ranked, have: set[int]) -> list[tuple[int, int]]:
+    """(layer, corner order r) of the two best readings (``_ranked_readings``) of the layers not
+    in ``have``: those a failed read tries again another way."""
+    return [(k, r) for *_, k, r in ranked if k not in have][:2]
 
 
 def _same_corners(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
