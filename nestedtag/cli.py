@@ -175,6 +175,9 @@ def _bench_args(p):
     p.add_argument("--severe", action="store_true",
                    help="with --hard: adverse classes at a tester's severities and their pairs (--frames per class, "
                         "default 20), 95 %% intervals")
+    p.add_argument("--classes", nargs="+", metavar="CLASS", default=None,
+                   help="with --hard --severe: only these classes and pairs, named as the report names them "
+                        "(e.g. motion_blur+occlusion glare); a subset draws frames of its own (default: all)")
     p.add_argument("--video", action="store_true",
                    help="with --hard --severe: short videos instead (3 clean frames, then 6 with the class; "
                         "--frames videos per class, default 4): frames alone, video without and with tracking")
@@ -192,6 +195,9 @@ def _bench(a) -> int:
     if a.ids is not None and a.hard and not a.severe:
         raise ConfigError("--ids is for `nestedtag bench` and `nestedtag bench --hard --severe` (the classic "
                           "--hard set is the default pad's)")
+    if a.classes is not None and not a.severe:
+        raise ConfigError("--classes picks classes of the severe bench: run `nestedtag bench --hard --severe "
+                          "--classes ...`")
     if a.video and not a.severe:
         raise ConfigError("--video is a form of the severe bench: run `nestedtag bench --hard --severe --video`")
     if a.video and (a.model is not None or a.clutter is not None):
@@ -200,23 +206,24 @@ def _bench(a) -> int:
     if a.video:
         from dataclasses import replace
 
-        from nestedtag.bench.severe import format_severe_video, run_severe_video
+        from nestedtag.bench.severe import format_severe_video, parse_classes, run_severe_video
         from nestedtag.detect import DetectorConfig
         from nestedtag.pad import PadSpec
 
         spec = PadSpec.nested(ids=a.ids) if a.ids is not None else None
         configs = {"video, no tracking": replace(DetectorConfig(), track=False), "video": DetectorConfig()}
         r = run_severe_video(a.frames or 4, spec=spec, progress=not a.json, seed=21 if a.seed is None else a.seed,
-                             configs=configs)
+                             configs=configs, classes=parse_classes(a.classes))
         print(json_text(r) if a.json else format_severe_video(r))
         return 0
     if a.severe:
-        from nestedtag.bench.severe import format_severe, run_severe_bench
+        from nestedtag.bench.severe import format_severe, parse_classes, run_severe_bench
         from nestedtag.pad import PadSpec
 
         spec = PadSpec.nested(ids=a.ids) if a.ids is not None else None
         r = run_severe_bench(a.frames or 20, 2000 if a.clutter is None else a.clutter, spec=spec,
-                             progress=not a.json, seed=21 if a.seed is None else a.seed, model=a.model)
+                             progress=not a.json, seed=21 if a.seed is None else a.seed, model=a.model,
+                             classes=parse_classes(a.classes))
         print(json_text(r) if a.json else format_severe(r))
         return 0
     if a.hard:

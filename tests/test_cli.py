@@ -84,20 +84,27 @@ def test_bench_json_is_strict_json(capsys):
 
 
 def test_severe_video_bench_reports_each_way_of_running(capsys):
-    """`bench --hard --severe --video --json`: strict JSON, every class, the adverse frames
-    counted for raw libapriltag, frames alone, and video without and with tracking."""
+    """`bench --hard --severe --video --json`: strict JSON, the classes asked for (`--classes`;
+    every class is the strict-JSON test's, on frames), the adverse frames counted for raw
+    libapriltag, frames alone, and video without and with tracking. A class that is not one is
+    one clear line naming those that are."""
     import json
 
-    from nestedtag.bench.severe import CLASSES
     from nestedtag.cli import main
 
-    assert main(["bench", "--hard", "--severe", "--video", "--frames", "1", "--json"]) == 0
+    assert main(["bench", "--hard", "--severe", "--video", "--frames", "1", "--classes", "glare+occlusion",
+                 "motion_blur", "--json"]) == 0
     r = json.loads(capsys.readouterr().out, parse_constant=lambda t: 1 / 0)
-    assert set(r["by_class"]) == {"+".join(c) for c in CLASSES} and r["adverse_frames"] == 6 * len(CLASSES)
+    assert set(r["by_class"]) == {"glare+occlusion", "motion_blur"} and r["adverse_frames"] == 6 * 2
     assert set(r["rate"]) == {"raw", "frames alone", "video, no tracking", "video"}
     assert all(0 <= lo <= hi <= 1 for lo, hi in r["ci"].values())
     assert main(["bench", "--video"]) == 2  # not without --hard --severe: one clear error
     assert "--hard --severe --video" in capsys.readouterr().err
+    assert main(["bench", "--hard", "--severe", "--classes", "motion-blur"]) == 2
+    err = capsys.readouterr().err
+    assert "no severe class 'motion-blur'" in err and "motion_blur+occlusion" in err and "Traceback" not in err
+    assert main(["bench", "--classes", "glare"]) == 2  # not without --hard --severe
+    assert "--hard --severe" in capsys.readouterr().err
     assert main(["bench", "--hard", "--severe", "--video", "--model", "m.onnx"]) == 2  # not silently ignored
     assert "drop --model" in capsys.readouterr().err
 

@@ -31,7 +31,7 @@ from nestedtag.pad import PadSpec
 from nestedtag.scene.degrade import ADVERSE_CLASSES, adverse
 from nestedtag.scene.views import adverse_view as _view
 
-__all__ = ["CLASSES", "severe_frames", "run_severe_bench", "format_severe", "wilson", "severe_sequences",
+__all__ = ["CLASSES", "parse_classes", "severe_frames", "run_severe_bench", "format_severe", "wilson", "severe_sequences",
            "run_severe_video", "format_severe_video"]
 
 CLASSES = ADVERSE_CLASSES
@@ -53,6 +53,20 @@ def _judged(pose, r) -> bool | None:
     if pose is None or not pose.good:
         return None
     return bool(np.linalg.norm(pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp))
+
+
+def parse_classes(names) -> tuple:
+    """The classes named ``a`` or ``a+b`` (as the bench reports them), as tuples of CLASSES (None:
+    all of them); ConfigError naming the valid ones for a name that is not one."""
+    from nestedtag.errors import ConfigError
+
+    if names is None:
+        return CLASSES
+    known = {"+".join(c): c for c in CLASSES}
+    bad = [n for n in names if n not in known]
+    if bad:
+        raise ConfigError(f"no severe class {', '.join(map(repr, bad))}: the classes are {' '.join(known)}")
+    return tuple(dict.fromkeys(known[n] for n in names))
 
 
 def severe_frames(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21, classes: tuple = CLASSES):
@@ -79,9 +93,10 @@ def severe_frames(spec: PadSpec, camera: Camera, per_class: int, seed: int = 21,
 
 def run_severe_bench(per_class: int = 20, n_clutter: int = 2000, spec: PadSpec | None = None,
                      camera: Camera | None = None, progress: bool = True, config=None, seed: int = 21,
-                     model: str | None = None) -> dict:
-    """Per class: pose rate of raw libapriltag and of the detector with its CNN, with intervals;
-    false poses on clutter frames drawn with seed + 1; time per frame."""
+                     model: str | None = None, classes: tuple = CLASSES) -> dict:
+    """Per class (of ``classes``, tuples of class names): pose rate of raw libapriltag and of the
+    detector with its CNN, with intervals; false poses on clutter frames drawn with seed + 1; time
+    per frame."""
     from nestedtag.detect import Detector, DetectorConfig
 
     from .hard import count_false_poses
@@ -89,7 +104,7 @@ def run_severe_bench(per_class: int = 20, n_clutter: int = 2000, spec: PadSpec |
     config = config or DetectorConfig()
     spec = spec or PadSpec.nested()
     camera = camera or Camera.default()
-    frames = severe_frames(spec, camera, per_class, seed)
+    frames = severe_frames(spec, camera, per_class, seed, classes)
     raw = AprilTagDetector()
     if model is not None:
         from nestedtag.detect.onnx_verifier import OnnxVerifier
@@ -205,15 +220,16 @@ def severe_sequences(spec: PadSpec, camera: Camera, per_class: int, seed: int = 
 
 
 def run_severe_video(per_class: int = 6, spec: PadSpec | None = None, camera: Camera | None = None,
-                     progress: bool = True, seed: int = 21, configs: dict | None = None) -> dict:
-    """Pose rate on the adverse frames of ``severe_sequences`` per class: raw libapriltag, the
+                     progress: bool = True, seed: int = 21, configs: dict | None = None,
+                     classes: tuple = CLASSES) -> dict:
+    """Pose rate on the adverse frames of ``severe_sequences`` per class (of ``classes``): raw libapriltag, the
     detector on each frame alone (no capture times) and as video (capture times: the previous
     pose, region of interest and tracking apply), for each of ``configs`` (name -> DetectorConfig)."""
     from nestedtag.detect import Detector, DetectorConfig
 
     spec = spec or PadSpec.nested()
     camera = camera or Camera.default()
-    seqs = severe_sequences(spec, camera, per_class, seed)
+    seqs = severe_sequences(spec, camera, per_class, seed, classes)
     configs = configs or {"video": DetectorConfig()}
     raw = AprilTagDetector()
     dets = {"frames alone": Detector(spec, camera)} | {k: Detector(spec, camera, c) for k, c in configs.items()}
