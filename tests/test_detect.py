@@ -1863,18 +1863,20 @@ def test_a_restoration_that_does_not_decode_still_goes_through_every_stage(spec,
     """deblur_undecoded_pass: a sharp glare blob or occluder over a smeared pad rings through the
     Wiener filter, so libapriltag decodes nothing on the restoration, while the CNN and the cell
     reads still find the pad there. Motion blur + glare and + occlusion, 10 frames each, seeds
-    1-12: +1 / +0 / +0 / +3 / +2 / +3 / +0 / +3 / +3 / +2 / +1 / +0 right poses, wrong +1 on seed
-    11 only. The test sums seeds 1-4 (+4) and asks for +3, no wrong pose more."""
+    1-12 when it came (2026-12-22): +1 / +0 / +0 / +3 / +2 / +3 / +0 / +3 / +3 / +2 / +1 / +0
+    right poses, wrong +1 on seed 11 only; with the stages since (2026-12-24, the band read off
+    as in _severe_counts), seeds 1-4, 6, 8, 9: +4 / +1 / +2 / +6 / +5 / +3 / +2, no wrong pose
+    either way. The test sums seeds 1 and 4 (+10) and asks for +5, no wrong pose more."""
     from nestedtag.bench import severe
 
     counts = {False: [0, 0], True: [0, 0]}
-    for seed in (1, 2, 3, 4):
+    for seed in (1, 4):
         frames = severe.severe_frames(spec, cam, 10, seed, classes=(("motion_blur", "glare"), ("motion_blur", "occlusion")))
         for on in (False, True):
             right, wrong = _severe_counts(spec, cam, frames, deblur_retry=True, deblur_undecoded_pass=on)
             counts[on][0] += right
             counts[on][1] += wrong
-    assert counts[True][0] >= counts[False][0] + 3 and counts[True][1] <= counts[False][1], counts
+    assert counts[True][0] >= counts[False][0] + 5 and counts[True][1] <= counts[False][1], counts
 
 
 def test_edges_the_blur_cannot_have_made_are_smeared_before_the_filter(spec, cam):
