@@ -641,6 +641,32 @@ def test_a_smeared_pad_whose_cells_do_not_read_is_placed_by_its_smeared_code(spe
             DetectorConfig(**bad)
 
 
+@pytest.mark.parametrize("seed, frame", [(4, 2), (6, 0)])
+def test_a_smeared_cnn_layer_is_fitted_by_its_smeared_code(cam, seed, frame):
+    """smear_fit_min_cc: on a smeared frame the CNN puts a layer's corners on the smear's outer
+    ends. Motion blur + occlusion frames of test seeds 1-6 (ids 7, 23, 101, 10 each): three
+    without a good pose (reprojection flagged, 2.8-11 % off in range) are posed right once each
+    CNN layer is fitted by its printed tag, sharp or smeared; none lost. The test runs two of
+    them: flagged (4.4 % and 11 % off) with the fit off; with it on, within 2 % (measured 0.7 and
+    0.8 %), on the fitted outer layer alone (the middle layer of the first, still on the smear,
+    left out of the pose)."""
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import severe_frames
+
+    spec = PadSpec.nested(ids=(7, 23, 101))
+    _, img, r = severe_frames(spec, cam, frame + 1, seed, classes=(("motion_blur", "occlusion"),))[frame]
+    assert DetectorConfig().smear_fit_min_cc <= 1
+    base = {"deblur_retry": False, "band_max_mismatch": -1}
+    off = Detector(spec, cam, DetectorConfig(**base, smear_fit_min_cc=2.0)).detect(img).pose
+    assert off is None or not off.good
+    on = Detector(spec, cam, DetectorConfig(**base)).detect(img).pose
+    assert on is not None and on.good and on.layers == (0,), on
+    assert np.linalg.norm(on.t_cp - r.t_cp) < 0.02 * np.linalg.norm(r.t_cp)
+    for bad in ({"smear_fit_min_cc": -0.1}, {"smear_fit_min_side": float("nan")}, {"smear_fit_max_blur": 0.0}):
+        with pytest.raises(ConfigError, match=next(iter(bad))):
+            DetectorConfig(**bad)
+
+
 def test_a_faint_pad_under_glare_reads_its_glared_cells_as_unknown(spec, cam):
     """On a foggy frame's normalised copy a glare blob takes the local mean, and the code cells
     under it read white: wrong. A read that fails so may pass with them unknown, as an

@@ -292,6 +292,20 @@ class DetectorConfig:
     # 8902 253 -> 259, 239 -> 242, none more; blurred clutter 168 -> 278 ms a frame, 0 false
     # poses either way (docs/detector.md, "Undoing motion blur")
     deblur_undecoded_pass: bool = True
+    # a smeared frame where nothing decoded: the CNN places a layer's corners on the smear's outer
+    # ends, and the pose comes out 5-7 % short (motion blur + occlusion, ids 7, 23, 101). Each CNN
+    # layer at least smear_fit_min_side px wide is fitted by its printed tag (align.py, ECC; glare's
+    # clipped pixels left out), sharp and smeared by each blur the frame's estimate offers that is
+    # at most smear_fit_max_blur of the side; the best fit stands where it correlates at least
+    # smear_fit_min_cc (> 1: off). The nested layers smaller than a layer so fitted, their corners
+    # still on the smear, stay out of the pose (a 37 px middle layer 5 px off on every corner
+    # flagged the fitted outer layer's pose, right to 0.3 %, for its reprojection error). A longer
+    # blur than 0.3 of the side smears what lies around the tag (unknown to the template) over a
+    # third of it: there the fits were worse than the CNN's corners (docs/detector.md, "A smeared
+    # layer fitted by its smeared code")
+    smear_fit_min_cc: float = 0.6
+    smear_fit_min_side: float = 60.0
+    smear_fit_max_blur: float = 0.3
     layer_weight_power: float = 2.0  # a layer's corners weigh (its side / the largest's)^this in the joint
     # PnP; 0 = all corners alike (the paper). Equal weights let the 5x smaller layers' corner errors
     # pull the range: p95 range error at 0.5-1.5 m 0.037-0.074 % -> 0.020-0.050 % (6 bench seeds, offline)
@@ -356,6 +370,13 @@ class DetectorConfig:
             raise ConfigError(f"band_reads_per_pass must be a whole number in [0, 64], got {self.band_reads_per_pass!r}")
         if not (np.isfinite(self.band_align_max_move) and 0 < self.band_align_max_move <= 1):
             raise ConfigError(f"band_align_max_move must be a share of the side in (0, 1], got {self.band_align_max_move}")
+        if not (np.isfinite(self.smear_fit_min_cc) and self.smear_fit_min_cc >= 0):
+            raise ConfigError(f"smear_fit_min_cc must be a correlation >= 0 (above 1: off), got {self.smear_fit_min_cc}")
+        if not (np.isfinite(self.smear_fit_min_side) and self.smear_fit_min_side >= 0):
+            raise ConfigError(f"smear_fit_min_side must be >= 0 (pixels), got {self.smear_fit_min_side}")
+        if not (np.isfinite(self.smear_fit_max_blur) and self.smear_fit_max_blur > 0):
+            raise ConfigError(f"smear_fit_max_blur must be > 0 (the blur's length over the side), "
+                              f"got {self.smear_fit_max_blur}")
         if not (np.isfinite(self.band_align_min_cc) and 0 <= self.band_align_min_cc <= 1):
             raise ConfigError(f"band_align_min_cc must be a correlation in [0, 1], got {self.band_align_min_cc}")
         if not (isinstance(self.line_corner_quads, int) and 0 <= self.line_corner_quads <= 64):
@@ -714,13 +735,20 @@ class Detector:
         if cfg.refine_corners:
             dets = [replace(d, corners=refined[i] if i in refined else d.corners if i in keep
                             else refine_corners(gray, d.corners)) for i, d in enumerate(dets)]
+        smeared = set(self._blur_aligned)  # layers placed by their code smeared as the frame is
         if dets and not any(d.decoded for d in dets) and cfg.code_align_min_cc <= 1:
             # nothing decoded: each CNN layer's corners from its printed code aligned to the frame,
             # where its cells read no worse there (align.py: the edge refinement leaves a small
-            # tag under noise, glare or an occluder a few px off, and layers disagree). Not a tracked
-            # layer: the flow's corners were within 0.5 px, the alignment's up to 1.06 (glare videos)
+            # tag under noise, glare or an occluder a few px off, and layers disagree); on a smeared
+            # frame, fitted by the code smeared alike (_smeared_fit). Not a tracked layer: the
+            # flow's corners were within 0.5 px, the alignment's up to 1.06 (glare videos)
             for i, d in enumerate(dets):
-                if d.tracked or i in self._blur_aligned:  # the sharp code's fit would undo the smeared one's
+                if d.tracked or i in smeared:  # the sharp code's fit would undo the smeared one's
+                    continue
+                sc = self._smeared_fit(gray, d.corners, d.layer, unknown)
+                if sc is not None:
+                    dets[i] = replace(d, corners=sc)
+                    smeared.add(i)
                     continue
                 ac = self._aligned(gray, d.corners, d.layer, unknown)
                 if ac is not None and self._reads_no_worse(cells, ac, d.corners, d.layer):
@@ -771,6 +799,11 @@ class Detector:
         elif sq is not None:  # a lone CNN layer squared (_squared) or read under a band: its corners for the pose
             dets[use[0]] = replace(dets[use[0]], corners=sq[2])
             und[use[0]] = cam.undistort_pixels(sq[2])
+        if smeared.intersection(use):
+            # the nested layers smaller than a layer fitted by its smeared code: their corners are
+            # still on the smear (smear_fit_min_cc in DetectorConfig), and the pose is the fitted one's
+            big = max(mean_side(und[i]) for i in smeared.intersection(use))
+            use = [i for i in use if i in smeared or mean_side(und[i]) >= big]
         if use:
             prior_R = self._prior_R(t)
             res = self._solve(dets, und, use, cam, prior_R, up_c)
@@ -1108,6 +1141,26 @@ class Detector:
             return None
         return found if code_margin(gray, found, self.pad, layer, blur) >= cfg.blur_code_margin else None
 
+    def _smeared_fit(self, gray: np.ndarray, corners: np.ndarray, layer: int,
+                     unknown: np.ndarray | None) -> np.ndarray | None:
+        """On a smeared frame, a CNN layer's corners from its printed tag fitted to the frame
+        sharp and smeared by each blur the estimate offers (smear_fit_* in DetectorConfig): the
+        best fit's where it correlates at least smear_fit_min_cc, else None (and always on a
+        frame without a straight blur, or on a layer under smear_fit_min_side px)."""
+        cfg = self.config
+        side = mean_side(corners)
+        if cfg.smear_fit_min_cc > 1 or not self._blur_seen or side < cfg.smear_fit_min_side:
+            return None
+        blurs = [b for b in self._blurs_of(gray) if b[0] <= cfg.smear_fit_max_blur * side]
+        if not blurs:
+            return None
+        mask = _shown(gray, unknown)
+        fits = [f for blur in [None, *blurs] if (f := align_to_code(gray, corners, self.pad, layer, mask, blur=blur))]
+        if not fits:
+            return None
+        found, cc = max(fits, key=lambda f: f[1])
+        return found if cc >= cfg.smear_fit_min_cc else None
+
     def _blurs_of(self, gray: np.ndarray) -> list[tuple[int, float]]:
         """[(length px, angle deg)] of the frame's straight motion blur, a candidate length each
         (deblur.py), or none where the frame passes no coherence gate; estimated once a frame."""
@@ -1253,14 +1306,9 @@ class Detector:
         """The layer's corners with its printed code aligned to the frame from ``corners``
         (align.py), or None where the alignment fails or correlates under code_align_min_cc.
         Left out of it: ``unknown`` (a foggy frame), else clipped pixels and a margin (glare)."""
-        import cv2
-
         if self.config.code_align_min_cc > 1:
             return None
-        if unknown is None and (gray >= 250).any():
-            unknown = cv2.dilate((gray >= 250).view(np.uint8), np.ones((9, 9), np.uint8)).view(bool)
-        mask = None if unknown is None else (~unknown).view(np.uint8)
-        found = align_to_code(gray, corners, self.pad, layer, mask, max_move=max_move)
+        found = align_to_code(gray, corners, self.pad, layer, _shown(gray, unknown), max_move=max_move)
         min_cc = self.config.code_align_min_cc if min_cc is None else min_cc
         return None if found is None or found[1] < min_cc else found[0]
 
@@ -1454,6 +1502,16 @@ def _two_best(ranked, have: set[int]) -> list[tuple[int, int]]:
     """(layer, corner order r) of the two best readings (``_ranked_readings``) of the layers not
     in ``have``: those a failed read tries again another way."""
     return [(k, r) for *_, k, r in ranked if k not in have][:2]
+
+
+def _shown(gray: np.ndarray, unknown: np.ndarray | None) -> np.ndarray | None:
+    """The mask (uint8, nonzero where the frame shows the pad) a code alignment fits on:
+    ``unknown`` left out (a foggy frame), else clipped pixels and a margin (glare); None: all."""
+    import cv2
+
+    if unknown is None and (gray >= 250).any():
+        unknown = cv2.dilate((gray >= 250).view(np.uint8), np.ones((9, 9), np.uint8)).view(bool)
+    return None if unknown is None else (~unknown).view(np.uint8)
 
 
 def _same_corners(a: np.ndarray, b: np.ndarray, frac: float = 0.1) -> bool:
