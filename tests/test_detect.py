@@ -1116,6 +1116,27 @@ def test_the_band_read_poses_other_pads_under_a_bar_the_plain_read_refused(cam, 
             DetectorConfig(**bad)
 
 
+def test_the_pads_own_cnn_has_its_sure_layers_read_under_a_band_too(spec, cam):
+    """The default pad's CNN names a quad's layer; a sure one whose reads fail waits for the band
+    read, after the nesting (_banded_last), as the any-pad CNN's quads do. Before that only a
+    lone accepted layer got the band read, and on a foggy frame (where every CNN layer must read)
+    none did. Glare + occlusion, occlusion + partial, occlusion, low contrast + occlusion, test
+    seeds 1-4 (10 frames each, the blur retry off): 2 of 160 gained, none lost, no wrong pose;
+    fresh default-pad draws (300 frames each) 9612 / 9622 / 9651 / 9652 +2 / 0 / +1 / +2, none
+    lost. The test runs the two (seed 1): no pose with the band read off, a right one with it on."""
+    from nestedtag.bench.severe import _judged, severe_frames
+
+    classes = (("glare", "occlusion"), ("occlusion", "partial"), ("occlusion",), ("low_contrast", "occlusion"))
+    shown = severe_frames(spec, cam, 8, 1, classes=classes)
+    dets = {on: Detector(spec, cam, DetectorConfig(deblur_retry=False, band_max_mismatch=2 if on else -1))
+            for on in (False, True)}
+    for i in (12, 30):
+        _, img, r = shown[i]
+        assert _judged(dets[False].detect(img).pose, r) is None, i
+        res = dets[True].detect(img)
+        assert _judged(res.pose, r) is True and not any(L.decoded for L in res.layers), i
+
+
 def test_a_clean_tag_has_no_occluders_band(spec, cam):
     """No ring cell reads the other way on a clean view, so no band: the banded read is the plain one."""
     from nestedtag.detect.cells import banded_readings, cell_agreement_any_order

@@ -146,8 +146,10 @@ class DetectorConfig:
     # wrong 2 / 6 / 1 / 2 as before; 0 false poses on 2000 clutter frames each pad (seeds 9511 /
     # 9512). For the pad's own CNN, a lone layer whose cells do not read (_banded_lone): default
     # pad seed 320 36 -> 40, fresh 9505 / 9506 266 -> 270, 267 -> 272, wrong 0 / 2 / 3 as before,
-    # 0 false poses on 2000 clutter frames (seed 9513) (docs/detector.md, "An occluder's band,
-    # from the rings")
+    # 0 false poses on 2000 clutter frames (seed 9513); and a sure quad it names whose reads fail,
+    # after the nesting as the any-pad CNN's (2026-12-24): fresh 9612 / 9622 / 9651 / 9652 +2 / 0
+    # / +1 / +2 of 300, none lost, 0 false poses on 3000 clutter frames (seeds 9654, 9656)
+    # (docs/detector.md, "An occluder's band, from the rings")
     band_margin: int = 6  # as line_code_margin: the family's codes differ in >= 12 cells
     band_align_max_move: float = 0.6
     band_align_min_cc: float = 0.5
@@ -928,6 +930,14 @@ class Detector:
                     ac = None if tracked or keep is not None or d.score < cfg.verifier_threshold \
                         else self._blur_read(gray, rc, d.layer)
                     if ac is None:
+                        if not (tracked or keep is not None or d.score < cfg.verifier_threshold
+                                or self._blur_seen and cfg.deblur_retry and self._blurs_of(gray)):
+                            # a sure quad of a named layer whose reads fail: read under an
+                            # occluder's band once all else is done (_banded_last), as the any-pad
+                            # CNN's are; not on a smeared frame's first pass (the restored copy
+                            # decodes more: severe seed 9612 frame 166, a band read 10 px off made
+                            # a pose 21 % off that the restored pass posed right)
+                            self._band_due.append((rc, d.corners, d.score, [(0, 0, d.layer, 0)]))
                         continue
                     self._blur_aligned.add(len(dets))
                 rc = ac
@@ -1012,7 +1022,8 @@ class Detector:
         self._squared_due = []
 
     def _banded_last(self, gray, cells, dets, refined, unknown) -> None:
-        """The sure quads _squared_last left, read under an occluder's band (_banded_reading) after
+        """The sure quads _squared_last left (and the pad's own CNN's sure quads whose reads failed,
+        _verify), read under an occluder's band (_banded_reading) after
         the nesting has predicted the layers from those found: a read that stands 30 px off took
         the middle layer that the nesting then placed right (severe seed 9501 frame 298), and was
         dropped with it. Each that reads as a layer not yet found is appended to ``dets``."""
