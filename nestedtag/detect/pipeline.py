@@ -147,8 +147,8 @@ class DetectorConfig:
     # 9512). For the pad's own CNN, a lone layer whose cells do not read (_banded_lone): default
     # pad seed 320 36 -> 40, fresh 9505 / 9506 266 -> 270, 267 -> 272, wrong 0 / 2 / 3 as before,
     # 0 false poses on 2000 clutter frames (seed 9513); and a sure quad it names whose reads fail,
-    # after the nesting as the any-pad CNN's (2026-12-24): fresh 9612 / 9622 / 9651 / 9652 +2 / 0
-    # / +1 / +2 of 300, none lost, 0 false poses on 3000 clutter frames (seeds 9654, 9656)
+    # after the nesting as the any-pad CNN's (2026-12-24): 9612 / 9622 / fresh 9651 / 9652 / 9661 /
+    # 9662 +2 / 0 / +1 / +2 / +1 / +2 of 300, none lost, 0 false poses on 3000 clutter frames (seeds 9654, 9656)
     # (docs/detector.md, "An occluder's band, from the rings")
     band_margin: int = 6  # as line_code_margin: the family's codes differ in >= 12 cells
     band_align_max_move: float = 0.6
