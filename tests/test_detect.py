@@ -646,7 +646,8 @@ def test_a_smeared_cnn_layer_is_fitted_by_its_smeared_code(cam, seed, frame):
     """smear_fit_min_cc: on a smeared frame the CNN puts a layer's corners on the smear's outer
     ends. Motion blur + occlusion frames of test seeds 1-6 (ids 7, 23, 101, 10 each): three
     without a good pose (reprojection flagged, 2.8-11 % off in range) are posed right once each
-    CNN layer is fitted by its printed tag, sharp or smeared; none lost. The test runs two of
+    CNN layer is fitted by its printed tag, sharp or smeared; none lost (seeds 7-12: 3 more, two
+    of them wrong poses before, none lost). The test runs two of
     them: flagged (4.4 % and 11 % off) with the fit off; with it on, within 2 % (measured 0.7 and
     0.8 %), on the fitted outer layer alone (the middle layer of the first, still on the smear,
     left out of the pose)."""
@@ -1121,7 +1122,8 @@ def test_the_pads_own_cnn_has_its_sure_layers_read_under_a_band_too(spec, cam):
     read, after the nesting (_banded_last), as the any-pad CNN's quads do. Before that only a
     lone accepted layer got the band read, and on a foggy frame (where every CNN layer must read)
     none did. Glare + occlusion, occlusion + partial, occlusion, low contrast + occlusion, test
-    seeds 1-4 (10 frames each, the blur retry off): 2 of 160 gained, none lost, no wrong pose;
+    seeds 1-4 (10 frames each, the blur retry off): 2 of 160 gained, none lost, no wrong pose
+    (seeds 5-6: 3 of 80);
     fresh default-pad draws (300 frames each) 9612 / 9622 / 9651 / 9652 +2 / 0 / +1 / +2, none
     lost. The test runs the two (seed 1): no pose with the band read off, a right one with it on."""
     from nestedtag.bench.severe import _judged, severe_frames

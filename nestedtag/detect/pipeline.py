@@ -937,7 +937,7 @@ class Detector:
                             # CNN's are; not on a smeared frame's first pass (the restored copy
                             # decodes more: severe seed 9612 frame 166, a band read 10 px off made
                             # a pose 21 % off that the restored pass posed right)
-                            self._band_due.append((rc, d.corners, d.score, [(0, 0, d.layer, 0)]))
+                            self._band_due.append((rc, d.corners, d.score, _named(d.layer)))
                         continue
                     self._blur_aligned.add(len(dets))
                 rc = ac
@@ -1130,7 +1130,7 @@ class Detector:
     def _banded_lone(self, gray, cells, corners, layer, unknown) -> tuple[int, int, np.ndarray] | None:
         """(layer, 0, its corners) where a lone layer of the pad's own CNN (its layer and corner
         order named), whose cells do not read, stands by _banded_reading, else None."""
-        return self._banded_reading(gray, corners, [(0, 0, layer, 0)], set(), cells, unknown)
+        return self._banded_reading(gray, corners, _named(layer), set(), cells, unknown)
 
     def _blur_read(self, gray: np.ndarray, corners: np.ndarray, layer: int) -> np.ndarray | None:
         """The layer's corners from its printed tag, smeared by the frame's motion blur, aligned to
@@ -1513,6 +1513,12 @@ def _two_best(ranked, have: set[int]) -> list[tuple[int, int]]:
     """(layer, corner order r) of the two best readings (``_ranked_readings``) of the layers not
     in ``have``: those a failed read tries again another way."""
     return [(k, r) for *_, k, r in ranked if k not in have][:2]
+
+
+def _named(layer: int) -> list[tuple[int, int, int, int]]:
+    """The ranking (as ``_ranked_readings``) of a quad whose layer and corner order the pad's
+    own CNN named: that one reading."""
+    return [(0, 0, layer, 0)]
 
 
 def _shown(gray: np.ndarray, unknown: np.ndarray | None) -> np.ndarray | None:
