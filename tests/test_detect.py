@@ -2077,3 +2077,71 @@ def test_corner_proposals_find_pads_the_other_stages_miss(spec, cam, seed):
     det = Detector(spec, cam, DetectorConfig())
     assert det._proposer is not None
     assert not any(det.detect(img).pose for img in clutter_frames(cam, 60, seed))
+
+
+def test_of_two_layers_that_disagree_the_one_whose_cells_read_stays(spec, cam):
+    """consistent_layers: two CNN layers out of line with each other, the inner one scored a
+    hair higher. By score the inner one stays (and alone, unread, it makes no pose); with the
+    outer one's cells reading as its code (``read``), the outer one does (severe seed 9701,
+    glare + occlusion: an 81 px outer layer 0.8 px off whose 42 known cells read 0 wrong lost to
+    a 16 px inner one 5 px off, both at 1.00)."""
+    from nestedtag.detect.decode import LayerDetection
+    from nestedtag.detect.layers import consistent_layers
+
+    r = render_pad(spec, cam, *look_at((0.05, 0.02, 3.0), (0, 0, 0)), 0.5)
+    outer = LayerDetection(spec.layers[0].tag_id, 0, r.layers[0].corners, False, 0.9990)
+    side = np.linalg.norm(r.layers[1].corners[1] - r.layers[1].corners[0])
+    inner = LayerDetection(spec.layers[1].tag_id, 1, r.layers[1].corners + 0.3 * side, False, 0.9995)
+    dets = [outer, inner]
+    und = [d.corners for d in dets]
+    assert consistent_layers(spec, dets, und) == ([1], [0])
+    assert consistent_layers(spec, dets, und, read=frozenset({0})) == ([0], [1])
+    inner_ok = LayerDetection(spec.layers[1].tag_id, 1, r.layers[1].corners, False, 0.9995)
+    assert consistent_layers(spec, [outer, inner_ok], [outer.corners, inner_ok.corners],
+                             read=frozenset({0})) == ([0, 1], [])  # agreeing layers both stay
+
+
+def _cells_of_another_code(spec, cam, wrong: int):
+    """A frame of the pad with its outer tag printed as the family code nearest to ours, and
+    saturated (unknown) on every cell where the two codes differ but ``wrong`` of them: read as
+    ours those show ``wrong`` mismatches, read as the other code none. (image, corners)."""
+    from nestedtag.apriltag import load_family
+    from nestedtag.geometry.quad import apply_homography, homography_from_quads
+    from nestedtag.pad import PadSpec
+
+    codes = np.array(load_family().codes, np.uint64)
+    own = spec.layers[0].tag_id
+    dist = np.bitwise_count(codes ^ codes[own])
+    dist[own] = 255
+    other = int(np.argmin(dist))
+    look = PadSpec.nested(ids=(other, *(L.tag_id for L in spec.layers[1:])))
+    r = render_pad(look, cam, *look_at((0.05, 0.02, 2.5), (0, 0, 0)), 0.5)
+    img = r.image.copy()
+    L = spec.layers[0]
+    differ = np.argwhere(L.cells() != look.layers[0].cells())
+    assert len(differ) >= 12  # the family's minimum distance
+    H = homography_from_quads(L.corners_m[:, :2], r.layers[0].corners)
+    g = L.cell_corners_m[:, :, :2]
+    centres = apply_homography(H, ((g[:-1, :-1] + g[1:, 1:]) / 2).reshape(-1, 2)).reshape(10, 10, 2)
+    cell = np.linalg.norm(r.layers[0].corners[1] - r.layers[0].corners[0]) / 6
+    for row, col in differ[wrong:]:
+        x, y = centres[row, col]
+        h = int(cell / 3)
+        img[int(y) - h:int(y) + h + 1, int(x) - h:int(x) + h + 1] = 255
+    return img, r.layers[0].corners, len(differ)
+
+
+def test_a_read_that_names_another_code_better_is_not_ours(spec, cam):
+    """code_read_unique: the outer tag's cells, where they are known, are another code's with 0
+    wrong and ours with 4 (within code_max_mismatch, 5): not a read of ours. Off, it passes (severe
+    seed 9702 frame 89: a quad 30-58 px off a 38 px tag read 5 wrong as ours and 2 as another
+    code, and made a pose 64 % off). A read with fewer wrong than any other code still passes."""
+    from nestedtag.detect.cells import best_other_code
+
+    img, corners, d = _cells_of_another_code(spec, cam, 4)
+    known, ours, other = best_other_code(img, corners, spec.layers[0])
+    assert known == 48 - (d - 4) >= 24 and ours == 4 and other == 0
+    assert not Detector(spec, cam)._code_reads(img, corners, 0)
+    assert Detector(spec, cam, DetectorConfig(code_read_unique=False))._code_reads(img, corners, 0)
+    ours_img = render_pad(spec, cam, *look_at((0.05, 0.02, 2.5), (0, 0, 0)), 0.5)
+    assert Detector(spec, cam)._code_reads(ours_img.image, ours_img.layers[0].corners, 0)

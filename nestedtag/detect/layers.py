@@ -3,8 +3,8 @@
 Each layer's four corners give a homography from the pad plane to the image;
 the outer layer's homography predicts where every inner layer must be (same
 centre, 1/5 the scale, same orientation). The largest mutually consistent set
-of layers is kept (decoded before verified, then by score); the rest are
-reported as outliers and never reach the pose.
+of layers is kept (decoded before verified, then those whose cells read as their
+code, then by score); the rest are reported as outliers and never reach the pose.
 """
 
 from __future__ import annotations
@@ -33,12 +33,15 @@ def prediction_error(pad: PadSpec, outer: LayerDetection, inner: LayerDetection,
 
 
 def consistent_layers(pad: PadSpec, dets: list[LayerDetection], undistorted: list[np.ndarray],
-                      tol: float = 0.2) -> tuple[list[int], list[int]]:
+                      tol: float = 0.2, read: frozenset = frozenset()) -> tuple[list[int], list[int]]:
     """Indices into ``dets`` of the kept and of the rejected detections.
 
     One detection per layer survives (decoded first, then the higher score); a
     set is consistent when every pair passes :func:`prediction_error` < tol,
-    predicting the smaller layer from the larger.
+    predicting the smaller layer from the larger. Of consistent sets of one size,
+    the one with the most decoded layers wins, then the most in ``read`` (indices of
+    undecoded layers whose cells read as their code: a witness the score is not), then
+    the highest score.
     """
     best_per_layer: dict[int, int] = {}
     for i, d in enumerate(dets):
@@ -54,7 +57,8 @@ def consistent_layers(pad: PadSpec, dets: list[LayerDetection], undistorted: lis
     for size in range(len(cand), 0, -1):
         for subset in itertools.combinations(cand, size):
             if all(ok_pair[p] for p in itertools.combinations(subset, 2)):
-                key = (size, sum(dets[i].decoded for i in subset), sum(dets[i].score for i in subset))
+                key = (size, sum(dets[i].decoded for i in subset), sum(i in read for i in subset),
+                       sum(dets[i].score for i in subset))
                 if key > best_key:
                     best, best_key = subset, key
         if best:
