@@ -41,7 +41,6 @@ _SIGMA = 1.1  # frame pixels: both images are smoothed by the same physical widt
 # noisy). ECC's own smoothing (one kernel in each image's pixels) blurred the template, drawn at
 # another scale, by another width, and pulled the corners 0.15-0.25 px inwards on clean renders
 # (0.24 % of range at 0.9 m); a template blurred to the frame's scale: see test_align.py
-_CUT_IN_VIEW = 0.5  # a printed tag the frame cuts is aligned (cut=True) where this much of it is in view
 _MARGIN_PPC = 6  # code_margin's template pixels per cell at most (its cost grows with the square;
 # a smear spans cells: 6 and 12 gave leads within 0.011 on seed 100's smeared layers, vs 32 codes)
 
@@ -69,14 +68,11 @@ def _template(spec: PadSpec, layer: int, ppc: int) -> tuple[np.ndarray, np.ndarr
 
 def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: int,
                   mask: np.ndarray | None = None, max_move: float = 0.35,
-                  blur: tuple[float, float] | None = None, cut: bool = False) -> tuple[np.ndarray, float] | None:
+                  blur: tuple[float, float] | None = None) -> tuple[np.ndarray, float] | None:
     """(corners (4, 2), correlation) of the layer aligned to the frame from ``corners`` (the
     layer's, in its order), or None where ECC does not converge, moves a corner by more than
     ``max_move`` of the side (it went to another structure), or where the layer's printed tag
     runs out of the frame.
-
-    cut: a printed tag the frame cuts is aligned on the part in view (ECC leaves the pixels
-    beyond the frame out), where at least _CUT_IN_VIEW of it is in view.
 
     mask : (h, w) uint8, nonzero where the frame's pixels show the pad (None: all of them).
     blur : (length px, angle deg as for ``scene.degrade.motion_blur_kernel``) of a straight
@@ -91,7 +87,7 @@ def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: i
     n = 10 * ppc - 0.5
     outline = cv2.perspectiveTransform(np.float32([[[-0.5, -0.5], [n, -0.5], [n, n], [-0.5, n]]]),
                                        cv2.getPerspectiveTransform(tc.astype(np.float32), c.astype(np.float32)))[0]
-    if not _inside(outline, gray.shape, 0.0) and not (cut and _in_view(outline, gray.shape) >= _CUT_IN_VIEW):
+    if (outline < 0).any() or (outline[:, 0] > gray.shape[1] - 1).any() or (outline[:, 1] > gray.shape[0] - 1).any():
         return None  # the printed tag runs out of the frame: what is left of it placed a 550 px one 1.3 px off
     # the frame near the tag (a side around it): ECC differentiates and warps all it is given
     x0, y0 = np.maximum(np.floor(c.min(axis=0) - side).astype(int), 0)
@@ -122,25 +118,6 @@ def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: i
     if not np.all(np.isfinite(out)) or np.linalg.norm(out - c, axis=1).max() > max_move * side:
         return None
     return out, float(cc)
-
-
-def _in_view(outline: np.ndarray, shape) -> float:
-    """The fraction of the quad ``outline`` (4, 2) inside a frame of ``shape``."""
-    import cv2
-
-    h, w = shape[:2]
-    frame = np.float32([[0, 0], [w - 1, 0], [w - 1, h - 1], [0, h - 1]])
-    quad = np.asarray(outline, np.float32)
-    if cv2.contourArea(quad, oriented=True) < 0:
-        quad = quad[::-1].copy()
-    area, _ = cv2.intersectConvexConvex(quad, frame)
-    return float(area) / max(abs(cv2.contourArea(quad)), 1e-9)
-
-
-def _inside(pts: np.ndarray, shape, margin: float) -> bool:
-    """Every point at least ``margin`` px inside a frame of ``shape``."""
-    return bool((pts >= margin).all() and (pts[:, 0] <= shape[1] - 1 - margin).all()
-                and (pts[:, 1] <= shape[0] - 1 - margin).all())
 
 
 def code_margin(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: int,
