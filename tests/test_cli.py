@@ -62,7 +62,7 @@ def test_bench_json_is_strict_json(capsys):
     hard set, one frame per class; every class and pair is reported with an interval."""
     import json
 
-    from nestedtag.bench.severe import CLASSES
+    from nestedtag.bench.severe import CLASSES, MISSES
     from nestedtag.cli import main
     from nestedtag.io import json_text
 
@@ -75,6 +75,10 @@ def test_bench_json_is_strict_json(capsys):
     r = json.loads(capsys.readouterr().out, parse_constant=refuse)
     assert set(r["by_class"]) == {"+".join(c) for c in CLASSES} and r["frames"] == len(CLASSES)
     assert all(0 <= s["pose_ci"][0] <= s["pose_ci"][1] <= 1 for s in r["by_class"].values())
+    # each frame is a right pose, a wrong one, or a miss of one kind (MISSES), some of them small
+    assert all(s["pose"] + s["wrong_pose"] + sum(s["misses"].values()) == s["frames"]
+               and set(s["misses"]) == set(MISSES) and 0 <= s["small_misses"] <= sum(s["misses"].values())
+               for s in r["by_class"].values())
     assert r["ids"] == [0, 1, 2] and r["verifier"] == "bundled, for this pad"
     # another pad: measured with the bundled any-pad model, and the report says which model ran
     assert main(["bench", "--hard", "--severe", "--frames", "1", "--clutter", "0", "--ids", "7", "23", "101",
@@ -107,6 +111,19 @@ def test_severe_video_bench_reports_each_way_of_running(capsys):
     assert "--hard --severe" in capsys.readouterr().err
     assert main(["bench", "--hard", "--severe", "--video", "--model", "m.onnx"]) == 2  # not silently ignored
     assert "drop --model" in capsys.readouterr().err
+
+
+def test_a_frame_without_a_pose_is_told_by_what_it_found():
+    """The severe bench's misses: nothing found, layers found (kept or refused) but no pose from
+    them, or a pose flagged implausible."""
+    from types import SimpleNamespace as NS
+
+    from nestedtag.bench.severe import MISSES, _miss
+
+    assert _miss(NS(pose=None, layers=(), rejected=())) == MISSES[0] == "nothing found"
+    assert _miss(NS(pose=None, layers=(), rejected=("a refused layer",))) == MISSES[1]
+    assert _miss(NS(pose=None, layers=("a kept layer",), rejected=())) == MISSES[1]
+    assert _miss(NS(pose=NS(good=False), layers=("a layer",), rejected=())) == MISSES[2]
 
 
 def test_wilson_interval_matches_the_textbook():

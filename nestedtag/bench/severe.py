@@ -55,6 +55,19 @@ def _judged(pose, r) -> bool | None:
     return bool(np.linalg.norm(pose.t_cp - r.t_cp) < 0.05 * np.linalg.norm(r.t_cp))
 
 
+# why a frame without a right pose has none (wrong poses are counted apart): no layer found at
+# all; layers found (kept or refused) but no pose from them; a pose flagged implausible
+MISSES = ("nothing found", "found but refused", "pose flagged")
+SMALL_PX = 60.0  # an outer tag under this many px wide: 6 px a cell, about where a person stops reading one
+
+
+def _miss(res) -> str:
+    """Which of MISSES a frame result without a good pose is."""
+    if res.pose is not None:
+        return MISSES[2]
+    return MISSES[1] if res.layers or res.rejected else MISSES[0]
+
+
 def parse_classes(names) -> tuple:
     """The classes named ``a`` or ``a+b`` (as the bench reports them), as tuples of CLASSES (None:
     all of them); ConfigError naming the valid ones for a name that is not one."""
@@ -124,7 +137,8 @@ def run_severe_bench(per_class: int = 20, n_clutter: int = 2000, spec: PadSpec |
 
         it = tqdm(frames, desc="severe frames", unit="frame", leave=False)
     for cls, img, r in it:
-        s = stats.setdefault(cls, {"frames": 0, "raw_pose": 0, "pose": 0, "wrong_pose": 0})
+        s = stats.setdefault(cls, {"frames": 0, "raw_pose": 0, "pose": 0, "wrong_pose": 0,
+                                   "misses": dict.fromkeys(MISSES, 0), "small_misses": 0})
         s["frames"] += 1
         ids = {d.id for d in raw.detect(img)}
         s["raw_pose"] += int(any(L.tag_id in ids for L in spec.layers))
@@ -136,6 +150,9 @@ def run_severe_bench(per_class: int = 20, n_clutter: int = 2000, spec: PadSpec |
         if ok is not None:
             s["pose"] += int(ok)
             s["wrong_pose"] += int(not ok)
+        else:
+            s["misses"][_miss(res)] += 1
+            s["small_misses"] += int(r.layers[0].width_px < SMALL_PX)
     for s in stats.values():
         s["pose_ci"] = wilson(s["pose"], s["frames"])
         s["raw_ci"] = wilson(s["raw_pose"], s["frames"])
@@ -172,6 +189,12 @@ def format_severe(r: dict) -> str:
         L.append(f"    {cls:26s} ours {100 * s['pose'] / n:5.1f} % {pct(s['pose_ci']):>10}   raw "
                  f"{100 * s['raw_pose'] / n:5.1f} % {pct(s['raw_ci']):>10}" + (
                      f"   wrong poses {s['wrong_pose']}" if s["wrong_pose"] else ""))
+    misses = {k: sum(s["misses"][k] for s in r["by_class"].values()) for k in MISSES}
+    small = sum(s["small_misses"] for s in r["by_class"].values())
+    if sum(misses.values()):
+        L.append(f"  frames without a pose: {sum(misses.values())} ("
+                 + ", ".join(f"{k} {v}" for k, v in misses.items())
+                 + f"); of them {small} with the outer tag under {SMALL_PX:.0f} px (--json: per class)")
     L.append(f"  wrong poses (range off by > 5 %): {r['wrong_poses']}; clutter: {r['false_poses']} false poses in "
              f"{r['clutter_frames']} background-only frames")
     L.append(f"  median {r['ms']:.1f} ms/frame {'with' if r.get('verifier') else 'without'} the CNN = "
