@@ -1139,6 +1139,23 @@ def test_the_pads_own_cnn_has_its_sure_layers_read_under_a_band_too(spec, cam):
         assert _judged(res.pose, r) is True and not any(L.decoded for L in res.layers), i
 
 
+def test_what_waited_for_the_restored_copy_is_read_on_the_frame_after_all(spec, cam):
+    """restored_then_captured: a first pass that left its band reads and squared quads for the
+    restored copy (a smeared frame), where that copy's pass makes no good pose either, is run
+    again on the frame as captured without the wait. Glare + occlusion and motion blur +
+    occlusion, test seeds 1-12 (10 frames each): 5 of 240 gained, none lost; fresh draws of 300
+    (docs/detector.md): +5 of 1440, none lost, no wrong pose. The test runs two (seeds 3, 4): no
+    pose with it off, a right one with it on."""
+    from nestedtag.bench.severe import _judged, severe_frames
+
+    classes = (("glare", "occlusion"), ("motion_blur", "occlusion"))
+    dets = {on: Detector(spec, cam, DetectorConfig(restored_then_captured=on)) for on in (False, True)}
+    for seed, i in ((3, 18), (4, 1)):
+        _, img, r = severe_frames(spec, cam, 10, seed, classes=classes)[i]
+        assert _judged(dets[False].detect(img).pose, r) is None, (seed, i)
+        assert _judged(dets[True].detect(img).pose, r) is True, (seed, i)
+
+
 def test_a_clean_tag_has_no_occluders_band(spec, cam):
     """No ring cell reads the other way on a clean view, so no band: the banded read is the plain one."""
     from nestedtag.detect.cells import banded_readings, cell_agreement_any_order

@@ -300,6 +300,9 @@ class DetectorConfig:
     # 8902 253 -> 259, 239 -> 242, none more; blurred clutter 168 -> 278 ms a frame, 0 false
     # poses either way (docs/detector.md, "Undoing motion blur")
     deblur_undecoded_pass: bool = True
+    restored_then_captured: bool = True  # where a smeared frame's first pass left its band reads and
+    # squared quads for the restored copy's pass and that pass made no good pose, the frame as
+    # captured once more with them (Detector._wait_for_restored)
     # a smeared frame where nothing decoded: the CNN places a layer's corners on the smear's outer
     # ends, and the pose comes out 5-7 % short (motion blur + occlusion, ids 7, 23, 101). Each CNN
     # layer at least smear_fit_min_side px wide is fitted by its printed tag (align.py, ECC; glare's
@@ -514,6 +517,8 @@ class Detector:
         self._blur_reads = 0
         self._band_reads = 0
         self._squared_due: list = []  # see _squared_last
+        self._deferred = False  # this frame's first pass left a stage for the restored copy (_wait_for_restored)
+        self._no_wait = False  # a pass that does not wait for it
         self._band_due: list = []  # see _banded_last
 
     def camera_for(self, w: int, h: int) -> Camera:
@@ -540,6 +545,7 @@ class Detector:
         before = self._state()
         self._second_opinions = 0
         self._blur_memo = None
+        self._deferred = False
         res = self._detect(image, t, up_c)
         if self._second_opinions and res.pose is not None and not res.pose.good:
             # layers the any-pad CNN accepted made the pose implausible (each alone was right, the
@@ -565,6 +571,15 @@ class Detector:
             # counted on frames with a pose too (as line_every): the first frame that loses the
             # pad after a run of good ones gets the retry at once
             self._frames_since_deblur += 1
+        if self._deferred and self.config.restored_then_captured and (res.pose is None or not res.pose.good):
+            # the stages that waited for the restored copy, whose pass found no pose either: the frame
+            # as captured again, without the wait (a bar's straight edges pass for a smear: on severe
+            # seed 9701 frame 45 the band read then ran on a ringing restored copy only, and failed)
+            self._no_wait = True
+            try:
+                res = self._again(before, res, image, t, up_c)
+            finally:
+                self._no_wait = False
         return res
 
     def _deblur_due(self, t: float | None) -> bool:
@@ -941,7 +956,7 @@ class Detector:
                         else self._blur_read(gray, rc, d.layer)
                     if ac is None:
                         if not (tracked or keep is not None or d.score < cfg.verifier_threshold
-                                or self._blur_seen and cfg.deblur_retry and self._blurs_of(gray)):
+                                or self._wait_for_restored(gray)):
                             # a sure quad of a named layer whose reads fail: read under an
                             # occluder's band once all else is done (_banded_last), as the any-pad
                             # CNN's are; not on a smeared frame's first pass (the restored copy
@@ -1061,7 +1076,7 @@ class Detector:
         layer not in ``have``, in any order (the any-pad CNN). Not on a smeared frame's first pass:
         its restored copy's pass tries, with sharper edges to refine on (without that wait,
         severe seed 101: a frame the restored pass posed right was posed 8 % off here)."""
-        if self._blur_seen and self.config.deblur_retry and self._blurs_of(gray):
+        if self._wait_for_restored(gray):
             return None
         occ = self.config.code_occluded_unknown
         if cell_agreement(cells, corners, self.pad.layers[0], data_only=True, occluded_unknown=occ)[0] \
@@ -1193,6 +1208,17 @@ class Detector:
             return None
         found, cc = max(fits, key=lambda f: f[1])
         return found if cc >= cfg.smear_fit_min_cc else None
+
+    def _wait_for_restored(self, gray: np.ndarray) -> bool:
+        """Whether a stage that places a layer it cannot read (a band read, a squared quad) waits
+        for the restored copy's pass: on a smeared frame's first pass, where the motion-blur retry
+        will run (the restored copy decodes more). Noted in ``_deferred``: where that pass makes no
+        good pose either, detect() reads the frame as captured once more without the wait
+        (restored_then_captured)."""
+        if self._no_wait or not (self._blur_seen and self.config.deblur_retry and self._blurs_of(gray)):
+            return False
+        self._deferred = True
+        return True
 
     def _blurs_of(self, gray: np.ndarray) -> list[tuple[int, float]]:
         """[(length px, angle deg)] of the frame's straight motion blur, a candidate length each
