@@ -1156,6 +1156,21 @@ def test_what_waited_for_the_restored_copy_is_read_on_the_frame_after_all(spec, 
         assert _judged(dets[True].detect(img).pose, r) is True, (seed, i)
 
 
+def test_a_restored_copys_band_read_tries_the_frame_as_captured_too(spec, cam):
+    """A bar's straight edges passed for a smear (seed 9701 frame 45, glare + occlusion): the
+    restored copy rings, and the sure 218 px outer quad the CNN found there aligned on it nowhere
+    near (18.8 px, correlation 0.31). On the frame as captured it aligns within 1.3 px (0.64), and
+    its band read passes: a right pose from the restored pass, with no layer decoded."""
+    from nestedtag.bench.severe import _judged, severe_frames
+
+    classes = (("low_contrast", "occlusion"), ("glare", "occlusion"), ("motion_blur", "occlusion"),
+               ("low_contrast", "motion_blur"))
+    _, img, r = severe_frames(spec, cam, 12, 9701, classes=classes)[45]
+    res = Detector(spec, cam).detect(img)
+    assert _judged(res.pose, r) is True and res.seen_on == "deblurred"
+    assert not any(L.decoded for L in res.layers)
+
+
 def test_a_clean_tag_has_no_occluders_band(spec, cam):
     """No ring cell reads the other way on a clean view, so no band: the banded read is the plain one."""
     from nestedtag.detect.cells import banded_readings, cell_agreement_any_order

@@ -519,6 +519,7 @@ class Detector:
         self._squared_due: list = []  # see _squared_last
         self._deferred = False  # this frame's first pass left a stage for the restored copy (_wait_for_restored)
         self._no_wait = False  # a pass that does not wait for it
+        self._captured: np.ndarray | None = None  # the frame as captured (gray), for a restored copy's band reads
         self._band_due: list = []  # see _banded_last
 
     def camera_for(self, w: int, h: int) -> Camera:
@@ -546,6 +547,7 @@ class Detector:
         self._second_opinions = 0
         self._blur_memo = None
         self._deferred = False
+        self._captured = as_gray_u8(image)
         res = self._detect(image, t, up_c)
         if self._second_opinions and res.pose is not None and not res.pose.good:
             # layers the any-pad CNN accepted made the pose implausible (each alone was right, the
@@ -1146,22 +1148,29 @@ class Detector:
         if cfg.band_max_mismatch < 0 or cfg.code_align_min_cc > 1:
             return None
         cam = self.camera_for(gray.shape[1], gray.shape[0])
+        # on a restored copy, the frame as captured too: where the blur was a bar's straight edges
+        # taken for a smear, the copy rings and the tag aligns only on the frame (seed 9701 frame 45)
+        views = [(gray, cells)]
+        if not self._blur_seen and self._captured is not None and cells is gray \
+                and self._captured.shape == gray.shape:
+            views.append((self._captured, self._captured))
         for k, r in _two_best(ranked, have):
             if self._band_reads >= cfg.band_reads_per_pass:
                 return None
             self._band_reads += 1
-            ac = self._aligned(gray, np.roll(corners, -r, axis=0), k, unknown, cfg.band_align_max_move,
-                               cfg.band_align_min_cc)
-            if ac is None or not self._whole_tag_in_view(cam.undistort_pixels(ac), k, cam, gray.shape):
-                continue
-            reads = banded_readings(cells, ac, self.pad.layers)
-            if reads is None:
-                continue
-            known, wrong = reads[k, 0]
-            others = np.delete(reads[..., 1].ravel(), k * 4)
-            if known >= cfg.code_min_known and wrong <= cfg.band_max_mismatch \
-                    and others.min() >= wrong + cfg.band_margin:
-                return k, r, ac
+            for view, view_cells in views:
+                ac = self._aligned(view, np.roll(corners, -r, axis=0), k, unknown, cfg.band_align_max_move,
+                                   cfg.band_align_min_cc)
+                if ac is None or not self._whole_tag_in_view(cam.undistort_pixels(ac), k, cam, gray.shape):
+                    continue
+                reads = banded_readings(view_cells, ac, self.pad.layers)
+                if reads is None:
+                    continue
+                known, wrong = reads[k, 0]
+                others = np.delete(reads[..., 1].ravel(), k * 4)
+                if known >= cfg.code_min_known and wrong <= cfg.band_max_mismatch \
+                        and others.min() >= wrong + cfg.band_margin:
+                    return k, r, ac
         return None
 
     def _banded_lone(self, gray, cells, corners, layer, unknown) -> tuple[int, int, np.ndarray] | None:
