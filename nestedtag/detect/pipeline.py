@@ -779,10 +779,11 @@ class Detector:
                 if ac is not None and self._reads_no_worse(cells, ac, d.corners, d.layer):
                     dets[i] = replace(d, corners=ac)
         und = [cam.undistort_pixels(d.corners) for d in dets]
-        # of two layers that disagree, the one whose cells read as its code: the CNN is as sure of
-        # a 16 px inner layer 5 px off as of the 81 px outer one whose 42 known cells read 0 wrong
-        read = frozenset(i for i, d in enumerate(dets) if not d.decoded and (
-            i in code_read or self._code_reads(cells, d.corners, d.layer))) if len(dets) > 1 else frozenset()
+        # of two CNN layers that disagree, the one whose cells read as its code: the CNN is as sure of
+        # a 16 px inner layer 5 px off as of the 81 px outer one whose 42 known cells read 0 wrong.
+        # Only where nothing decoded (a decoded layer ranks first anyway; the reads cost 0.3-0.9 ms)
+        read = frozenset(i for i, d in enumerate(dets) if i in code_read or self._code_reads(cells, d.corners, d.layer)) \
+            if len(dets) > 1 and not any(d.decoded for d in dets) else frozenset()
         kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol, read)
         # integrity: a layer the CNN accepted whose printed tag is cut by the frame edge has corners
         # the CNN had to guess (2-26 px off, measured): it is reported, but never enters the pose
