@@ -1105,7 +1105,10 @@ def test_the_band_read_poses_other_pads_under_a_bar_the_plain_read_refused(cam, 
 
     spec = PadSpec.nested(ids=ids)
     assert DetectorConfig().band_max_mismatch >= 0
-    dets = {False: Detector(spec, cam, DetectorConfig(band_max_mismatch=-1)), True: Detector(spec, cam)}
+    # without the last look at the frame as captured (restored_then_captured): there the squared
+    # quads pose frame 4 of seed 1 without the band read
+    dets = {on: Detector(spec, cam, DetectorConfig(band_max_mismatch=2 if on else -1, restored_then_captured=False))
+            for on in (False, True)}
     shown = severe_frames(spec, cam, max(frames) // 2 + 1, seed, classes=(("glare", "occlusion"), ("occlusion",)))
     for i in frames:
         _, img, r = shown[i]
@@ -1143,15 +1146,16 @@ def test_what_waited_for_the_restored_copy_is_read_on_the_frame_after_all(spec, 
     """restored_then_captured: a first pass that left its band reads and squared quads for the
     restored copy (a smeared frame), where that copy's pass makes no good pose either, is run
     again on the frame as captured without the wait. Glare + occlusion and motion blur +
-    occlusion, test seeds 1-12 (10 frames each): 5 of 240 gained, none lost; fresh draws of 300
-    (docs/detector.md): +5 of 1440, none lost, no wrong pose. The test runs two (seeds 3, 4): no
+    occlusion, test seeds 1-12 (10 frames each): 5 of 240 gained, none lost (two of them, seeds 3
+    and 7, since posed by a restored copy's band read on the frame as captured); draws of 300
+    (docs/detector.md): +5 of 1440, none lost, no wrong pose. The test runs two (seeds 4, 8): no
     pose with it off, a right one with it on."""
     from nestedtag.bench.severe import _judged, severe_frames
 
     classes = (("glare", "occlusion"), ("motion_blur", "occlusion"))
     dets = {on: Detector(spec, cam, DetectorConfig(restored_then_captured=on)) for on in (False, True)}
-    for seed, i in ((3, 18), (4, 1)):
-        _, img, r = severe_frames(spec, cam, 10, seed, classes=classes)[i]
+    for seed, i in ((4, 1), (8, 16)):
+        _, img, r = severe_frames(spec, cam, i // 2 + 1, seed, classes=classes)[i]
         assert _judged(dets[False].detect(img).pose, r) is None, (seed, i)
         assert _judged(dets[True].detect(img).pose, r) is True, (seed, i)
 
@@ -2133,47 +2137,44 @@ def test_of_two_layers_that_disagree_the_one_whose_cells_read_stays(spec, cam):
                              read=frozenset({0})) == ([0, 1], [])  # agreeing layers both stay
 
 
-def _cells_of_another_code(spec, cam, wrong: int):
-    """A frame of the pad with its outer tag printed as the family code nearest to ours, and
-    saturated (unknown) on every cell where the two codes differ but ``wrong`` of them: read as
-    ours those show ``wrong`` mismatches, read as the other code none. (image, corners)."""
-    from nestedtag.apriltag import load_family
+def _read_of(spec, cam, known: int, wrong: int):
+    """A frame of the pad whose outer tag's code cells read ``known`` known (the others saturated:
+    unknown) and ``wrong`` of those the other way (painted the ring's opposite grey). (image, corners)."""
+    from nestedtag.detect.cells import _DATA
     from nestedtag.geometry.quad import apply_homography, homography_from_quads
-    from nestedtag.pad import PadSpec
+    from nestedtag.pad import HOLE
 
-    codes = np.array(load_family().codes, np.uint64)
-    own = spec.layers[0].tag_id
-    dist = np.bitwise_count(codes ^ codes[own])
-    dist[own] = 255
-    other = int(np.argmin(dist))
-    look = PadSpec.nested(ids=(other, *(L.tag_id for L in spec.layers[1:])))
-    r = render_pad(look, cam, *look_at((0.05, 0.02, 2.5), (0, 0, 0)), 0.5)
-    img = r.image.copy()
-    L = spec.layers[0]
-    differ = np.argwhere(L.cells() != look.layers[0].cells())
-    assert len(differ) >= 12  # the family's minimum distance
+    r = render_pad(spec, cam, *look_at((0.05, 0.02, 2.5), (0, 0, 0)), 0.5)
+    img, L = r.image.copy(), spec.layers[0]
     H = homography_from_quads(L.corners_m[:, :2], r.layers[0].corners)
     g = L.cell_corners_m[:, :, :2]
     centres = apply_homography(H, ((g[:-1, :-1] + g[1:, 1:]) / 2).reshape(-1, 2)).reshape(10, 10, 2)
-    cell = np.linalg.norm(r.layers[0].corners[1] - r.layers[0].corners[0]) / 6
-    for row, col in differ[wrong:]:
-        x, y = centres[row, col]
-        h = int(cell / 3)
-        img[int(y) - h:int(y) + h + 1, int(x) - h:int(x) + h + 1] = 255
-    return img, r.layers[0].corners, len(differ)
+    h = int(np.linalg.norm(r.layers[0].corners[1] - r.layers[0].corners[0]) / 6 / 3)
+    grey = {v: int(img[int(centres[k, k][1]), int(centres[k, k][0])]) for v, k in ((0, 1), (1, 2))}  # black / white ring
+    code = [(a, b) for a, b in np.argwhere(_DATA & (L.cells() != HOLE))]
+    assert len(code) == 48
+    for n, (a, b) in enumerate(code):
+        x, y = centres[a, b].astype(int)
+        if n >= known:
+            img[y - h:y + h + 1, x - h:x + h + 1] = 255  # saturated: unknown
+        elif n < wrong:
+            img[y - h:y + h + 1, x - h:x + h + 1] = grey[0] if L.cells()[a, b] == 1 else grey[1]
+    return img, r.layers[0].corners
 
 
-def test_a_read_that_names_another_code_better_is_not_ours(spec, cam):
-    """code_read_unique: the outer tag's cells, where they are known, are another code's with 0
-    wrong and ours with 4 (within code_max_mismatch, 5): not a read of ours. Off, it passes (severe
-    seed 9702 frame 89: a quad 30-58 px off a 38 px tag read 5 wrong as ours and 2 as another
-    code, and made a pose 64 % off). A read with fewer wrong than any other code still passes."""
-    from nestedtag.detect.cells import best_other_code
+def test_a_read_that_cells_at_random_would_make_is_not_ours(spec, cam):
+    """code_read_max_chance: 25 known code cells with 5 wrong, a read cells at random make once in
+    500 (sum_{j<=5} C(25, j) / 2^25 = 2.0e-3, over the 1e-3 allowed), is not a read of ours,
+    though within code_min_known (24) and code_max_mismatch (5); off, it passes (severe seed 9702
+    frame 89: a quad 30-58 px off a 38 px tag read so and made a pose 64 % off). 33 known with 5
+    wrong (3.3e-5) and 25 with 3 (7.8e-5) still pass."""
+    from nestedtag.detect.cells import cell_agreement
 
-    img, corners, d = _cells_of_another_code(spec, cam, 4)
-    known, ours, other = best_other_code(img, corners, spec.layers[0])
-    assert known == 48 - (d - 4) >= 24 and ours == 4 and other == 0
+    img, corners = _read_of(spec, cam, 25, 5)
+    assert cell_agreement(img, corners, spec.layers[0], data_only=True) == (25, 5)
     assert not Detector(spec, cam)._code_reads(img, corners, 0)
-    assert Detector(spec, cam, DetectorConfig(code_read_unique=False))._code_reads(img, corners, 0)
-    ours_img = render_pad(spec, cam, *look_at((0.05, 0.02, 2.5), (0, 0, 0)), 0.5)
-    assert Detector(spec, cam)._code_reads(ours_img.image, ours_img.layers[0].corners, 0)
+    assert Detector(spec, cam, DetectorConfig(code_read_max_chance=1.0))._code_reads(img, corners, 0)
+    for known, wrong in ((33, 5), (25, 3)):
+        img, corners = _read_of(spec, cam, known, wrong)
+        assert cell_agreement(img, corners, spec.layers[0], data_only=True) == (known, wrong)
+        assert Detector(spec, cam)._code_reads(img, corners, 0), (known, wrong)

@@ -8,6 +8,7 @@ all kept layers (eqs. 31-35).
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 from dataclasses import dataclass, field, replace
@@ -99,12 +100,12 @@ class DetectorConfig:
     # code cells read within code_other_max cells of another code of the family (any turn) and not
     # as its own: the CNN takes a look-alike pad (other ids, nested alike) for ours; -1 turns it off
     code_other_known: int = 40
-    code_read_unique: bool = True  # a read with code_max_mismatch wrong cells or fewer passes only
-    # where no other code of the family (any turn) has fewer wrong: with 25 known cells a quad
-    # 30-58 px off a 38 px tag read 5 wrong as ours and 2 as another code, and made a pose 64 %
-    # off (severe seed 9702 frame 89, occlusion pairs). Not the reads a sure CNN quad may make
-    # with more wrong (line_code_max_mismatch): an occluder's cells read 6-8 wrong of 29-36 known
-    # there, another code 3-6, on layers 0.1-1 px off (seed 9714 frames 67, 82)
+    code_read_max_chance: float = 1e-3  # a read with code_max_mismatch wrong cells or fewer passes
+    # only where cells at random would come as near the code this seldom: k known, m wrong, the
+    # chance sum_{j<=m} C(k, j) / 2^k (24 known with 5 wrong: 3.3e-3; 33 with 5: 3.3e-5). A quad
+    # 30-58 px off a 38 px tag read 5 wrong of 25 (2.0e-3) and made a pose 64 % off (severe seed
+    # 9702 frame 89, occlusion pairs). Not the reads a sure CNN quad may make with more wrong
+    # (line_code_max_mismatch: an occluder's cells, on layers 0.1-1 px off); >= 1: off
     code_other_max: int = 3
     line_code_max_mismatch: int = 8  # a quad from line segments the CNN is sure of (verifier_threshold),
     # its sides at least line_code_min_side_px, may read this many code cells wrong (a bright bar
@@ -1007,10 +1008,9 @@ class Detector:
         rc = refine_corners(gray, corners)
         have = {d.layer for d in dets}
         ranked = self._ranked_readings(cells, rc)
-        best = self._best_reading(ranked, have, cfg.code_max_mismatch, cells, rc)
+        best = self._best_reading(ranked, have, cfg.code_max_mismatch)
         if best is None and glare_cells is not None:
-            best = self._best_reading(self._ranked_readings(glare_cells, rc), have, cfg.fog_glare_max_mismatch,
-                                      glare_cells, rc)
+            best = self._best_reading(self._ranked_readings(glare_cells, rc), have, cfg.fog_glare_max_mismatch)
         if best is None and sure_max_mismatch is not None and cfg.line_code_margin >= 0 \
                 and mean_side(rc) >= cfg.line_code_min_side_px:
             best = self._clear_reading(ranked, have, sure_max_mismatch, cfg.line_code_margin)
@@ -1090,7 +1090,7 @@ class Detector:
         for k in range(4):
             q = refine_corners(gray, squared_on_side(corners, k))
             if layer is None:
-                found = self._best_reading(self._ranked_readings(cells, q), have, self.config.code_max_mismatch, cells, q)
+                found = self._best_reading(self._ranked_readings(cells, q), have, self.config.code_max_mismatch)
             elif self._code_reads(cells, q, layer):
                 found = (layer, 0)
             else:
@@ -1113,24 +1113,23 @@ class Detector:
         return sorted((int(reads[k, r, 1]), -int(reads[k, r, 0]), k, r) for k in range(len(self.pad.layers))
                       for r in range(4))
 
-    def _best_reading(self, ranked, have: set[int], max_mismatch: int, cells=None, corners=None) -> tuple[int, int] | None:
+    def _best_reading(self, ranked, have: set[int], max_mismatch: int) -> tuple[int, int] | None:
         """(layer, corner order r) of the best reading (``_ranked_readings``) among the layers not
         in ``have`` with code_min_known cells known and at most max_mismatch wrong, else None.
-        cells, corners (what ``ranked`` was read on): with code_read_unique, None where another
-        code of the family has fewer wrong cells than that reading (_unique)."""
+        At code_max_mismatch or fewer, the read must also be one cells at random seldom make
+        (_unlikely): None where the best is not."""
         for mism, neg_known, k, r in ranked:
             if k not in have and -neg_known >= self.config.code_min_known and mism <= max_mismatch:
-                if cells is not None and not self._unique(cells, np.roll(corners, -r, axis=0), k, mism):
+                if mism <= self.config.code_max_mismatch and not self._unlikely(-neg_known, mism):
                     return None
                 return k, r
         return None
 
-    def _unique(self, cells: np.ndarray, corners: np.ndarray, layer: int, mism: int) -> bool:
-        """Whether a read of the layer with ``mism`` wrong cells on ``corners`` names it over
-        every other code of the family in any turn (none has fewer wrong); True with
-        code_read_unique off."""
-        return mism == 0 or not self.config.code_read_unique or best_other_code(
-            cells, corners, self.pad.layers[layer], self.config.code_occluded_unknown)[2] >= mism
+    def _unlikely(self, known: int, mism: int) -> bool:
+        """Whether cells at random come within ``mism`` wrong of a code on ``known`` cells no more
+        often than code_read_max_chance (sum_{j<=mism} C(known, j) / 2^known)."""
+        return self.config.code_read_max_chance >= 1 or \
+            sum(math.comb(known, j) for j in range(mism + 1)) <= self.config.code_read_max_chance * 2.0 ** known
 
     def _clear_reading(self, ranked, have: set[int], max_mismatch: int, margin: int) -> tuple[int, int] | None:
         """(layer, corner order r) of the best reading where it has at most max_mismatch wrong cells
@@ -1370,7 +1369,7 @@ class Detector:
         limit = self.config.code_max_mismatch if max_mismatch is None else max_mismatch
         if known < self.config.code_min_known or mism > limit:
             return False
-        return limit > self.config.code_max_mismatch or self._unique(gray, corners, layer, mism)
+        return limit > self.config.code_max_mismatch or self._unlikely(known, mism)
 
     def _aligned(self, gray: np.ndarray, corners: np.ndarray, layer: int,
                  unknown: np.ndarray | None, max_move: float = 0.35, min_cc: float | None = None) -> np.ndarray | None:
