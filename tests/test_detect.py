@@ -1158,6 +1158,12 @@ def test_what_waited_for_the_restored_copy_is_read_on_the_frame_after_all(spec, 
         _, img, r = severe_frames(spec, cam, i // 2 + 1, seed, classes=classes)[i]
         assert _judged(dets[False].detect(img).pose, r) is None, (seed, i)
         assert _judged(dets[True].detect(img).pose, r) is True, (seed, i)
+        assert dets[True]._deferred, (seed, i)  # the first pass waited
+        # a video frame the retry is not due on (deblur_every): nothing waits for it, and the frame
+        # is not read a second time
+        video = Detector(spec, cam, DetectorConfig(deblur_every=10**6, deblur_while_recent=False))
+        video.detect(img, t=0.0)
+        assert not video._deferred, (seed, i)
 
 
 def test_a_restored_copys_band_read_tries_the_frame_as_captured_too(spec, cam):

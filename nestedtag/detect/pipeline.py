@@ -520,6 +520,7 @@ class Detector:
         self._squared_due: list = []  # see _squared_last
         self._deferred = False  # this frame's first pass left a stage for the restored copy (_wait_for_restored)
         self._no_wait = False  # a pass that does not wait for it
+        self._restore_due = False  # whether this frame gets the motion-blur retry (detect)
         self._captured: np.ndarray | None = None  # the frame as captured (gray), for a restored copy's band reads
         self._band_due: list = []  # see _banded_last
 
@@ -548,14 +549,17 @@ class Detector:
         self._second_opinions = 0
         self._blur_memo = None
         self._deferred = False
-        self._captured = as_gray_u8(image)
-        res = self._detect(image, t, up_c)
+        gray = as_gray_u8(image)  # once a frame: every pass reads it
+        self._captured = gray
+        # whether the motion-blur retry can run on this frame: only then do stages wait for it
+        self._restore_due = self.config.deblur_retry and self._deblur_due(t)
+        res = self._detect(gray, t, up_c)
         if self._second_opinions and res.pose is not None and not res.pose.good:
             # layers the any-pad CNN accepted made the pose implausible (each alone was right, the
             # joint pose not: severe seeds 100 / 101, one frame each): the frame again without it
             fallback, self._fallback = self._fallback, None
             try:
-                res = self._again(before, res, image, t, up_c)
+                res = self._again(before, res, gray, t, up_c)
             finally:
                 self._fallback = fallback
         res.timings_ms["deblur"] = 0.0
@@ -564,7 +568,7 @@ class Detector:
             # through every stage again where it decodes or deblur_undecoded_pass (deblur.py)
             self._frames_since_deblur = 0
             t0 = time.perf_counter()
-            restored = self._deblurred(as_gray_u8(image))
+            restored = self._deblurred(gray)
             spent = (time.perf_counter() - t0) * 1e3
             res.timings_ms["total"] += spent  # and so in a second pass's total
             if restored is not None:
@@ -580,9 +584,10 @@ class Detector:
             # seed 9701 frame 45 the band read then ran on a ringing restored copy only, and failed)
             self._no_wait = True
             try:
-                res = self._again(before, res, image, t, up_c)
+                res = self._again(before, res, gray, t, up_c)
             finally:
                 self._no_wait = False
+        self._captured = None  # not the caller's frame beyond the call
         return res
 
     def _deblur_due(self, t: float | None) -> bool:
@@ -1117,19 +1122,23 @@ class Detector:
         """(layer, corner order r) of the best reading (``_ranked_readings``) among the layers not
         in ``have`` with code_min_known cells known and at most max_mismatch wrong, else None.
         At code_max_mismatch or fewer, the read must also be one cells at random seldom make
-        (_unlikely): None where the best is not."""
+        (_read_stands): None where the best is not."""
         for mism, neg_known, k, r in ranked:
             if k not in have and -neg_known >= self.config.code_min_known and mism <= max_mismatch:
-                if mism <= self.config.code_max_mismatch and not self._unlikely(-neg_known, mism):
-                    return None
-                return k, r
+                return (k, r) if self._read_stands(-neg_known, mism, max_mismatch) else None
         return None
 
-    def _unlikely(self, known: int, mism: int) -> bool:
-        """Whether cells at random come within ``mism`` wrong of a code on ``known`` cells no more
-        often than code_read_max_chance (sum_{j<=mism} C(known, j) / 2^known)."""
-        return self.config.code_read_max_chance >= 1 or \
-            sum(math.comb(known, j) for j in range(mism + 1)) <= self.config.code_read_max_chance * 2.0 ** known
+    def _read_stands(self, known: int, mism: int, limit: int) -> bool:
+        """Whether a read of ``known`` code cells, ``mism`` of them wrong, carries the code under a
+        read's ``limit`` of wrong cells: at least code_min_known known, at most ``limit`` wrong, and,
+        for a limit of code_max_mismatch or less, one cells at random come as near no more often
+        than code_read_max_chance (sum_{j<=mism} C(known, j) / 2^known). A larger limit is a sure
+        CNN quad's (line_code_max_mismatch), where an occluder's cells read wrong: not held to it."""
+        cfg = self.config
+        if known < cfg.code_min_known or mism > limit:
+            return False
+        return limit > cfg.code_max_mismatch or cfg.code_read_max_chance >= 1 or \
+            sum(math.comb(known, j) for j in range(mism + 1)) <= cfg.code_read_max_chance * 2.0 ** known
 
     def _clear_reading(self, ranked, have: set[int], max_mismatch: int, margin: int) -> tuple[int, int] | None:
         """(layer, corner order r) of the best reading where it has at most max_mismatch wrong cells
@@ -1221,10 +1230,10 @@ class Detector:
     def _wait_for_restored(self, gray: np.ndarray) -> bool:
         """Whether a stage that places a layer it cannot read (a band read, a squared quad) waits
         for the restored copy's pass: on a smeared frame's first pass, where the motion-blur retry
-        will run (the restored copy decodes more). Noted in ``_deferred``: where that pass makes no
-        good pose either, detect() reads the frame as captured once more without the wait
-        (restored_then_captured)."""
-        if self._no_wait or not (self._blur_seen and self.config.deblur_retry and self._blurs_of(gray)):
+        can run on this frame (the restored copy decodes more; in video not on every frame,
+        deblur_every). Noted in ``_deferred``: where that pass makes no good pose either, detect()
+        reads the frame as captured once more without the wait (restored_then_captured)."""
+        if self._no_wait or not (self._blur_seen and self._restore_due and self._blurs_of(gray)):
             return False
         self._deferred = True
         return True
@@ -1366,10 +1375,7 @@ class Detector:
         known, at most max_mismatch (default code_max_mismatch) wrong."""
         known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True,
                                      occluded_unknown=self.config.code_occluded_unknown)
-        limit = self.config.code_max_mismatch if max_mismatch is None else max_mismatch
-        if known < self.config.code_min_known or mism > limit:
-            return False
-        return limit > self.config.code_max_mismatch or self._unlikely(known, mism)
+        return self._read_stands(known, mism, self.config.code_max_mismatch if max_mismatch is None else max_mismatch)
 
     def _aligned(self, gray: np.ndarray, corners: np.ndarray, layer: int,
                  unknown: np.ndarray | None, max_move: float = 0.35, min_cc: float | None = None) -> np.ndarray | None:
