@@ -397,6 +397,47 @@ def test_file_camera_implies_a_dry_run(tmp_path):
     assert s["would_send"].get("SET_POSITION_TARGET_LOCAL_NED", 0) > 0
 
 
+@pytest.mark.parametrize("detect_s", [0.4, 1.3])
+def test_a_slow_detector_never_holds_up_the_set_points(tmp_path, monkeypatch, detect_s):
+    """A frame with nothing to decode goes through every retry: 0.2-1 s on 2 cores. The detector
+    ran inside the control tick, so such frames cut the set-point stream to 1-5 Hz. It runs on
+    its own thread now: the stream keeps the control rate (20 Hz), each pose is fused at its
+    frame's capture time, and a pose back more than max_pose_age_s (1 s) late is refused."""
+    import time
+
+    import cv2
+
+    from nestedtag.detect import Detector
+    from nestedtag.flight.fly import FlightOptions, fly
+
+    spec, cam = PadSpec.nested(), Camera.default()
+    video = tmp_path / "pad.mp4"  # 5 s at 30 frames/s: the flight (3 s) ends before the file
+    frame = cv2.cvtColor(_frame_of_pad(cam, spec, np.array([0, 0, 5.0]), np.zeros(3)), cv2.COLOR_GRAY2BGR)
+    w = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"mp4v"), 30, (cam.width, cam.height))
+    for _ in range(150):
+        w.write(frame)
+    w.release()
+    plain = Detector.detect
+
+    def slow(self, *a, **kw):
+        time.sleep(detect_s)
+        return plain(self, *a, **kw)
+
+    monkeypatch.setattr(Detector, "detect", slow)
+    emu = AutopilotEmulator("ardupilot").start()
+    try:
+        s = fly(FlightOptions(connect=f"udpout:127.0.0.1:{emu.port}", camera=str(video), wait_s=5, max_time_s=3,
+                              log=str(tmp_path / "log.jsonl")), spec, cam, get_controller("tuned"), verifier=None)
+    finally:
+        emu.close()
+    rate = s["would_send"].get("SET_POSITION_TARGET_LOCAL_NED", 0) / 3.0
+    assert rate >= 12, s  # inside the tick: 1 / detect_s at most (2.5 and 0.8 Hz)
+    if detect_s < FlyConfig().max_pose_age_s:
+        assert s["vision_fixes"] > 0 and "late" not in s["refused"], s
+    else:
+        assert s["vision_fixes"] == 0 and s["refused"]["late"] >= 2, s
+
+
 def test_sim_camera_needs_the_sim_boat(tmp_path):
     from nestedtag.flight.fly import FlightOptions, fly
 

@@ -10,12 +10,21 @@ logged once; the table with timings is in docs/guidance.md, "Flying a real autop
   set-point goes out, so the autopilot's own failsafe acts (GUIDED brakes after 3 s, PX4
   leaves OFFBOARD);
 - NaN/inf in telemetry, a pose, a boat fix or a set-point: refused at that boundary;
-- a frame stamped in the future, older than 0.3 s when processed, or with no vehicle state
-  at its capture time: refused, so it is never a fix and never counts toward "pad locked";
+- a frame stamped in the future, older than 0.3 s when handed to the detector, or with no
+  vehicle state at its capture time: refused, so it is never a fix and never counts toward
+  "pad locked";
+- a pose that came back more than ``max_pose_age_s`` (1 s) after its frame was captured:
+  refused (counted as ``late``); the estimator fuses a later one at its capture time;
 - the autopilot not in GUIDED / OFFBOARD: set-points stream (PX4 needs that to switch) but
   the internal model does not integrate;
 - no autopilot within ``--wait`` s, or a required message missing after it was asked
   for: one-line error, exit 2.
+
+The detector runs beside the control loop, never inside it (:meth:`FlightLoop.run`): a frame
+with nothing to decode goes through every retry and can take 0.2-1 s on 2 cores, and the
+set-points must still go out at the control rate. A frame is handed over only when the
+detector is free, so it always reads the newest one; its pose is fused at its capture time.
+Stepped by hand (:meth:`FlightLoop.step`: the tests, the simulator) it runs in the tick.
 """
 
 from __future__ import annotations
@@ -25,6 +34,7 @@ import math
 import threading
 import time
 from collections import Counter, deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -56,7 +66,8 @@ class FlyConfig:
     boat_latency_s: float = 0.25
     position_timeout_s: float = 0.5
     attitude_timeout_s: float = 0.5
-    max_frame_age_s: float = 0.3  # a frame older than this when it is processed is no fix
+    max_frame_age_s: float = 0.3  # a frame older than this when handed to the detector is no fix
+    max_pose_age_s: float = 1.0  # a pose back later than this after its frame's capture is no fix
     future_tolerance_s: float = 0.02  # clocks of one machine: a frame "from the future" is a bug upstream
     telemetry_check_s: float = 3.0  # after asking for telemetry, how long until its rates are judged
     finish_after_touchdown_s: float = 2.0
@@ -71,7 +82,8 @@ class FlyConfig:
         check_range("FlyConfig", "rate_hz (--rate)", self.rate_hz, 1.0, 100.0)
         check_positive("FlyConfig", velocity_lead_s=self.velocity_lead_s, boat_gps_std_m=self.boat_gps_std_m,
                        position_timeout_s=self.position_timeout_s, attitude_timeout_s=self.attitude_timeout_s,
-                       max_frame_age_s=self.max_frame_age_s, telemetry_check_s=self.telemetry_check_s)
+                       max_frame_age_s=self.max_frame_age_s, max_pose_age_s=self.max_pose_age_s,
+                       telemetry_check_s=self.telemetry_check_s)
         check_non_negative("FlyConfig", boat_latency_s=self.boat_latency_s,
                            future_tolerance_s=self.future_tolerance_s,
                            finish_after_touchdown_s=self.finish_after_touchdown_s)
@@ -147,6 +159,8 @@ class FlightLoop:
         self._descent: deque = deque()
         self.frames = self.poses = self.fixes = 0
         self.max_stray_m: float | None = None
+        self._vision_pool: ThreadPoolExecutor | None = None  # set by run(): the detector's own thread
+        self._in_vision: tuple[float, object, Future] | None = None  # (capture t, state then, the detection)
 
     # -- reporting
 
@@ -210,7 +224,8 @@ class FlightLoop:
                     self.loop.add_gps(t_fix, xy, cfg.boat_gps_std_m)
                 else:
                     self._refuse("future", "a boat fix stamped in the future")
-        if self.sim_camera is not None and st is not None:
+        self._collect_vision(now)
+        if self.sim_camera is not None and st is not None and self.vision_idle:
             frame, frame_t = self.sim_camera.capture(st), now
         if frame is not None:
             self._vision(now, frame, frame_t)
@@ -237,6 +252,11 @@ class FlightLoop:
                     f"{self.link.profile.name}, {'dry run: nothing is sent' if self.link.dry_run else 'live'}",
                     logging.INFO)
 
+    @property
+    def vision_idle(self) -> bool:
+        """True when the detector can take a frame (always, stepped by hand)."""
+        return self._in_vision is None
+
     def _vision(self, now: float, frame: np.ndarray, frame_t: float | None) -> None:
         cfg = self.cfg
         self.frames += 1
@@ -253,10 +273,27 @@ class FlightLoop:
         if at is None:
             self._refuse("no_state", "a frame with no vehicle state at its capture time")
             return
-        m = self.camera.mount
         # the world's up in the camera frame: breaks a planar-twin tie for a far, level pad
-        res = self.detector.detect(frame, frame_t, up_c=m.R_bc.T @ (at.R_wb.T @ np.array([0.0, 0.0, 1.0])))
-        pose = res.pose
+        up_c = self.camera.mount.R_bc.T @ (at.R_wb.T @ np.array([0.0, 0.0, 1.0]))
+        if self._vision_pool is None:
+            self._use_pose(now, frame_t, at, self.detector.detect(frame, frame_t, up_c=up_c).pose)
+        else:
+            self._in_vision = (frame_t, at, self._vision_pool.submit(self.detector.detect, frame, frame_t, up_c=up_c))
+
+    def _collect_vision(self, now: float) -> None:
+        """A detection the detector's thread has finished: its pose goes to the loop now."""
+        if self._in_vision is None or not self._in_vision[2].done():
+            return
+        frame_t, at, done = self._in_vision
+        self._in_vision = None
+        res = done.result()  # an exception in the detector is one here, as it would be stepped by hand
+        if now - frame_t > self.cfg.max_pose_age_s:
+            self._refuse("late", f"a pose {now - frame_t:.3f} s after its frame's capture (limit "
+                                 f"{self.cfg.max_pose_age_s:g} s; the machine is too slow for the detector?)")
+            return
+        self._use_pose(now, frame_t, at, res.pose)
+
+    def _use_pose(self, now: float, frame_t: float, at, pose) -> None:
         if pose is None:
             return
         self.poses += 1
@@ -266,6 +303,7 @@ class FlightLoop:
         if not getattr(pose, "good", True):
             self._refuse("pose_flagged", "a pose the detector flagged as implausible")
             return
+        m = self.camera.mount
         if self.loop.add_vision(frame_t, pose.t_cp, pose.cov[3:, 3:], at.q, at.R_wb, m.R_bc, m.t_bc_m):
             self.fixes += 1
         target_b = m.R_bc @ pose.t_cp + m.t_bc_m  # the pad from the body origin, FRD
@@ -370,13 +408,17 @@ class FlightLoop:
         """Pace ``step`` at the control rate until touchdown (+ a moment) or ``max_time_s``;
         ``source``: a frame source read on its own thread (None with the SITL camera)."""
         reader = FrameReader(source) if source is not None else None
+        self._vision_pool = ThreadPoolExecutor(1, thread_name_prefix="nestedtag-fly-detector")
         period = 1.0 / self.cfg.rate_hz
         t0 = time.monotonic()
         next_t = t0
         self.start_telemetry(t0)
         try:
             while not self.finished and (max_time_s is None or time.monotonic() - t0 < max_time_s):
-                ft, frame = reader.take() if reader is not None else (None, None)
+                self._collect_vision(time.monotonic())
+                # a frame only for a free detector: the newest one waits in the reader until then
+                took = reader is not None and self.vision_idle
+                ft, frame = reader.take() if took else (None, None)
                 self.step(time.monotonic(), frame, ft)
                 next_t += period
                 delay = next_t - time.monotonic()
@@ -384,9 +426,11 @@ class FlightLoop:
                     time.sleep(delay)
                 else:
                     next_t = time.monotonic()  # overran: do not try to catch up with a burst of ticks
-                if reader is not None and reader.ended and frame is None and not getattr(source, "live", False):
-                    break  # a file source has run out
+                if took and reader.ended and frame is None and not getattr(source, "live", False):
+                    break  # a file source has run out (and nothing of it is still in the detector)
         finally:
+            self._vision_pool.shutdown(wait=True, cancel_futures=True)  # no detection outlives the run
+            self._vision_pool, self._in_vision = None, None
             if reader is not None and not reader.stop():
                 self._event("the camera reader did not stop within 5 s; the capture is left open")
                 source.abandoned = True
