@@ -191,9 +191,14 @@ def test_detect_mcap_matches_its_jsonl(bags, tmp_path):
     assert json.loads(meta["nestedtag.summary"]["frames"]) == N
 
 
-def test_land_mcap(tmp_path):
+def test_land_cli_json_and_mcap(tmp_path, capsys):
+    """One simulated landing through the CLI (the calm scenario, the paper's gains): the JSON
+    summary, and the flight as an MCAP (one run serves both: a landing costs about 40 s)."""
     mc = tmp_path / "land.mcap"
-    assert main(["land", "--sim", "--scenario", "calm", "--json", "--mcap", str(mc)]) == 0
+    assert main(["land", "--sim", "--scenario", "calm", "--controller", "paper", "--json", "--mcap", str(mc)]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["landed"] and s["scenario"] == "calm" and s["controller"] == "paper"
+    assert s["touchdown_error_m"] < 0.1 and s["touchdown_speed_mps"] < 0.7 and s["vision_frames"] > 50
     counts, schemas, _, meta = _read_mcap(mc)
     ticks = json.loads(meta["nestedtag.summary"]["ticks"])
     assert counts["/guidance"] == ticks and counts["/tf"] == 2 * ticks

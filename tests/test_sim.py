@@ -42,13 +42,8 @@ def test_campaign_summary_counts():
 
 
 @pytest.mark.slow
-def test_land_cli_json(capsys, tmp_path):
-    import json
-
-    rc = main(["land", "--sim", "--scenario", "calm", "--controller", "paper", "--json"])
-    s = json.loads(capsys.readouterr().out)
-    assert rc == 0 and s["landed"] and s["scenario"] == "calm" and s["controller"] == "paper"
-    assert s["touchdown_error_m"] < 0.1 and s["touchdown_speed_mps"] < 0.7 and s["vision_frames"] > 50
+def test_land_cli_refuses_what_it_does_not_know(capsys):
+    """A landing through the CLI, JSON and MCAP: test_flightdata.test_land_cli_json_and_mcap."""
     with pytest.raises(SystemExit):
         main(["land", "--bogus"])
     assert main(["land", "--sim", "--scenario", "stormy"]) == 2
