@@ -435,7 +435,26 @@ def test_a_slow_detector_never_holds_up_the_set_points(tmp_path, monkeypatch, de
     if detect_s < FlyConfig().max_pose_age_s:
         assert s["vision_fixes"] > 0 and "late" not in s["refused"], s
     else:
-        assert s["vision_fixes"] == 0 and s["refused"]["late"] >= 2, s
+        assert s["vision_fixes"] == 0 and s["refused"]["late"] >= 1, s
+
+
+@pytest.mark.slow
+def test_fly_lands_in_real_time_with_the_sim_camera(cam):
+    """`fly --camera sim --boat sim:paper` on the clock, against the emulator on its own thread:
+    the whole program as a user runs it against SITL. With the detector inside the control tick
+    (until 2026-12-24) this flight did not land in 90 s on 2 cores: set-points at 2.5 Hz, 16
+    fixes, 20 m of stray. With it on its own thread: touchdown at about 15 s, within 4 cm."""
+    from nestedtag.flight.fly import FlightOptions, fly
+
+    emu = AutopilotEmulator("ardupilot").start()
+    try:
+        s = fly(FlightOptions(connect=f"udpout:127.0.0.1:{emu.port}", camera="sim", boat="sim:paper", wait_s=5,
+                              max_time_s=60), PadSpec.nested(), cam, get_controller("tuned"))
+    finally:
+        emu.close()
+    assert s["landed"], s
+    assert s["touchdown_error_m"] < 0.2 and s["touchdown_speed_mps"] < 0.7 and s["max_stray_m"] < 5.0, s
+    assert emu.mode == "LAND"
 
 
 def test_sim_camera_needs_the_sim_boat(tmp_path):

@@ -11,6 +11,7 @@ from nestedtag.guidance import (
     Measurement,
     Mode,
     Procedure,
+    ProcedureConfig,
     TargetEstimator,
     VerticalController,
     VerticalGains,
@@ -240,6 +241,33 @@ def test_procedure_two_steps_and_failsafes():
     assert sp.max_descent is None and q.losses == 0
     sp = q.update(0.1, 0.02, -0.01, False, -1.0, True)
     assert q.mode == Mode.TOUCHDOWN
+
+
+@pytest.mark.parametrize("every", [1, 2, 4])
+def test_a_camera_slower_than_the_control_rate_still_locks_the_pad(every):
+    """A fix on every 2nd or 4th tick (a 10 or 5 frames/s camera at 20 Hz, or a detector on its
+    own thread): the lock counts fixes with no gap over lost_after_s, so the descent starts. It
+    counted fixes on consecutive ticks, and such a camera never locked the pad. A gap longer than
+    lost_after_s still starts the count again."""
+    p = Procedure()
+    t, last = 0.0, None
+    for k in range(200):
+        fix = k % every == 0
+        last = t if fix else last
+        p.update(t, 1.0, 8.0, fix, last, False)
+        t += 0.05
+        if p.mode == Mode.DESCEND:
+            break
+    assert p.mode == Mode.DESCEND, every
+    assert t <= p.config.dwell_s + every * p.config.lock_frames * 0.05 + 0.1
+    q = Procedure(ProcedureConfig(lock_frames=3))
+    t = 0.0
+    for k in range(60):  # a fix every 8th tick: 0.4 s apart, each gap a loss
+        fix = k % 8 == 0
+        last = t if fix else last
+        q.update(t, 1.0, 8.0, fix, last, False)
+        t += 0.05
+    assert q.mode == Mode.TRACK
 
 
 def test_nav_filter_averages_noise_and_follows_bias(rng):

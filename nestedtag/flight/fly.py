@@ -226,7 +226,8 @@ class FlightLoop:
                     self._refuse("future", "a boat fix stamped in the future")
         self._collect_vision(now)
         if self.sim_camera is not None and st is not None and self.vision_idle:
-            frame, frame_t = self.sim_camera.capture(st), now
+            # drawn where it is detected: close to the deck a frame takes up to 0.4 s to render
+            frame, frame_t = self.sim_camera.shot(st), now
         if frame is not None:
             self._vision(now, frame, frame_t)
         if fresh != self._fresh_was:
@@ -257,7 +258,8 @@ class FlightLoop:
         """True when the detector can take a frame (always, stepped by hand)."""
         return self._in_vision is None
 
-    def _vision(self, now: float, frame: np.ndarray, frame_t: float | None) -> None:
+    def _vision(self, now: float, frame, frame_t: float | None) -> None:
+        """A frame (an image, or the SITL camera's capture to render) to the detector."""
         cfg = self.cfg
         self.frames += 1
         if frame_t is None or not math.isfinite(frame_t):
@@ -275,10 +277,13 @@ class FlightLoop:
             return
         # the world's up in the camera frame: breaks a planar-twin tie for a far, level pad
         up_c = self.camera.mount.R_bc.T @ (at.R_wb.T @ np.array([0.0, 0.0, 1.0]))
+        def detect():
+            return self.detector.detect(frame() if callable(frame) else frame, frame_t, up_c=up_c)
+
         if self._vision_pool is None:
-            self._use_pose(now, frame_t, at, self.detector.detect(frame, frame_t, up_c=up_c).pose)
+            self._use_pose(now, frame_t, at, detect().pose)
         else:
-            self._in_vision = (frame_t, at, self._vision_pool.submit(self.detector.detect, frame, frame_t, up_c=up_c))
+            self._in_vision = (frame_t, at, self._vision_pool.submit(detect))
 
     def _collect_vision(self, now: float) -> None:
         """A detection the detector's thread has finished: its pose goes to the loop now."""

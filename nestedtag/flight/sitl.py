@@ -98,6 +98,12 @@ class SimCamera:
 
     def capture(self, state: StateSample) -> np.ndarray | None:
         """The frame at ``state.t``; None while the boat is not placed or the pad is behind the camera."""
+        draw = self.shot(state)
+        return None if draw is None else draw()
+
+    def shot(self, state: StateSample):
+        """The frame at ``state.t`` to draw: a call that renders it (close to the deck that takes
+        up to 0.4 s, so ``fly`` draws it on the detector's thread), or None as for ``capture``."""
         if not self.boat.started:
             return None
         pad_w, _, R_wp = self.boat.pad_pose(state.t)
@@ -106,4 +112,4 @@ class SimCamera:
         if t_cp[2] <= 0.05:
             return None
         self.frames += 1
-        return render_pad(self.pad, self.camera, R_cp, t_cp, self.background, supersample=1).image
+        return lambda: render_pad(self.pad, self.camera, R_cp, t_cp, self.background, supersample=1).image

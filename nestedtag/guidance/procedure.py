@@ -34,7 +34,9 @@ class ProcedureConfig:
     sigma_m: float = 1.5  # horizontal error to start descending (section IV-B)
     dwell_s: float = 1.0  # ... held this long (a lightly damped loop passes through sigma and overshoots)
     retrack_m: float = 3.0  # in DESCEND, an error beyond this goes back to TRACK
-    lock_frames: int = 5  # consecutive vision fixes that make a lock
+    lock_frames: int = 5  # vision fixes that make a lock, none more than lost_after_s after the last
+    # (not fixes on consecutive ticks: a camera slower than the control rate, or a detector on its
+    # own thread, leaves ticks without a new frame, and a 15 frames/s camera never locked at 20 Hz)
     lost_after_s: float = 0.3  # no vision fix for this long: the pad is lost
     hold_after_s: float = 0.5
     climb_after_s: float = 2.0
@@ -111,10 +113,13 @@ class Procedure:
                last_vision_t: float | None, contact: bool) -> Setpoint:
         """Advance the state machine; returns the vertical set-point for this tick."""
         c = self.config
-        self._streak = self._streak + 1 if vision_fix else 0
         since = float("inf") if last_vision_t is None else t - last_vision_t
         if since < -0.05:
             since = float("inf")  # a fix "from the future" is a clock error, never a fresh fix
+        if vision_fix:
+            self._streak += 1
+        elif since > c.lost_after_s:
+            self._streak = 0
         if contact and self.mode != Mode.TOUCHDOWN:
             self._go(t, Mode.TOUCHDOWN, f"contact at relative height {rel_height_m:.2f} m")
         if self.mode == Mode.TOUCHDOWN:
