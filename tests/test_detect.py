@@ -711,6 +711,30 @@ def test_cnn_only_pose_covariance_is_widened(spec, cam, seed):
         DetectorConfig(cnn_cov_scale=0.5)
 
 
+def test_a_lone_layer_no_square_could_have_made_is_flagged(cam):
+    """A lone layer's four corners leave two of their eight coordinates to spare, so the fit's
+    residual is about half what the same corner noise leaves on a three-layer pose: its limit is
+    single_layer_reproj_scale (0.7) of any pose's. Severe seed 9812 frame 47 (ids 7, 23, 101,
+    glare): a line quad the CNN was sure of, one corner run 65 px up the glare blob's edge, made a
+    good pose 24 % off at 4.06 px on a 154 px tag (limit 4.6). Right lone-layer poses of seeds
+    9812 / 9813 left at most 2.18 px (141 px tag); at 0.58 (the residual's own ratio) one right
+    pose (1.89 px, 65 px tag, seed 9822) was flagged, at 0.7 none."""
+    from nestedtag import PadSpec
+    from nestedtag.bench.severe import _judged, severe_frames
+
+    spec = PadSpec.nested(ids=[7, 23, 101])
+    cls, img, r = severe_frames(spec, cam, 4, 9812)[47]
+    assert cls == "glare"
+    loose = Detector(spec, cam, DetectorConfig(single_layer_reproj_scale=1.0)).detect(img).pose
+    assert loose.layers == (0,) and _judged(loose, r) is False and loose.reproj_px > 4.0
+    pose = Detector(spec, cam).detect(img).pose
+    assert DetectorConfig().single_layer_reproj_scale == 0.7
+    assert pose is not None and not pose.good and any("reprojection" in f for f in pose.flags)
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ConfigError, match="single_layer_reproj_scale"):
+            DetectorConfig(single_layer_reproj_scale=bad)
+
+
 def test_poses_from_adverse_frames_carry_a_covariance_that_covers_them(spec, cam):
     """A pose with no decoded layer, or found on a restored (deblurred) or contrast-normalised
     copy of the frame, adds (adverse_range_sd x range)^2 per axis to its position covariance;

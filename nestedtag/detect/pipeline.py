@@ -233,6 +233,11 @@ class DetectorConfig:
     outlier_ratio: float = 4.0  # ... and by this many times the decoded layers' residual is dropped
     max_reproj_px: float = 1.5  # a pose is flagged (not good) beyond this RMS ...
     max_reproj_frac: float = 0.02  # ... plus this share of its smallest layer's side (blur grows with size)
+    single_layer_reproj_scale: float = 0.7  # a lone layer's limit times this: its 4 corners leave
+    # 2 of 8 coordinates to spare, so corner noise leaves about half the RMS it leaves on three
+    # layers (18 of 24), sqrt(2/8) / sqrt(18/24) = 0.58. A line quad with one corner run 65 px up a
+    # glare blob made a good pose 24 % off at 4.06 px (limit 4.6; seed 9812 frame 47); at 0.58 a
+    # right one at 1.89 px on a 65 px tag was flagged (9822), at 0.7 none of 2700 frames (9811-9833)
     # fog, haze, dusk: when nothing decodes in a frame whose grey levels span less than
     # low_contrast_span (1st-99th percentile), decode again on a denoised, locally normalised
     # copy (docs/detector.md, Low contrast); the rest of the frame's stages then use that copy
@@ -339,6 +344,9 @@ class DetectorConfig:
             if not isinstance(tier, LargeFrames):
                 raise ConfigError(f"large_frames must hold LargeFrames(min_width_px, quad_decimate, nthreads), "
                                   f"got {tier!r}")
+        if not (np.isfinite(self.single_layer_reproj_scale) and 0 < self.single_layer_reproj_scale <= 1):
+            raise ConfigError(f"single_layer_reproj_scale must be in (0, 1] (1: a lone layer's limit as any pose's), "
+                              f"got {self.single_layer_reproj_scale}")
         if not 0 <= self.layer_weight_power <= 8:
             raise ConfigError(f"layer_weight_power must be in [0, 8], got {self.layer_weight_power}")
         if not self.deblur_sharp_ratio >= 0:
@@ -1530,6 +1538,8 @@ class Detector:
         corner noise gives for layers of this size (a wrong corner, a wrong layer)."""
         smallest = min(mean_side(q) for q in layers_px)
         limit = self.config.max_reproj_px + self.config.max_reproj_frac * smallest
+        if len(layers_px) == 1:
+            limit *= self.config.single_layer_reproj_scale
         return (f"reprojection {res.reproj_px:.2f} px > {limit:.2f} px",) if res.reproj_px > limit else ()
 
     def _prior_R(self, t: float | None) -> np.ndarray | None:
