@@ -632,8 +632,9 @@ def test_a_smeared_pad_whose_cells_do_not_read_is_placed_by_its_smeared_code(spe
     its cells unreadable, stands where its layer's code smeared by the frame's blur fits the
     frame and beats every other code of the family. Motion blur (+ occlusion), glare +
     occlusion, occlusion, 10 frames each, seeds 1-10: +5 right poses (one lost), no wrong more;
-    seeds 11-20: +0, +2 wrong, hence off by default. The test takes seeds 1 and 9 (+1 / +2, none
-    wrong): it shows the read finds layers, not that it pays on every draw."""
+    seeds 11-20: +0, +2 wrong, hence off by default. The test takes seeds 1 and 9 (+1 / +2 then,
+    +1 / +1 with the stages of 2026-12-24: frames 32 and 20; none wrong): it shows the read finds
+    layers, not that it pays on every draw."""
     classes = (("motion_blur", "occlusion"), ("motion_blur",), ("glare", "occlusion"), ("occlusion",))
     counts = _severe_ab(cam, [(spec, seed, classes) for seed in (1, 9)], blur_code_margin=(-1.0, 0.0))
     assert DetectorConfig().blur_code_margin < 0
