@@ -224,7 +224,6 @@ class FlightLoop:
                     self.loop.add_gps(t_fix, xy, cfg.boat_gps_std_m)
                 else:
                     self._refuse("future", "a boat fix stamped in the future")
-        self._collect_vision(now)
         if self.sim_camera is not None and st is not None and self.vision_idle:
             # drawn where it is detected: close to the deck a frame takes up to 0.4 s to render
             frame, frame_t = self.sim_camera.shot(st), now
@@ -434,7 +433,8 @@ class FlightLoop:
                 if took and reader.ended and frame is None and not getattr(source, "live", False):
                     break  # a file source has run out (and nothing of it is still in the detector)
         finally:
-            self._vision_pool.shutdown(wait=True, cancel_futures=True)  # no detection outlives the run
+            # a detection still running finishes on its own; its result is never read
+            self._vision_pool.shutdown(wait=False, cancel_futures=True)
             self._vision_pool, self._in_vision = None, None
             if reader is not None and not reader.stop():
                 self._event("the camera reader did not stop within 5 s; the capture is left open")
