@@ -457,6 +457,22 @@ def test_fly_lands_in_real_time_with_the_sim_camera(cam):
     assert emu.mode == "LAND"
 
 
+@pytest.mark.parametrize("deck_alt, refused", [(0.0, True), (0.35, True), (0.4, False)])
+def test_a_heaving_sim_deck_must_clear_the_ground(deck_alt, refused):
+    """sim:rough heaves 0.3 m: at --deck-alt 0 its troughs lie under the ground of the autopilot's
+    simulator, which the vehicle hits first (ArduPilot SITL, 2026-12-24: 1.8 m off the pad). Refused
+    before anything connects; 0.1 m of clearance (0.4 m) is let through to the link."""
+    from nestedtag.flight.fly import FlightOptions, fly
+
+    opts = FlightOptions(connect="udpout:127.0.0.1:9", camera="sim", boat="sim:rough", deck_alt_m=deck_alt, wait_s=0.2)
+    if refused:
+        with pytest.raises(ConfigError, match=r"sim:rough heaves its deck \+-0.3 m .* --deck-alt 0.4 or more"):
+            fly(opts, PadSpec.nested(), Camera.default(), get_controller("tuned"))
+    else:
+        with pytest.raises(LinkError):  # past the check: no autopilot on that port
+            fly(opts, PadSpec.nested(), Camera.default(), get_controller("tuned"))
+
+
 def test_sim_camera_needs_the_sim_boat(tmp_path):
     from nestedtag.flight.fly import FlightOptions, fly
 

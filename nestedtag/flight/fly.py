@@ -499,6 +499,8 @@ def fly(opts: FlightOptions, pad: PadSpec, camera: Camera, controller, verifier=
         boat = open_boat(opts.boat, opts.seed)
         if boat is not None:
             stack.callback(boat.close)
+        if isinstance(boat, SimBoat):
+            boat.check_deck(opts.deck_alt_m)  # before anything flies: a deck out of the vehicle's reach
         sim_camera, source = None, None
         if opts.camera == "sim":
             if not isinstance(boat, SimBoat):

@@ -32,6 +32,8 @@ from .clock import StateSample
 
 __all__ = ["SimBoat", "SimCamera", "parse_sim_boat"]
 
+GROUND_CLEARANCE_M = 0.1  # a heaving deck's troughs stay this far above the ground (check_deck)
+
 
 def parse_sim_boat(spec: str) -> Scenario:
     """``sim`` or ``sim:SCENARIO`` -> the scenario (default ``paper``)."""
@@ -53,6 +55,24 @@ class SimBoat:
     @property
     def started(self) -> bool:
         return self.boat is not None
+
+    def check_deck(self, deck_alt_m: float) -> None:
+        """Refuse a deck whose wave troughs reach the ground (ConfigError).
+
+        The autopilot's simulator (or the field under a real vehicle) has its ground flat at the
+        home altitude, local z = 0, and knows nothing of our boat. A deck that heaves below it is
+        out of the vehicle's reach: the vehicle lands on that ground first, off the deck, while
+        the boat sails on. Against ArduPilot SITL with ``sim:rough`` (heave 0.3 m) at
+        ``--deck-alt 0`` it hit the ground 0.25 m above a trough, our guidance chased the boat
+        along the ground until ArduPilot's land detector spoke 1.5 s later, and the touchdown
+        was 1.8 m off the pad; at ``--deck-alt 0.5``, 0.5 cm (docs/sitl.md)."""
+        heave = self.scenario.heave_amp_m
+        if heave > 0 and deck_alt_m - heave < GROUND_CLEARANCE_M:
+            need = np.ceil((heave + GROUND_CLEARANCE_M) * 10 - 1e-9) / 10
+            raise ConfigError(
+                f"--boat sim:{self.scenario.name} heaves its deck +-{heave:g} m about --deck-alt {deck_alt_m:g} m, "
+                "so its troughs reach the ground (the home altitude), which the vehicle would hit first, off the "
+                f"deck: raise the deck with --deck-alt {need:g} or more")
 
     def start(self, t0: float, vehicle_q_enu: np.ndarray, deck_alt_m: float) -> None:
         s = self.scenario
