@@ -59,6 +59,8 @@ class AutopilotEmulator:
         self.mode = mode or ("GUIDED" if kind == "ardupilot" else "POSCTL")
         self.honours_message_interval = honours_message_interval
         self.q = np.array(start_enu, float)
+        self.armed = True  # disarms 1 s after landing in LAND / AUTO.LAND (LAND_DISARMDELAY-like)
+        self._landed_since: float | None = None
         self.v = np.zeros(3)
         self.a = np.zeros(3)
         self.cmd: tuple[str, np.ndarray] | None = None
@@ -119,6 +121,13 @@ class AutopilotEmulator:
         self.q = self.q + self.v * dt
         if self.q[2] <= 0:
             self.q[2], self.v[:] = 0.0, 0.0
+        if self.landed() and self.mode in ("LAND", "AUTO.LAND"):
+            self._landed_since = now if self._landed_since is None else self._landed_since
+            if self.armed and now - self._landed_since >= 1.0:
+                self.armed = False
+                self.statustext.append("Disarming motors")
+        else:
+            self._landed_since = None
 
     def landed(self) -> bool:
         return self.q[2] <= 0.01
@@ -229,7 +238,7 @@ class AutopilotEmulator:
         self.t = now
         if self._peer_known():
             if now >= self._next_hb:
-                base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | m.MAV_MODE_FLAG_SAFETY_ARMED
+                base = m.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (m.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
                 autopilot = m.MAV_AUTOPILOT_ARDUPILOTMEGA if self.kind == "ardupilot" else m.MAV_AUTOPILOT_PX4
                 self._send("HEARTBEAT", self.conn.mav.heartbeat_send, m.MAV_TYPE_QUADROTOR, autopilot, base,
                            self.custom_mode(), m.MAV_STATE_ACTIVE)

@@ -457,6 +457,26 @@ def test_fly_lands_in_real_time_with_the_sim_camera(cam):
     assert emu.mode == "LAND"
 
 
+def test_fly_ends_when_the_vehicle_disarms(cam):
+    """The pilot (or a failsafe) lands the vehicle in LAND: once it disarms, fly stops. Before,
+    it streamed set-points to the disarmed vehicle until --max-time (ArduPilot SITL, 2026-12-24:
+    75 s of them after ArduPilot's own precision landing put the copter down beside the boat)."""
+    emu, link, now = _connect()
+    flight = _flight(link, cam)
+    flight.start_telemetry(now)
+    now = _run(flight, emu, now, 1.0)
+    assert not flight.finished and flight.loop is not None
+    assert emu.request_mode("LAND", now)
+    for _ in range(int(40 / DT)):
+        now = _run(flight, emu, now, DT)
+        if flight.finished:
+            break
+    s = flight.summary()
+    assert flight.finished and s["ended_by"] == "disarmed" and not s["landed"], s
+    assert not emu.armed and emu.q[2] == 0.0
+    assert any("disarmed before our touchdown" in e for e in flight.events)
+
+
 @pytest.mark.parametrize("deck_alt, refused", [(0.0, True), (0.35, True), (0.4, False)])
 def test_a_heaving_sim_deck_must_clear_the_ground(deck_alt, refused):
     """sim:rough heaves 0.3 m: at --deck-alt 0 its troughs lie under the ground of the autopilot's

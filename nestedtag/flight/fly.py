@@ -18,7 +18,9 @@ logged once; the table with timings is in docs/guidance.md, "Flying a real autop
 - the autopilot not in GUIDED / OFFBOARD: set-points stream (PX4 needs that to switch) but
   the internal model does not integrate;
 - no autopilot within ``--wait`` s, or a required message missing after it was asked
-  for: one-line error, exit 2.
+  for: one-line error, exit 2;
+- the vehicle disarmed after it was armed (landed by the autopilot's own LAND, a failsafe or
+  the pilot): the run ends (``ended_by`` in the summary).
 
 The detector runs beside the control loop, never inside it (:meth:`FlightLoop.run`): a frame
 with nothing to decode goes through every retry and can take 0.2-1 s on 2 cores, and the
@@ -154,6 +156,8 @@ class FlightLoop:
         self._t0: float | None = None
         self._touchdown: dict | None = None
         self._land_sent = False
+        self._armed_seen = False
+        self.ended_by: str | None = None  # touchdown, disarmed, max_time, camera_ended (run)
         self._v_model: np.ndarray | None = None
         self._last_tick: float | None = None
         self._descent: deque = deque()
@@ -206,6 +210,7 @@ class FlightLoop:
     def step(self, now: float, frame: np.ndarray | None = None, frame_t: float | None = None) -> None:
         link, cfg = self.link, self.cfg
         link.poll(now)
+        self._watch_arming(now)
         if now - self._last_hb >= 1.0:
             link.send_heartbeat()
             self._last_hb = now
@@ -240,6 +245,19 @@ class FlightLoop:
         if not fresh:
             return
         self._control(now, st)
+
+    def _watch_arming(self, now: float) -> None:
+        """A vehicle that was armed and is no longer has landed by other means (the autopilot's
+        own LAND, a failsafe, the pilot) or after our touchdown: the flight is over. Without this
+        `fly` streamed set-points to a disarmed vehicle until --max-time (ArduPilot SITL,
+        precision landing in LAND on a moving boat, 2026-12-24)."""
+        if self.link.state.armed:
+            self._armed_seen = True
+        elif self._armed_seen and not self.finished:
+            self.finished, self.ended_by = True, "disarmed"
+            if self._touchdown is None:
+                self._event(f"{now:.2f}: the vehicle disarmed before our touchdown (landed by the autopilot or "
+                            "the pilot?): fly ends")
 
     def _begin(self, now: float, st: StateSample) -> None:
         cfg = self.cfg
@@ -345,7 +363,7 @@ class FlightLoop:
                 link.send_land(now)
                 self._land_sent = True
             if self._touchdown is not None and now - self._touchdown["now"] >= cfg.finish_after_touchdown_s:
-                self.finished = True
+                self.finished, self.ended_by = True, "touchdown"
             return
         if not np.all(np.isfinite(out.u)):
             self._refuse("setpoint_nonfinite", "a set-point with NaN/inf (the guidance state is reset)")
@@ -431,7 +449,10 @@ class FlightLoop:
                 else:
                     next_t = time.monotonic()  # overran: do not try to catch up with a burst of ticks
                 if took and reader.ended and frame is None and not getattr(source, "live", False):
+                    self.ended_by = "camera_ended"
                     break  # a file source has run out (and nothing of it is still in the detector)
+            if not self.finished and self.ended_by is None:
+                self.ended_by = "max_time"
         finally:
             # a detection still running finishes on its own; its result is never read
             self._vision_pool.shutdown(wait=False, cancel_futures=True)
@@ -450,6 +471,7 @@ class FlightLoop:
             "landed": self._touchdown is not None, "touchdown_error_m": td.get("error_m"),
             "touchdown_speed_mps": td.get("speed_mps"), "touchdown_time_s": td.get("time_s"),
             "max_stray_m": None if self.max_stray_m is None else round(self.max_stray_m, 3),
+            "ended_by": self.ended_by,
             "refused": dict(self.refused), "dry_run": link.dry_run,
             "autopilot": link.profile.name if link.profile else None, "mode": mode,
             "frames": self.frames, "poses": self.poses, "vision_fixes": self.fixes,
