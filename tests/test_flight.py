@@ -452,7 +452,7 @@ def test_fly_lands_in_real_time_with_the_sim_camera(cam):
                               max_time_s=60), PadSpec.nested(), cam, get_controller("tuned"))
     finally:
         emu.close()
-    assert s["landed"], s
+    assert s["landed"] and s["ended_by"] == "touchdown", s
     assert s["touchdown_error_m"] < 0.2 and s["touchdown_speed_mps"] < 0.7 and s["max_stray_m"] < 5.0, s
     assert emu.mode == "LAND"
 
@@ -524,7 +524,7 @@ def test_software_in_the_loop_lands_on_the_moving_boat(kind, cam, caplog):
         if kind == "px4" and k == 20:
             assert emu.request_mode("OFFBOARD", now)  # the pilot switches once our stream runs
     s = flight.summary()
-    assert s["landed"], s
+    assert s["landed"] and s["ended_by"] == "touchdown", s
     assert s["touchdown_error_m"] < 0.2 and s["touchdown_speed_mps"] < 0.7 and s["max_stray_m"] < 5.0
     assert not any("Frame not supported" in t for t in s["statustext"])
     assert emu.mode == ("LAND" if kind == "ardupilot" else "AUTO.LAND")  # handed to its own land detector

@@ -254,7 +254,8 @@ class FlightLoop:
         if self.link.state.armed:
             self._armed_seen = True
         elif self._armed_seen and not self.finished:
-            self.finished, self.ended_by = True, "disarmed"
+            self.finished = True
+            self.ended_by = "touchdown" if self._touchdown is not None else "disarmed"
             if self._touchdown is None:
                 self._event(f"{now:.2f}: the vehicle disarmed before our touchdown (landed by the autopilot or "
                             "the pilot?): fly ends")
