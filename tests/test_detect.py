@@ -488,7 +488,7 @@ def test_line_stage_runs_on_every_third_video_frame(spec, cam, monkeypatch):
     real = pipeline.line_quads
     monkeypatch.setattr(pipeline, "line_quads", lambda *a, **k: calls.append(1) or real(*a, **k))
     water = np.clip(water_background(cam.height, cam.width, np.random.default_rng(3)), 0, 255).astype(np.uint8)
-    det = Detector(spec, cam, DetectorConfig(line_every=3))
+    det = Detector(spec, cam, DetectorConfig(line_every=3, search_every=1))
     for i in range(9):
         det.detect(water, t=i / 30)
     assert len(calls) == 3
@@ -498,6 +498,45 @@ def test_line_stage_runs_on_every_third_video_frame(spec, cam, monkeypatch):
     assert len(calls) == 4
     with pytest.raises(ConfigError):
         DetectorConfig(line_every=0)
+
+
+def test_a_video_searching_for_the_pad_gets_the_costly_retries_on_every_third_frame(spec, cam, monkeypatch):
+    """Open water, nothing seen (video): the low-contrast retry, the line stage and the corner
+    model run on frames 0, 3, 6 only; the motion-blur retry on every third of those. Such a frame
+    cost 200-300 ms with them (0.7-1.2 s with the blur retry) and `land --sim` spent 37 of its
+    43 s on its approach. Once a pose is recent, or without capture times, every frame gets all."""
+    import nestedtag.detect.pipeline as pipeline
+
+    calls = {"enhanced": 0, "lines": 0, "deblur": 0}
+    real_lines, real_enh, real_deb = pipeline.line_quads, Detector._enhanced, Detector._deblurred
+    monkeypatch.setattr(pipeline, "line_quads", lambda *a, **k: calls.__setitem__("lines", calls["lines"] + 1)
+                        or real_lines(*a, **k))
+    monkeypatch.setattr(Detector, "_enhanced", lambda self, g: calls.__setitem__("enhanced", calls["enhanced"] + 1)
+                        or real_enh(self, g))
+    monkeypatch.setattr(Detector, "_deblurred", lambda self, g: calls.__setitem__("deblur", calls["deblur"] + 1)
+                        or real_deb(self, g))
+    rng = np.random.default_rng(0)  # low in contrast (seed 3 is not: no low-contrast retry there)
+    water = np.clip(water_background(cam.height, cam.width, rng) * 255 + rng.normal(0, 3, (cam.height, cam.width)),
+                    0, 255).astype(np.uint8)
+    det = Detector(spec, cam)
+    seen, ran = [], []
+    for i in range(9):
+        before = dict(calls)
+        seen.append(det.detect(water, t=i / 20).seen_on)
+        ran.append({k for k in calls if calls[k] > before[k]})
+    assert seen == ["normalised", "captured", "captured"] * 3
+    assert ran == [{"enhanced", "lines"}, set(), set(), {"enhanced", "lines"}, set(), set(),
+                   {"enhanced", "lines", "deblur"}, set(), set()], ran
+    before = dict(calls)
+    assert all(det.detect(water).seen_on == "normalised" for _ in range(3))  # frames alone: everything
+    assert calls["lines"] - before["lines"] >= 3 and calls["deblur"] - before["deblur"] == 3
+    # a pose 0.5 s ago: every frame gets everything again
+    r = render_pad(spec, cam, *look_at((0.2, 0, 3.0), (0, 0, 0)), 0.45)
+    det.reset()
+    assert det.detect(r.image, t=10.0).pose is not None
+    assert all(det.detect(water, t=10.5 + i / 20).seen_on == "normalised" for i in range(3))
+    with pytest.raises(ConfigError):
+        DetectorConfig(search_every=0)
 
 
 def test_a_line_quad_needs_its_code_to_read(spec, cam):
@@ -1947,9 +1986,10 @@ def test_a_sharp_bar_in_front_of_the_smear_does_not_turn_the_blur_direction(spec
 def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec, cam):
     """deblur_every: frames without capture times get the motion-blur retry whenever they end
     without a good pose; in video, a run of such frames gets it on every deblur_every-th, except
-    while the last pose is recent (deblur_while_recent): then on every one."""
+    while the last pose is recent (deblur_while_recent): then on every one. With search_every 1:
+    the search cadence on top of it is test_a_video_searching_for_the_pad_gets_the_costly_retries..."""
     tried = []
-    det = Detector(spec, cam, verifier=None)
+    det = Detector(spec, cam, DetectorConfig(search_every=1), verifier=None)
     det._deblurred = lambda gray: tried.append(1)  # never restores: the frame keeps its result
     blank = np.full((720, 1280), 128, np.uint8)
     for _ in range(4):
@@ -1969,7 +2009,7 @@ def test_the_blur_retry_runs_on_every_third_frame_of_a_video_without_a_pose(spec
     # while the last pose is recent (prior_timeout_s, 0.5 s) every frame without one retries; later,
     # every third again. Without deblur_while_recent, every third throughout
     for recent, want in ((True, 15 + 3), (False, 8)):  # frames 2, 5, ..., 23 (the pose frame counts)
-        det = Detector(spec, cam, DetectorConfig(deblur_while_recent=recent), verifier=None)
+        det = Detector(spec, cam, DetectorConfig(deblur_while_recent=recent, search_every=1), verifier=None)
         det._deblurred = lambda gray: tried.append(1)
         assert det.detect(pad, t=0.0).pose is not None
         tried.clear()

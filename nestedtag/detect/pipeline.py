@@ -259,6 +259,14 @@ class DetectorConfig:
     # pose is recent (deblur_while_recent, within prior_timeout_s): a fast turn that smears the
     # pad is when the retry pays (severe videos, docs/detector.md "Undoing motion blur")
     deblur_while_recent: bool = True
+    search_every: int = 3  # video (capture times given), no pose within search_after_s: the costly
+    # retries (the low-contrast retry and every stage on its normalised copy, the line stage, the
+    # corner model, the motion-blur retry) run on every this-many-th frame, the plain decoder, the
+    # contour quads and the CNN on every one; the motion-blur retry counts those frames only
+    # (deblur_every of them). Frames with nothing in them (open water on the approach) cost
+    # 200-300 ms, 0.7-1.2 s on every third, and `land --sim` spent 37 of its 43 s on its
+    # first 4.5 s (docs/detector.md, "Searching"). Without times every frame gets everything
+    search_after_s: float = 1.0
     deblur_min_coherence: float = 0.15
     # an edge in front of the smear changing along the motion faster than this many times the frame's
     # grey range over the blur's length (a sharp bar, a clipped glare blob) is smeared by the blur
@@ -360,6 +368,10 @@ class DetectorConfig:
                              f"{self.verifier_confirm_threshold}")
         if not (isinstance(self.line_every, int) and self.line_every >= 1):
             raise ConfigError(f"line_every must be a whole number >= 1, got {self.line_every!r}")
+        if not (isinstance(self.search_every, int) and self.search_every >= 1):
+            raise ConfigError(f"search_every must be a whole number >= 1, got {self.search_every!r}")
+        if not (np.isfinite(self.search_after_s) and self.search_after_s >= 0):
+            raise ConfigError(f"search_after_s must be >= 0 seconds, got {self.search_after_s}")
         if not (isinstance(self.deblur_every, int) and self.deblur_every >= 1):
             raise ConfigError(f"deblur_every must be a whole number >= 1, got {self.deblur_every!r}")
         if not (np.isfinite(self.line_code_min_side_px) and self.line_code_min_side_px >= 0):
@@ -520,6 +532,9 @@ class Detector:
         self._frames_since_lines = 0  # frames since the line stage last ran (video: line_every)
         self._second_opinions = 0  # this frame's verdicts from the fallback CNN
         self._frames_since_deblur = 0  # video: frames since the motion-blur retry last ran (deblur_every)
+        # video, searching: frames since the costly retries last ran (search_every); None: never
+        self._frames_since_search: int | None = None
+        self._search_now = True  # whether this frame gets them (detect)
         self._blur_memo: tuple[np.ndarray, list[tuple[int, float]]] | None = None  # (frame, its blurs): _blurs_of
         self._blur_aligned: set[int] = set()  # the pass's layers placed by _blur_read (their corners stay)
         self._blur_seen = True  # whether the pass's frame is as captured (smeared), not a restored copy
@@ -559,8 +574,9 @@ class Detector:
         self._deferred = False
         gray = as_gray_u8(image)  # once a frame: every pass reads it
         self._captured = gray
+        self._search_now = self._search_due(t)
         # whether the motion-blur retry can run on this frame: only then do stages wait for it
-        self._restore_due = self.config.deblur_retry and self._deblur_due(t)
+        self._restore_due = self.config.deblur_retry and self._search_now and self._deblur_due(t)
         res = self._detect(gray, t, up_c)
         if self._second_opinions and res.pose is not None and not res.pose.good:
             # layers the any-pad CNN accepted made the pose implausible (each alone was right, the
@@ -571,7 +587,8 @@ class Detector:
             finally:
                 self._fallback = fallback
         res.timings_ms["deblur"] = 0.0
-        if self.config.deblur_retry and (res.pose is None or not res.pose.good) and self._deblur_due(t):
+        if self.config.deblur_retry and (res.pose is None or not res.pose.good) and self._search_now \
+                and self._deblur_due(t):
             # no stage found the pad: a frame smeared along one direction, its blur undone, goes
             # through every stage again where it decodes or deblur_undecoded_pass (deblur.py)
             self._frames_since_deblur = 0
@@ -582,9 +599,10 @@ class Detector:
             if restored is not None:
                 res = self._again(before, res, restored, t, up_c, "deblurred")
             res.timings_ms["deblur"] = spent
-        else:
+        elif self._search_now:
             # counted on frames with a pose too (as line_every): the first frame that loses the
-            # pad after a run of good ones gets the retry at once
+            # pad after a run of good ones gets the retry at once. Searching, only the frames
+            # that get the costly retries count
             self._frames_since_deblur += 1
         if self._deferred and self.config.restored_then_captured and (res.pose is None or not res.pose.good):
             # the stages that waited for the restored copy, whose pass found no pose either: the frame
@@ -597,6 +615,18 @@ class Detector:
                 self._no_wait = False
         self._captured = None  # not the caller's frame beyond the call
         return res
+
+    def _search_due(self, t: float | None) -> bool:
+        """Whether this frame gets the costly retries: always without capture times or with a
+        pose within search_after_s, else every search_every-th frame (counted here)."""
+        cfg = self.config
+        seen = self._last_seen[0] if self._last_seen is not None else None
+        if t is None or cfg.search_every == 1 or (seen is not None and 0 <= t - seen <= cfg.search_after_s):
+            self._frames_since_search = 0
+            return True
+        due = self._frames_since_search is None or self._frames_since_search + 1 >= cfg.search_every
+        self._frames_since_search = 0 if due else self._frames_since_search + 1
+        return due
 
     def _deblur_due(self, t: float | None) -> bool:
         """Whether a frame that ended without a good pose gets the motion-blur retry: always
@@ -650,7 +680,7 @@ class Detector:
             roi = None  # the pad left the region (or part of it did): the whole frame
             dets = self._decoder(gray)
         raw = gray  # the frame as captured (the corner model was trained on such frames)
-        if not dets and cfg.low_contrast_retry and _low_contrast(gray, cfg.low_contrast_span):
+        if not dets and cfg.low_contrast_retry and self._search_now and _low_contrast(gray, cfg.low_contrast_span):
             # the later stages (candidates, CNN, cell read, refinement) use the enhanced copy too:
             # at 3-10 % contrast no edge in the frame itself clears their thresholds
             # the cells are read where the frame shows the pad: an occluder's pixels, filled with
@@ -675,7 +705,7 @@ class Detector:
         # nothing decoded: the line stage may be wanted below. Its quads come from a second thread
         # started now, beside the contour stage and the CNN; if those find the pad it is not used
         lines_due = (not dets and self.verifier is not None and cfg.candidates.enabled and cfg.line_candidates
-                     and (t is None or self._frames_since_lines + 1 >= cfg.line_every))
+                     and self._search_now and (t is None or self._frames_since_lines + 1 >= cfg.line_every))
         line_args = (gray, cfg.candidates.min_side_px)
         line_kw = {"max_corner_quads": cfg.line_corner_quads}
         pending = self._line_worker().submit(line_quads, *line_args, **line_kw) \
@@ -731,7 +761,7 @@ class Detector:
                                  glare_cells=glare_cells, unknown=unknown)
         else:
             self._frames_since_lines += 1
-        if not dets and self._proposer is not None and cfg.candidates.enabled:
+        if not dets and self._proposer is not None and cfg.candidates.enabled and self._search_now:
             # still nothing: the corner model's quads, but not one another stage found as well
             more = [q for _, q in self._proposer(raw)
                     if _inside(q, gray.shape) and mean_side(q) >= cfg.candidates.min_side_px
@@ -1560,6 +1590,7 @@ class Detector:
         self._frames_since_full = 0
         self._frames_since_lines = 0
         self._frames_since_deblur = 0
+        self._frames_since_search = None
 
     def _line_worker(self):
         """The thread the line stage runs on (made on first use)."""
