@@ -41,6 +41,24 @@ def test_detect_summary_counts_bad_frames(tmp_path, capsys):
     assert len((tmp_path / "d.jsonl").read_text().splitlines()) == 27
 
 
+def test_detect_on_a_recording_gives_every_frame_every_stage(tmp_path, monkeypatch):
+    """search_every (the costly retries on every third frame while nothing is seen) is for live
+    frames: a recording waits for the detector, so `detect` on a file reads every frame fully."""
+    import nestedtag.detect.run as run
+    from nestedtag.cli import main
+    from nestedtag.pad import PadSpec
+
+    got = []
+    real = run.Detector
+    monkeypatch.setattr(run, "Detector", lambda pad, cam, config, verifier: got.append(config)
+                        or real(pad, cam, config, verifier))
+    _corrupt_mjpeg(tmp_path / "v.avi")
+    PadSpec.nested().save(tmp_path / "pad.yaml")
+    assert main(["detect", str(tmp_path / "v.avi"), "--pad", str(tmp_path / "pad.yaml"), "--quiet",
+                 "--no-verifier"]) == 0
+    assert [c.search_every for c in got] == [1]
+
+
 def test_unreadable_and_tiny_images_are_skipped_and_counted(tmp_path, capsys):
     import cv2
 

@@ -11,7 +11,7 @@ import contextlib
 import json
 import logging
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -79,6 +79,9 @@ def run_detection(source: str, pad: PadSpec, camera: Camera | None, out_jsonl: s
     unusable = 0
     last_t = 0.0
     t_start = time.perf_counter()
+    if not src.live:
+        # a recording waits for us: every frame gets every stage (search_every is for live frames)
+        config = replace(config, search_every=1)
     with contextlib.ExitStack() as stack:
         stack.enter_context(src)
         det = stack.enter_context(Detector(pad, camera, config, verifier))
