@@ -303,6 +303,10 @@ def test_dry_run_sends_nothing_that_moves_the_vehicle(cam, tmp_path):
     kinds = Counter(r["msg"] for r in rec)
     assert kinds["SET_POSITION_TARGET_LOCAL_NED"] >= 30 and kinds["LANDING_TARGET"] >= 30
     assert not any(r["sent"] for r in rec)
+    # and the log does not tell the user otherwise (it said "our set-points fly the vehicle" on a
+    # dry run against ArduPilot SITL, 2026-12-24)
+    assert any("GUIDED: dry run: our set-points are logged, not sent" in e for e in flight.events)
+    assert not any("fly the vehicle" in e for e in flight.events)
 
 
 def test_mode_gating_and_px4_offboard_needs_a_stream(cam):

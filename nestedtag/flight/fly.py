@@ -374,9 +374,13 @@ class FlightLoop:
             else False
         if in_control != self._control_was:
             name = link.profile.mode_name(link.state.custom_mode) if link.state.custom_mode is not None else "?"
-            self._event(f"{now:.2f}: autopilot in {name}: " + ("our set-points fly the vehicle" if in_control else
-                        f"waiting for {link.profile.control_mode} (set-points stream, the internal model holds)"),
-                        logging.INFO)
+            if link.dry_run:  # nothing is sent, whatever the mode: say so, not "our set-points fly it"
+                what = "dry run: our set-points are logged, not sent"
+            elif in_control:
+                what = "our set-points fly the vehicle"
+            else:
+                what = f"waiting for {link.profile.control_mode} (set-points stream, the internal model holds)"
+            self._event(f"{now:.2f}: autopilot in {name}: {what}", logging.INFO)
             self._control_was = in_control
         if not in_control:
             self.loop.horizontal.reset()
