@@ -8,6 +8,7 @@ import json
 import logging
 import subprocess
 import sys
+import time
 from collections import Counter
 
 import numpy as np
@@ -459,6 +460,40 @@ def test_fly_lands_in_real_time_with_the_sim_camera(cam):
     assert s["landed"] and s["ended_by"] == "touchdown", s
     assert s["touchdown_error_m"] < 0.2 and s["touchdown_speed_mps"] < 0.7 and s["max_stray_m"] < 5.0, s
     assert emu.mode == "LAND"
+
+
+def test_fly_leaves_the_vehicle_stopped_or_climbing_when_it_ends(cam):
+    """Ctrl-C in the descent against ArduPilot SITL: GUIDED followed the last set-point, 1.1 m/s
+    down and 1.3 m/s sideways, for 3 s (GUID_TIMEOUT) before it braked. fly's last set-point now
+    holds the vehicle, or in the descent climbs; none after touchdown or on a dry run. Wired into
+    run(): --max-time ends a real-time flight with it."""
+    from nestedtag.flight.fly import FlightOptions, fly
+    from nestedtag.guidance.procedure import Mode
+
+    emu = AutopilotEmulator("ardupilot").start()
+    try:
+        s = fly(FlightOptions(connect=f"udpout:127.0.0.1:{emu.port}", camera="sim", boat="sim:paper", wait_s=5,
+                              max_time_s=2.0), PadSpec.nested(), cam, get_controller("tuned"))
+        time.sleep(0.3)
+    finally:
+        emu.close()
+    assert s["ended_by"] == "max_time" and s["transitions"] == [], s  # still tracking
+    assert emu.cmd[0] == "velocity" and np.allclose(emu.cmd[1], 0.0), emu.cmd
+
+    emu, link, now = _connect()
+    flight = _flight(link, cam)
+    flight.start_telemetry(now)
+    now = _run(flight, emu, now, 1.0)
+    flight.loop.procedure.mode = Mode.DESCEND
+    flight._last_setpoint(now)
+    now = _run(flight, emu, now, DT)
+    assert emu.cmd[0] == "velocity" and np.allclose(emu.cmd[1], [0.0, 0.0, 0.5]), emu.cmd  # ENU: up
+    assert any("last set-point climb 0.5 m/s" in e for e in flight.events)
+    n = emu.setpoints_obeyed
+    flight._touchdown = {"now": now}
+    flight._last_setpoint(now)
+    _run(flight, emu, now, DT)
+    assert emu.setpoints_obeyed == n + 1  # the tick's own set-point only: nothing after a touchdown
 
 
 def test_fly_ends_when_the_vehicle_disarms(cam):

@@ -20,7 +20,9 @@ logged once; the table with timings is in docs/guidance.md, "Flying a real autop
 - no autopilot within ``--wait`` s, or a required message missing after it was asked
   for: one-line error, exit 2;
 - the vehicle disarmed after it was armed (landed by the autopilot's own LAND, a failsafe or
-  the pilot): the run ends (``ended_by`` in the summary).
+  the pilot): the run ends (``ended_by`` in the summary);
+- the run ending with the vehicle in our hands (Ctrl-C, ``--max-time``, an error): a last
+  set-point that holds it, or in the descent climbs (:meth:`FlightLoop._last_setpoint`).
 
 The detector runs beside the control loop, never inside it (:meth:`FlightLoop.run`): a frame
 with nothing to decode goes through every retry and can take 0.2-1 s on 2 cores, and the
@@ -73,6 +75,7 @@ class FlyConfig:
     future_tolerance_s: float = 0.02  # clocks of one machine: a frame "from the future" is a bug upstream
     telemetry_check_s: float = 3.0  # after asking for telemetry, how long until its rates are judged
     finish_after_touchdown_s: float = 2.0
+    exit_climb_mps: float = 0.5  # fly ending mid-descent (Ctrl-C, --max-time, an error): its last set-point
     land_command: bool = True  # at touchdown hand the vehicle to the autopilot's own landing (it disarms)
 
     def __post_init__(self) -> None:
@@ -86,7 +89,7 @@ class FlyConfig:
                        position_timeout_s=self.position_timeout_s, attitude_timeout_s=self.attitude_timeout_s,
                        max_frame_age_s=self.max_frame_age_s, max_pose_age_s=self.max_pose_age_s,
                        telemetry_check_s=self.telemetry_check_s)
-        check_non_negative("FlyConfig", boat_latency_s=self.boat_latency_s,
+        check_non_negative("FlyConfig", boat_latency_s=self.boat_latency_s, exit_climb_mps=self.exit_climb_mps,
                            future_tolerance_s=self.future_tolerance_s,
                            finish_after_touchdown_s=self.finish_after_touchdown_s)
         if not math.isfinite(self.deck_alt_m):
@@ -459,6 +462,7 @@ class FlightLoop:
             if not self.finished and self.ended_by is None:
                 self.ended_by = "max_time"
         finally:
+            self._last_setpoint(time.monotonic())
             # a detection still running finishes on its own; its result is never read
             self._vision_pool.shutdown(wait=False, cancel_futures=True)
             self._vision_pool, self._in_vision = None, None
@@ -466,6 +470,37 @@ class FlightLoop:
                 self._event("the camera reader did not stop within 5 s; the capture is left open")
                 source.abandoned = True
         return self.summary()
+
+    def _last_setpoint(self, now: float) -> None:
+        """fly is ending with the vehicle in our hands (Ctrl-C, --max-time, an error; not after
+        touchdown or a disarm): the autopilot would follow our last set-point until its own
+        timeout. ArduPilot SITL, Ctrl-C in the descent: the copter went on at 1.1 m/s down and
+        1.3 m/s sideways for 3 s (GUID_TIMEOUT), 3.3 m lower, before it braked. So the last one
+        stops it, and in the descent climbs at exit_climb_mps: away from a deck that moves on
+        under it, until the autopilot holds."""
+        if self.loop is None or self.link.dry_run or self._touchdown is not None or self.ended_by == "disarmed" \
+                or not self.link.state.armed:
+            return
+        climb = self.loop.procedure.mode == Mode.DESCEND
+        v = np.array([0.0, 0.0, self.cfg.exit_climb_mps if climb else 0.0])
+        try:
+            # sent for 0.3 s, reading the link meanwhile: three sent and the link closed at once
+            # never reached ArduPilot SITL (closing a TCP link with its telemetry unread resets it,
+            # and the reset took our last bytes with it; a UDP link may lose one anyway)
+            start = time.monotonic()
+            while True:
+                t = now + (time.monotonic() - start)  # on the caller's clock
+                self.link.send_velocity(v, t)
+                self.link.poll(t)
+                if t - now >= 0.3:
+                    break
+                time.sleep(0.05)
+        except Exception as exc:  # the link may be what failed: that error is the one to report
+            log.warning("could not send the last set-point (%s)", exc)
+            return
+        self._event(f"{now:.2f}: fly ends with the vehicle in {self.loop.procedure.mode.value}: last set-point "
+                    + (f"climb {self.cfg.exit_climb_mps:g} m/s, no horizontal speed" if climb else "hold (zero velocity)")
+                    + ", until the autopilot's own timeout holds it")
 
     def summary(self) -> dict:
         td = self._touchdown or {}
