@@ -576,6 +576,27 @@ def test_profiles_pinned():
     assert PX4.mode_name((4 << 16) | (6 << 24)) == "AUTO.LAND"
 
 
+def test_a_tcp_link_whose_autopilot_goes_away_is_a_one_line_error():
+    """ArduPilot SITL killed mid-flight: pymavlink's reconnect raised ConnectionRefusedError out of
+    poll, and closing the link then raised AttributeError: two tracebacks. Now a LinkError that
+    says the autopilot's failsafe has the vehicle, and close() is quiet."""
+    import socket
+
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)
+    port = srv.getsockname()[1]
+    link = MavlinkLink(f"tcp:127.0.0.1:{port}").open()
+    conn, _ = srv.accept()
+    conn.close()
+    srv.close()  # the far end is gone, and nothing listens any more: the reconnect is refused
+    with pytest.raises(LinkError, match="lost the MAVLink link to the autopilot .* own failsafe has the vehicle"):
+        for _ in range(50):
+            link.poll()
+            time.sleep(0.02)
+    link.close()
+
+
 def test_bad_connection_string():
     with pytest.raises(LinkError, match="can't open MAVLink connection"):
         MavlinkLink("bogus:thing").open()

@@ -449,7 +449,12 @@ class FlightLoop:
                 # a frame only for a free detector: the newest one waits in the reader until then
                 took = reader is not None and self.vision_idle
                 ft, frame = reader.take() if took else (None, None)
-                self.step(time.monotonic(), frame, ft)
+                try:
+                    self.step(time.monotonic(), frame, ft)
+                except ConnectionError as exc:  # a send on a link whose far end went away
+                    if isinstance(exc, LinkError):
+                        raise
+                    raise self.link.lost(exc) from None
                 next_t += period
                 delay = next_t - time.monotonic()
                 if delay > 0:
@@ -478,8 +483,8 @@ class FlightLoop:
         1.3 m/s sideways for 3 s (GUID_TIMEOUT), 3.3 m lower, before it braked. So the last one
         stops it, and in the descent climbs at exit_climb_mps: away from a deck that moves on
         under it, until the autopilot holds."""
-        if self.loop is None or self.link.dry_run or self._touchdown is not None or self.ended_by == "disarmed" \
-                or not self.link.state.armed:
+        if self.loop is None or self.link.dry_run or self.link.broken or self._touchdown is not None \
+                or self.ended_by == "disarmed" or not self.link.state.armed:
             return
         climb = self.loop.procedure.mode == Mode.DESCEND
         v = np.array([0.0, 0.0, self.cfg.exit_climb_mps if climb else 0.0])

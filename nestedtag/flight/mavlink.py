@@ -114,6 +114,7 @@ class MavlinkLink:
         self.connect = connect
         self.profile = profile
         self.source_system, self.source_component = source_system, source_component
+        self.broken = False  # set when the link broke in flight (lost)
         self.target_system: int | None = None
         self.target_component: int = 1
         self.dry_run = dry_run
@@ -144,8 +145,18 @@ class MavlinkLink:
 
     def close(self) -> None:
         if self._conn is not None:
-            self._conn.close()
-            self._conn = None
+            conn, self._conn = self._conn, None
+            try:
+                conn.close()
+            except Exception:  # noqa: BLE001 - a link that already broke (pymavlink leaves no socket)
+                pass
+
+    def lost(self, exc: BaseException) -> LinkError:
+        """The error for a link that broke in flight (the autopilot's end closed, a cable pulled)."""
+        self.broken = True
+        return LinkError(f"lost the MAVLink link to the autopilot ({self.connect}: {exc}); no set-point goes out "
+                         "now, so the autopilot's own failsafe has the vehicle (ArduPilot GUIDED brakes after 3 s, "
+                         "PX4 leaves OFFBOARD)")
 
     def __enter__(self):
         return self.open()
@@ -194,7 +205,10 @@ class MavlinkLink:
         now = time.monotonic() if now is None else now
         n = 0
         while True:
-            msg = self._conn.recv_match(blocking=False)
+            try:
+                msg = self._conn.recv_match(blocking=False)
+            except OSError as exc:  # pymavlink's reconnect refused, a serial port gone
+                raise self.lost(exc) from None
             if msg is None:
                 return n
             kind = msg.get_type()
