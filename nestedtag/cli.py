@@ -383,6 +383,9 @@ def _fly(a) -> int:
     else:
         print(f"landed: {s['landed']}, touchdown error {s['touchdown_error_m']} m, speed {s['touchdown_speed_mps']} "
               f"m/s, max stray {s['max_stray_m']} m, refused {s['refused']}", file=sys.stderr)
+    if s["ended_by"] == "interrupted":
+        print("nestedtag: interrupted", file=sys.stderr)
+        return 130
     return 0 if s["landed"] or s["dry_run"] else 1
 
 

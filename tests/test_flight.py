@@ -479,6 +479,27 @@ def test_fly_leaves_the_vehicle_stopped_or_climbing_when_it_ends(cam):
         emu.close()
     assert s["ended_by"] == "max_time" and s["transitions"] == [], s  # still tracking
     assert emu.cmd[0] == "velocity" and np.allclose(emu.cmd[1], 0.0), emu.cmd
+    # Ctrl-C: the same last set-point, and the summary still comes back (the CLI prints it, exit 130)
+    emu = AutopilotEmulator("ardupilot").start()
+    ticks = []
+    real_step = FlightLoop.step
+
+    def step(self, *a, **k):
+        ticks.append(1)
+        if len(ticks) == 10:
+            raise KeyboardInterrupt
+        return real_step(self, *a, **k)
+
+    try:
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(FlightLoop, "step", step)
+            s = fly(FlightOptions(connect=f"udpout:127.0.0.1:{emu.port}", camera="sim", boat="sim:paper", wait_s=5,
+                                  max_time_s=10.0), PadSpec.nested(), cam, get_controller("tuned"))
+        time.sleep(0.3)
+    finally:
+        emu.close()
+    assert s["ended_by"] == "interrupted" and len(ticks) == 10, s
+    assert emu.cmd[0] == "velocity" and np.allclose(emu.cmd[1], 0.0), emu.cmd
 
     emu, link, now = _connect()
     flight = _flight(link, cam)

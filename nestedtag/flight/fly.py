@@ -466,6 +466,9 @@ class FlightLoop:
                     break  # a file source has run out (and nothing of it is still in the detector)
             if not self.finished and self.ended_by is None:
                 self.ended_by = "max_time"
+        except KeyboardInterrupt:  # Ctrl-C: the last set-point below, then the summary as on any end
+            self.ended_by = "interrupted"
+            self._event(f"{time.monotonic():.2f}: interrupted (Ctrl-C)")
         finally:
             self._last_setpoint(time.monotonic())
             # a detection still running finishes on its own; its result is never read
