@@ -160,7 +160,7 @@ class FlightLoop:
         self._touchdown: dict | None = None
         self._land_sent = False
         self._armed_seen = False
-        self.ended_by: str | None = None  # touchdown, disarmed, max_time, camera_ended (run)
+        self.ended_by: str | None = None  # touchdown, disarmed, max_time, camera_ended, interrupted (run)
         self._v_model: np.ndarray | None = None
         self._last_tick: float | None = None
         self._descent: deque = deque()
