@@ -464,7 +464,7 @@ def test_fly_lands_in_real_time_with_the_sim_camera(cam):
 
 def test_fly_leaves_the_vehicle_stopped_or_climbing_when_it_ends(cam):
     """Ctrl-C in the descent against ArduPilot SITL: GUIDED followed the last set-point, 1.1 m/s
-    down and 1.3 m/s sideways, for 3 s (GUID_TIMEOUT) before it braked. fly's last set-point now
+    down and 1.2 m/s sideways for about 4 s (GUID_TIMEOUT 3 s), 4.1 m lower. fly's last set-point now
     holds the vehicle, or in the descent climbs; none after touchdown or on a dry run. Wired into
     run(): --max-time ends a real-time flight with it."""
     from nestedtag.flight.fly import FlightOptions, fly

@@ -482,8 +482,8 @@ class FlightLoop:
     def _last_setpoint(self, now: float) -> None:
         """fly is ending with the vehicle in our hands (Ctrl-C, --max-time, an error; not after
         touchdown or a disarm): the autopilot would follow our last set-point until its own
-        timeout. ArduPilot SITL, Ctrl-C in the descent: the copter went on at 1.1 m/s down and
-        1.3 m/s sideways for 3 s (GUID_TIMEOUT), 3.3 m lower, before it braked. So the last one
+        timeout. ArduPilot SITL, Ctrl-C in the descent: the copter went on at about 1 m/s down and
+        1.2 m/s sideways for about 4 s (GUID_TIMEOUT 3 s, then its brake), 4.1 m lower. So the last one
         stops it, and in the descent climbs at exit_climb_mps: away from a deck that moves on
         under it, until the autopilot holds."""
         if self.loop is None or self.link.dry_run or self.link.broken or self._touchdown is not None \
