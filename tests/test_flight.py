@@ -350,8 +350,6 @@ print("ok")
 
 def test_realtime_rebases_media_time_onto_the_monotonic_clock(tmp_path):
     """Defect 2: frame times were video time (0-2 s) against a monotonic loop clock."""
-    import time
-
     import cv2
 
     from nestedtag.sources import Realtime, open_source
@@ -408,8 +406,6 @@ def test_a_slow_detector_never_holds_up_the_set_points(tmp_path, monkeypatch, de
     ran inside the control tick, so such frames cut the set-point stream to 1-5 Hz. It runs on
     its own thread now: the stream keeps the control rate (20 Hz), each pose is fused at its
     frame's capture time, and a pose back more than max_pose_age_s (1 s) late is refused."""
-    import time
-
     import cv2
 
     from nestedtag.detect import Detector

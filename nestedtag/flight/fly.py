@@ -487,7 +487,7 @@ class FlightLoop:
         stops it, and in the descent climbs at exit_climb_mps: away from a deck that moves on
         under it, until the autopilot holds."""
         if self.loop is None or self.link.dry_run or self.link.broken or self._touchdown is not None \
-                or self.ended_by == "disarmed" or not self.link.state.armed:
+                or not self.link.state.armed:  # (a disarm that ended the run is the last one)
             return
         climb = self.loop.procedure.mode == Mode.DESCEND
         v = np.array([0.0, 0.0, self.cfg.exit_climb_mps if climb else 0.0])
