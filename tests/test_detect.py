@@ -504,7 +504,9 @@ def test_a_video_searching_for_the_pad_gets_the_costly_retries_on_every_third_fr
     """Open water, nothing seen (video): the low-contrast retry, the line stage and the corner
     model run on frames 0, 3, 6 only; the motion-blur retry on every third of those. Such a frame
     cost 200-300 ms with them (0.7-1.2 s with the blur retry) and `land --sim` spent 37 of its
-    43 s on its approach. Once a pose is recent, or without capture times, every frame gets all."""
+    43 s on its approach. Once a pose is recent, or without capture times, every frame gets all;
+    not once the pad has left the view (the pad swept out of `land --sim`'s view at 3.95 s, and the
+    next second's frames cost 8 of its 18 s of detection)."""
     import nestedtag.detect.pipeline as pipeline
 
     calls = {"enhanced": 0, "lines": 0, "deblur": 0}
@@ -535,6 +537,18 @@ def test_a_video_searching_for_the_pad_gets_the_costly_retries_on_every_third_fr
     det.reset()
     assert det.detect(r.image, t=10.0).pose is not None
     assert all(det.detect(water, t=10.5 + i / 20).seen_on == "normalised" for i in range(3))
+    # ... unless the pad has left the view since: two poses 0.05 s apart, the pad's centre moving
+    # left at about 2100 px/s, 33 px from the frame's edge on the second: the frames after it are
+    # searched as before any pose
+    det.reset()
+    for t, x in [(20.0, 1.5), (20.05, 1.8)]:
+        assert det.detect(render_pad(spec, cam, *look_at((x, 0, 3.0), (x, 0, 0)), 0.45).image, t=t).pose is not None
+    assert [det.detect(water, t=20.1 + i / 20).seen_on for i in range(6)] == ["captured", "captured", "normalised"] * 2
+    # a pad at the edge that stays there (a partial view near the deck) keeps every retry
+    det.reset()
+    edge = render_pad(spec, cam, *look_at((1.8, 0, 3.0), (1.8, 0, 0)), 0.45).image
+    assert det.detect(edge, t=30.0).pose is not None and det.detect(edge, t=30.05).pose is not None
+    assert all(det.detect(water, t=30.1 + i / 20).seen_on == "normalised" for i in range(3))
     with pytest.raises(ConfigError):
         DetectorConfig(search_every=0)
 

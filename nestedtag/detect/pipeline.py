@@ -267,6 +267,12 @@ class DetectorConfig:
     # 200-300 ms, 0.7-1.2 s on every third, and `land --sim` spent 37 of its 43 s on its
     # first 4.5 s (docs/detector.md, "Searching"). Without times every frame gets everything
     search_after_s: float = 1.0
+    # ... and so is a video frame where the pad has left the view: the pad's centre, moved on from
+    # the last two poses at their image velocity, is outside the frame. In `land --sim` the pad swept
+    # out of the frame's left edge at t = 3.95 s and every frame got every retry for the next second:
+    # 8 of the run's 18 s of detection (docs/detector.md, "Searching"). A pad lost inside the frame
+    # (a smear, glare, spray, a partial view near the deck) keeps every retry
+    search_left_view: bool = True
     deblur_min_coherence: float = 0.15
     # an edge in front of the smear changing along the motion faster than this many times the frame's
     # grey range over the blur's length (a sharp bar, a clipped glare blob) is smeared by the blur
@@ -526,6 +532,7 @@ class Detector:
         self._cams: dict[tuple[int, int], Camera] = {}
         self._prior: tuple[float | None, np.ndarray] | None = None
         self._last_seen: tuple[float | None, np.ndarray] | None = None  # (t, corners) of the last pose
+        self._seen_before: tuple[float | None, np.ndarray] | None = None  # ... and of the one before it
         self._track_ref: tuple[float, np.ndarray, list] | None = None  # (t, half-size gray, [(layer, corners)])
         self._ref_coherence: tuple[np.ndarray, float] | None = None  # (the reference's half-size gray, its coherence)
         self._frames_since_full = 0
@@ -574,7 +581,7 @@ class Detector:
         self._deferred = False
         gray = as_gray_u8(image)  # once a frame: every pass reads it
         self._captured = gray
-        self._search_now = self._search_due(t)
+        self._search_now = self._search_due(t, gray.shape)
         # whether the motion-blur retry can run on this frame: only then do stages wait for it
         self._restore_due = self.config.deblur_retry and self._search_now and self._deblur_due(t)
         res = self._detect(gray, t, up_c)
@@ -616,17 +623,34 @@ class Detector:
         self._captured = None  # not the caller's frame beyond the call
         return res
 
-    def _search_due(self, t: float | None) -> bool:
+    def _search_due(self, t: float | None, shape: tuple) -> bool:
         """Whether this frame gets the costly retries: always without capture times or with a
-        pose within search_after_s, else every search_every-th frame (counted here)."""
+        pose within search_after_s (unless the pad has left the view since, _left_view), else
+        every search_every-th frame (counted here)."""
         cfg = self.config
         seen = self._last_seen[0] if self._last_seen is not None else None
-        if t is None or cfg.search_every == 1 or (seen is not None and 0 <= t - seen <= cfg.search_after_s):
+        recent = seen is not None and t is not None and 0 <= t - seen <= cfg.search_after_s \
+            and not (cfg.search_left_view and self._left_view(t, shape))
+        if t is None or cfg.search_every == 1 or recent:
             self._frames_since_search = 0
             return True
         due = self._frames_since_search is None or self._frames_since_search + 1 >= cfg.search_every
         self._frames_since_search = 0 if due else self._frames_since_search + 1
         return due
+
+    def _left_view(self, t: float, shape: tuple) -> bool:
+        """Whether the pad's centre (the mean of the last pose's corners: its layers are
+        concentric), moved on to ``t`` at its image velocity between the last two poses, is
+        outside the frame. False with fewer than two timed poses."""
+        if self._seen_before is None or self._seen_before[0] is None:
+            return False
+        (t0, p0), (t1, p1) = self._seen_before, self._last_seen
+        if not t1 > t0:
+            return False
+        c0, c1 = p0.mean(axis=0), p1.mean(axis=0)
+        x, y = c1 + (c1 - c0) * (t - t1) / (t1 - t0)
+        h, w = shape[:2]
+        return not (0 <= x <= w - 1 and 0 <= y <= h - 1)
 
     def _deblur_due(self, t: float | None) -> bool:
         """Whether a frame that ended without a good pose gets the motion-blur retry: always
@@ -653,10 +677,12 @@ class Detector:
 
     def _state(self) -> tuple:
         """What a frame leaves for the next (see reset)."""
-        return self._prior, self._last_seen, self._track_ref, self._frames_since_full, self._frames_since_lines
+        return (self._prior, self._last_seen, self._seen_before, self._track_ref, self._frames_since_full,
+                self._frames_since_lines)
 
     def _set_state(self, state: tuple) -> None:
-        self._prior, self._last_seen, self._track_ref, self._frames_since_full, self._frames_since_lines = state
+        (self._prior, self._last_seen, self._seen_before, self._track_ref, self._frames_since_full,
+         self._frames_since_lines) = state
 
     def _detect(self, image: np.ndarray, t: float | None, up_c: np.ndarray | None,
                 seen_on: str = "captured") -> FrameResult:
@@ -890,6 +916,7 @@ class Detector:
                 rejected.append(outlier)
                 res = self._solve(dets, und, use, cam, prior_R, up_c)
             if res is not None and res.t_cp[2] > 0:
+                self._seen_before = self._last_seen
                 self._last_seen = (t, np.concatenate([dets[i].corners for i in kept]))
                 layers_used = tuple(sorted(dets[i].layer for i in use))
                 flags = self._implausible(res, [und[i] for i in use])
@@ -1585,6 +1612,7 @@ class Detector:
         """Forget the previous pose (a new video, a cut)."""
         self._prior = None
         self._last_seen = None
+        self._seen_before = None
         self._track_ref = None
         self._ref_coherence = None
         self._frames_since_full = 0
