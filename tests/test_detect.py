@@ -544,6 +544,11 @@ def test_a_video_searching_for_the_pad_gets_the_costly_retries_on_every_third_fr
     for t, x in [(20.0, 1.5), (20.05, 1.8)]:
         assert det.detect(render_pad(spec, cam, *look_at((x, 0, 3.0), (x, 0, 0)), 0.45).image, t=t).pose is not None
     assert [det.detect(water, t=20.1 + i / 20).seen_on for i in range(6)] == ["captured", "captured", "normalised"] * 2
+    # ... but not from two poses more than search_after_s apart (no velocity across a gap)
+    det.reset()
+    for t, x in [(25.0, 1.5), (26.5, 1.8)]:
+        assert det.detect(render_pad(spec, cam, *look_at((x, 0, 3.0), (x, 0, 0)), 0.45).image, t=t).pose is not None
+    assert all(det.detect(water, t=27.0 + i / 20).seen_on == "normalised" for i in range(3))
     # a pad at the edge that stays there (a partial view near the deck) keeps every retry
     det.reset()
     edge = render_pad(spec, cam, *look_at((1.8, 0, 3.0), (1.8, 0, 0)), 0.45).image

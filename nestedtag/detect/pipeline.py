@@ -641,11 +641,12 @@ class Detector:
     def _left_view(self, t: float, shape: tuple) -> bool:
         """Whether the pad's centre (the mean of the last pose's corners: its layers are
         concentric), moved on to ``t`` at its image velocity between the last two poses, is
-        outside the frame. False with fewer than two timed poses."""
+        outside the frame. False with fewer than two timed poses, or two more than search_after_s
+        apart (a velocity over a gap says nothing of where the pad went)."""
         if self._seen_before is None or self._seen_before[0] is None:
             return False
         (t0, p0), (t1, p1) = self._seen_before, self._last_seen
-        if not t1 > t0:
+        if not 0 < t1 - t0 <= self.config.search_after_s:
             return False
         c0, c1 = p0.mean(axis=0), p1.mean(axis=0)
         x, y = c1 + (c1 - c0) * (t - t1) / (t1 - t0)
