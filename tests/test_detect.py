@@ -191,7 +191,8 @@ def test_implausible_pose_is_flagged_not_good(spec, cam, rng, tmp_path):
     r = render_pad(spec, cam, R, t, 0.5)
     for off in ({}, {2: rng.uniform(3.0, 4.0) * np.array([1.0, 0.0])}, {2: np.array([-2.5, 2.5])}):
         for align in (2.0, 0.8):
-            det = Detector(spec, cam, DetectorConfig(code_align_min_cc=align), verifier=_TruthVerifier(r.layers, off))
+            det = Detector(spec, cam, DetectorConfig(code_align_min_cc=align, drop_one_flagged=False),
+                           verifier=_TruthVerifier(r.layers, off))
             det._decoder = lambda gray, roi=None: []  # nothing decodes: the CNN alone
             pose = det.detect(r.image).pose
             assert pose is not None and pose.layers == (1, 2)
@@ -202,6 +203,32 @@ def test_implausible_pose_is_flagged_not_good(spec, cam, rng, tmp_path):
             if off and align <= 1:
                 # measured: 0.17 px, 0.035 % of range (the true corners: 0.015 %)
                 assert pose.reproj_px < 0.5 and np.linalg.norm(pose.t_cp - r.t_cp) < 0.001 * np.linalg.norm(r.t_cp)
+
+
+def test_a_flagged_pose_is_solved_again_without_the_layer_that_is_off(spec, cam, rng):
+    """Two CNN-only layers (1 and 2), layer 2 3-4 px off: the joint pose is flagged (above).
+    Solved again without layer 2, layer 1 alone, whose cells read, is a good pose within 0.1 % of
+    the range. Severe frames lost this way (a smaller layer 5 px off held the pose to its limit):
+    fresh draws 9961-9964 +2 / +3 / 0 / +1 right of 300 at the full limit, 9971 / 9972 +1 / +1
+    with drop_one_margin; no wrong more. Without a read of the layer left, nothing is dropped and
+    the pose stays flagged."""
+    R, t = look_at((0.05, 0.02, 0.9), (0, 0, 0))
+    r = render_pad(spec, cam, R, t, 0.5)
+    off = {2: rng.uniform(3.0, 4.0) * np.array([1.0, 0.0])}
+    det = Detector(spec, cam, DetectorConfig(code_align_min_cc=2.0), verifier=_TruthVerifier(r.layers, off))
+    det._decoder = lambda gray, roi=None: []  # nothing decodes: the CNN alone
+    res = det.detect(r.image)
+    assert res.pose is not None and res.pose.good and res.pose.layers == (1,), res.pose
+    assert 2 in [L.layer for L in res.rejected]
+    assert np.linalg.norm(res.pose.t_cp - r.t_cp) < 0.001 * np.linalg.norm(r.t_cp)
+    for bad in (0.0, 1.5, float("nan")):
+        with pytest.raises(ConfigError, match="drop_one_margin"):
+            DetectorConfig(drop_one_margin=bad)
+    # the layer left must stand on its own: with no read of it (a code that never reads), no drop
+    det._code_reads = lambda *a, **k: False
+    det._glare_read = lambda *a, **k: False
+    pose = det.detect(r.image).pose
+    assert pose is not None and not pose.good and pose.layers == (1, 2), pose
 
 
 def test_small_layers_weigh_less_in_the_joint_pose(spec, cam, seed):
@@ -711,7 +738,9 @@ def test_a_smeared_cnn_layer_is_fitted_by_its_smeared_code(cam, seed, frame):
     of them wrong poses before, none lost). The test runs two of
     them: flagged (4.4 % and 11 % off) with the fit off; with it on, within 2 % (measured 0.7 and
     0.8 %), on the fitted outer layer alone (the middle layer of the first, still on the smear,
-    left out of the pose)."""
+    left out of the pose). Solved again without a layer (drop_one_flagged), the first frame's
+    flagged pose stays flagged: its outer layer alone, 4.4 % off, fits within 0.75 of its limit,
+    not within drop_one_margin (0.5); at 1.0 it would be a good pose."""
     from nestedtag import PadSpec
     from nestedtag.bench.severe import severe_frames
 

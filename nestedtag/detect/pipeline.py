@@ -233,6 +233,18 @@ class DetectorConfig:
     outlier_ratio: float = 4.0  # ... and by this many times the decoded layers' residual is dropped
     max_reproj_px: float = 1.5  # a pose is flagged (not good) beyond this RMS ...
     max_reproj_frac: float = 0.02  # ... plus this share of its smallest layer's side (blur grows with size)
+    # a flagged pose of two or more layers is solved again without each undecoded one, and the
+    # best pose left that is not implausible for its layers stands (what is left must stand
+    # alone: a decoded layer, two layers or a lone one whose cells read). A smaller CNN layer a
+    # few px off holds the joint pose to its own limit: on fresh severe draws 9961-9964 (three
+    # pads) +2 / +3 / 0 / +1 right of 300 at the full limit, no wrong more, 0 false poses on 2000
+    # clutter frames; with drop_one_margin, fresh 9971 / 9972 +1 / +1 (docs/detector.md, Integrity)
+    drop_one_flagged: bool = True
+    # ... and the pose left must fit within this share of its layers' limit: the flag says a
+    # corner is off, so what is left must fit clearly, not barely. Of the six poses gained on those
+    # draws five left 0.02-0.28 of it (0.05-1.25 % off in range), one 0.64 (1.1 %); test seed 4's
+    # smeared outer layer alone 0.75 (4.4 % off). Chosen there; fresh draws in docs/detector.md
+    drop_one_margin: float = 0.5
     single_layer_reproj_scale: float = 0.7  # a lone layer's limit times this: its 4 corners leave
     # 2 of 8 coordinates to spare, so corner noise leaves about half the RMS it leaves on three
     # layers (18 of 24), sqrt(2/8) / sqrt(18/24) = 0.58. A line quad with one corner run 65 px up a
@@ -378,6 +390,8 @@ class DetectorConfig:
             raise ConfigError(f"search_every must be a whole number >= 1, got {self.search_every!r}")
         if not (np.isfinite(self.search_after_s) and self.search_after_s >= 0):
             raise ConfigError(f"search_after_s must be >= 0 seconds, got {self.search_after_s}")
+        if not (np.isfinite(self.drop_one_margin) and 0 < self.drop_one_margin <= 1):
+            raise ConfigError(f"drop_one_margin must be in (0, 1] (a share of the pose's limit), got {self.drop_one_margin}")
         if not (isinstance(self.deblur_every, int) and self.deblur_every >= 1):
             raise ConfigError(f"deblur_every must be a whole number >= 1, got {self.deblur_every!r}")
         if not (np.isfinite(self.line_code_min_side_px) and self.line_code_min_side_px >= 0):
@@ -917,10 +931,18 @@ class Detector:
                 rejected.append(outlier)
                 res = self._solve(dets, und, use, cam, prior_R, up_c)
             if res is not None and res.t_cp[2] > 0:
+                flags = self._implausible(res, [und[i] for i in use])
+                # integrity: a flagged pose of several layers, one of them off, solved again without it
+                dropped = self._without_one(dets, und, use, cam, prior_R, up_c, cells, code_read) \
+                    if flags and cfg.drop_one_flagged else None
+                if dropped is not None:
+                    use = [j for j in use if j != dropped[0]]
+                    kept = [j for j in kept if j != dropped[0]]
+                    rejected.append(dropped[0])
+                    res, flags = dropped[1], ()
                 self._seen_before = self._last_seen
                 self._last_seen = (t, np.concatenate([dets[i].corners for i in kept]))
                 layers_used = tuple(sorted(dets[i].layer for i in use))
-                flags = self._implausible(res, [und[i] for i in use])
                 decoded = any(dets[i].decoded for i in use)
                 cov = res.cov if decoded else res.cov * cfg.cnn_cov_scale
                 if cfg.adverse_range_sd > 0 and (not decoded or seen_on != "captured"):
@@ -1591,11 +1613,35 @@ class Detector:
         limit = max(self.config.outlier_px, self.config.outlier_ratio * ref)
         return worst if rms[worst] > limit else None
 
-    def _implausible(self, res: PnPResult, layers_px: list[np.ndarray]) -> tuple[str, ...]:
+    def _without_one(self, dets, und, use, cam: Camera, prior_R, up_c, cells, code_read) -> tuple[int, PnPResult] | None:
+        """(the undecoded layer left out, the pose without it) for a flagged pose of two or more
+        layers: of the poses solved without one undecoded layer, the one with the lowest residual
+        that is not implausible for the layers left, or None. What is left must still stand as a
+        pose on its own: a decoded layer, two layers, or a lone layer whose cells read as its code
+        (as for any pose of CNN layers)."""
+        if len(use) < 2:
+            return None
+        best = None
+        for i in use:
+            if dets[i].decoded:
+                continue
+            rest = [j for j in use if j != i]
+            if not (any(dets[j].decoded for j in rest) or len(rest) >= 2 or rest[0] in code_read
+                    or self._code_reads(cells, dets[rest[0]].corners, dets[rest[0]].layer)):
+                continue
+            res = self._solve(dets, und, rest, cam, prior_R, up_c)
+            if res is not None and res.t_cp[2] > 0 \
+                    and not self._implausible(res, [und[j] for j in rest], self.config.drop_one_margin) \
+                    and (best is None or res.reproj_px < best[1].reproj_px):
+                best = (i, res)
+        return best
+
+    def _implausible(self, res: PnPResult, layers_px: list[np.ndarray], scale: float = 1.0) -> tuple[str, ...]:
         """Why a pose can't be trusted, or () for a good one: a reprojection error beyond what
-        corner noise gives for layers of this size (a wrong corner, a wrong layer)."""
+        corner noise gives for layers of this size (a wrong corner, a wrong layer); ``scale``
+        times that limit."""
         smallest = min(mean_side(q) for q in layers_px)
-        limit = self.config.max_reproj_px + self.config.max_reproj_frac * smallest
+        limit = scale * (self.config.max_reproj_px + self.config.max_reproj_frac * smallest)
         if len(layers_px) == 1:
             limit *= self.config.single_layer_reproj_scale
         return (f"reprojection {res.reproj_px:.2f} px > {limit:.2f} px",) if res.reproj_px > limit else ()
