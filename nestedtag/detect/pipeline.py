@@ -235,7 +235,7 @@ class DetectorConfig:
     max_reproj_frac: float = 0.02  # ... plus this share of its smallest layer's side (blur grows with size)
     # a flagged pose of two or more layers is solved again without each undecoded one, and the
     # best pose left that is not implausible for its layers stands (what is left must stand
-    # alone: a decoded layer, two layers or a lone one whose cells read). A smaller CNN layer a
+    # alone: a decoded layer, two found apart, or one whose cells read). A smaller CNN layer a
     # few px off holds the joint pose to its own limit: on fresh severe draws 9961-9964 (three
     # pads) +2 / +3 / 0 / +1 right of 300 at the full limit, no wrong more, 0 false poses on 2000
     # clutter frames; with drop_one_margin, fresh 9971 / 9972 +1 / +1 (docs/detector.md, Integrity)
@@ -933,7 +933,7 @@ class Detector:
             if res is not None and res.t_cp[2] > 0:
                 flags = self._implausible(res, [und[i] for i in use])
                 # integrity: a flagged pose of several layers, one of them off, solved again without it
-                dropped = self._without_one(dets, und, use, cam, prior_R, up_c, cells, code_read) \
+                dropped = self._without_one(dets, und, use, cam, prior_R, up_c, cells, code_read, from_nesting) \
                     if flags and cfg.drop_one_flagged else None
                 if dropped is not None:
                     use = [j for j in use if j != dropped[0]]
@@ -1613,12 +1613,14 @@ class Detector:
         limit = max(self.config.outlier_px, self.config.outlier_ratio * ref)
         return worst if rms[worst] > limit else None
 
-    def _without_one(self, dets, und, use, cam: Camera, prior_R, up_c, cells, code_read) -> tuple[int, PnPResult] | None:
+    def _without_one(self, dets, und, use, cam: Camera, prior_R, up_c, cells, code_read,
+                     from_nesting) -> tuple[int, PnPResult] | None:
         """(the undecoded layer left out, the pose without it) for a flagged pose of two or more
         layers: of the poses solved without one undecoded layer, the one with the lowest residual
-        that is not implausible for the layers left, or None. What is left must still stand as a
-        pose on its own: a decoded layer, two layers, or a lone layer whose cells read as its code
-        (as for any pose of CNN layers)."""
+        that fits within drop_one_margin of the limit for the layers left, or None. What is left
+        must still stand as a pose on its own, as any pose of CNN layers: a decoded layer,
+        verified_alone_layers found apart (not one placed by another's nesting), or a layer whose
+        cells read as its code."""
         if len(use) < 2:
             return None
         best = None
@@ -1626,8 +1628,9 @@ class Detector:
             if dets[i].decoded:
                 continue
             rest = [j for j in use if j != i]
-            if not (any(dets[j].decoded for j in rest) or len(rest) >= 2 or rest[0] in code_read
-                    or self._code_reads(cells, dets[rest[0]].corners, dets[rest[0]].layer)):
+            apart = [j for j in rest if j not in from_nesting]
+            if not (any(dets[j].decoded for j in rest) or len(apart) >= self.config.verified_alone_layers
+                    or any(j in code_read or self._code_reads(cells, dets[j].corners, dets[j].layer) for j in rest)):
                 continue
             res = self._solve(dets, und, rest, cam, prior_R, up_c)
             if res is not None and res.t_cp[2] > 0 \
