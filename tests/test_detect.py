@@ -712,6 +712,32 @@ def test_a_quad_an_occluder_cut_is_squared_until_its_cells_read(cam, ids, seed, 
         assert judged == [True if on else None] * len(frames), (on, judged)
 
 
+@pytest.mark.slow
+def test_a_read_that_fails_on_the_cnns_corners_is_tried_on_the_candidates_own(spec, cam):
+    """A close view under a bar and glare: the line stage finds the outer border square within a
+    pixel, the CNN takes it for the outer layer but puts its corners 20+ px off (the printed tag
+    runs out of the frame), and the read on those fails. The candidate's own corners, edge-refined
+    in the CNN's corner order, read (candidate_read_max_mismatch) and the pad is posed. Severe
+    glare + occlusion, seed 9 frame 32 (667 px; also seeds 9991 / 9993, one frame each, in
+    docs/detector.md). That second read is held to 2 wrong cells: at the line stage's sure read
+    of 8, an 80 px tag under a dark bar and glare read on corners 7 px off made a pose 7.7 % off
+    (seed 3 frame 9)."""
+    from nestedtag.bench.severe import _judged, severe_frames
+
+    glare_bar = (("glare", "occlusion"),)
+    assert DetectorConfig().candidate_read_max_mismatch == 2
+
+    def judged(frame, limits):
+        _, img, truth = frame
+        return {m: _judged(Detector(spec, cam, DetectorConfig(candidate_read_max_mismatch=m)).detect(img).pose, truth)
+                for m in limits}
+
+    assert judged(severe_frames(spec, cam, 33, 9, glare_bar)[32], (-1, 2)) == {-1: None, 2: True}
+    assert judged(severe_frames(spec, cam, 10, 3, glare_bar)[9], (-1, 2, 8)) == {-1: None, 2: None, 8: False}
+    with pytest.raises(ConfigError, match="candidate_read_max_mismatch"):
+        DetectorConfig(candidate_read_max_mismatch=-2)
+
+
 def test_a_smeared_pad_whose_cells_do_not_read_is_placed_by_its_smeared_code(spec, cam):
     """The opt-in blur read (blur_code_margin >= 0): a quad the CNN is sure of on a smeared frame,
     its cells unreadable, stands where its layer's code smeared by the frame's blur fits the

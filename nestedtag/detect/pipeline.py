@@ -174,6 +174,10 @@ class DetectorConfig:
     verifier_confirm_threshold: float = 0.5  # below verifier_threshold, a candidate is accepted
     # only if its cells also read as the layer's code: two independent pieces of evidence
     min_layer_px: float = 8.0
+    candidate_read_max_mismatch: int = 2  # a read that fails on the CNN's corners of a quad may pass
+    # on the quad's own corners, edge-refined, with at most this many wrong cells (_candidate_corners;
+    # -1: off). A second read on other corners: at the sure read's 8, a bar and glare over an 80 px
+    # tag let a layer 7 px off through (severe glare + occlusion seed 3, frame 9: a pose 7.7 % off)
     verifier_threshold: float = 0.97  # the CNN alone: false-positive rate 6.9e-5 on 102k held-out not-a-pad
     # patches with the bundled model, validation accuracy 99.59 % (MODEL_CARD.md; at 0.9: 1.1e-4, 99.70 %)
     # a pose from CNN-verified layers alone: its covariance times this. Its corners are the CNN's,
@@ -407,6 +411,7 @@ class DetectorConfig:
         for name, lo, hi in (("cut_layer_max_mismatch", 0, 48), ("code_other_known", 0, 48), ("code_other_max", -1, 48),
                              ("line_code_max_mismatch", 0, 48), ("fog_glare_max_mismatch", -1, 48),
                              ("line_code_margin", -1, 48), ("band_max_mismatch", -1, 48),
+                             ("candidate_read_max_mismatch", -1, 48),
                              ("band_margin", 0, 48)):
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
@@ -1045,7 +1050,12 @@ class Detector:
                 continue
             rc = d.corners if tracked or keep is not None else refine_corners(gray, d.corners)
             sure = sure_score if mean_side(rc) >= cfg.line_code_min_side_px else None
-            if not (self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer)):
+            read = self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer)
+            own = None if read or tracked or keep is not None or cfg.candidate_read_max_mismatch < 0 \
+                else self._candidate_corners(gray, quads[q], d.corners)
+            if own is not None and self._code_reads(cells, own, d.layer, cfg.candidate_read_max_mismatch):
+                rc = own  # the candidate's own corners read where the CNN's do not
+            elif not read:
                 ac = self._aligned(gray, rc, d.layer, unknown)
                 if ac is None or not (self._code_reads(cells, ac, d.layer, sure)
                                       or self._glare_read(glare_cells, ac, d.layer)):
@@ -1068,6 +1078,22 @@ class Detector:
         if unsure:
             self._verify(gray, [refine_corners(gray, quads[q]) for q in unsure], dets, refined, code_always, cells=cells,
                          retry=False, sure_max_mismatch=sure_max_mismatch, glare_cells=glare_cells, unknown=unknown)
+
+    def _candidate_corners(self, gray: np.ndarray, quad: np.ndarray, cnn: np.ndarray) -> np.ndarray | None:
+        """The candidate quad's own corners, edge-refined, in the order of the CNN's corners for it
+        (which name the tag's corner 0); None where they are the CNN's within a pixel, or where no
+        order puts each of the quad's corners within a third of a side of the CNN's.
+
+        The CNN's corners follow the part of a tag it sees: on a tag whose printed outline runs
+        out of the frame, crossed by a bar, they were 23.7 px off on a 709 px border square that
+        the line stage had found 0.4 px off (severe seed 9991, frame 119 of the weak classes)."""
+        quad = np.asarray(quad, float)
+        cnn = np.asarray(cnn, float)
+        errs = [np.abs(np.roll(quad, -r, axis=0) - cnn).max() for r in range(4)]
+        r = int(np.argmin(errs))
+        if errs[r] <= 1.0 or errs[r] > mean_side(cnn) / 3:
+            return None
+        return refine_corners(gray, np.roll(quad, -r, axis=0))
 
     def _verdicts(self, gray: np.ndarray, quads: list[np.ndarray]) -> list[Verdict]:
         """The verifier's verdicts; where it refuses a quad (no corners, or a score under
