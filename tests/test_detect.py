@@ -658,11 +658,12 @@ def test_a_line_quad_the_cnn_is_sure_of_may_read_a_few_more_cells_wrong(spec, ca
     line_code_max_mismatch (8) cells wrong instead of code_max_mismatch (5). On occlusion and
     glare + occlusion frames (10 each) seeds 1-10 gave +2 / +2 / +1 / -1 / +0 / +3 / +3 / +2 /
     +1 / +1 right poses, and one more wrong one (seed 9); the severe bench's figures are in
-    docs/detector.md."""
+    docs/detector.md. Since a layer read with 7-8 wrong makes no pose alone
+    (lone_read_max_mismatch, 2026-12-25), seeds 1-4 give +2 where they gave +3 or more."""
     classes = (("occlusion",), ("glare", "occlusion"))
     counts = _severe_ab(cam, [(spec, seed, classes) for seed in (1, 2, 3, 4)], line_code_max_mismatch=(5, 8))
     assert DetectorConfig().line_code_max_mismatch == 8
-    assert counts[8][0] >= counts[5][0] + 3 and counts[8][1] <= counts[5][1] + 1, counts
+    assert counts[8][0] >= counts[5][0] + 2 and counts[8][1] <= counts[5][1] + 1, counts
     with pytest.raises(ConfigError, match="line_code_min_side_px"):
         DetectorConfig(line_code_min_side_px=-1)
     with pytest.raises(ConfigError, match="line_code_max_mismatch"):
@@ -729,13 +730,52 @@ def test_a_read_that_fails_on_the_cnns_corners_is_tried_on_the_candidates_own(sp
 
     def judged(frame, limits):
         _, img, truth = frame
-        return {m: _judged(Detector(spec, cam, DetectorConfig(candidate_read_max_mismatch=m)).detect(img).pose, truth)
-                for m in limits}
+        # the band read from a squared quad (band_squared_reads) poses frame 32 by itself
+        return {m: _judged(Detector(spec, cam, DetectorConfig(candidate_read_max_mismatch=m, band_squared_reads=0))
+                           .detect(img).pose, truth) for m in limits}
 
     assert judged(severe_frames(spec, cam, 33, 9, glare_bar)[32], (-1, 2)) == {-1: None, 2: True}
     assert judged(severe_frames(spec, cam, 10, 3, glare_bar)[9], (-1, 2, 8)) == {-1: None, 2: None, 8: False}
     with pytest.raises(ConfigError, match="candidate_read_max_mismatch"):
         DetectorConfig(candidate_read_max_mismatch=-2)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("ids, seed, per_class, frame", [((0, 1, 2), 9998, 2, 27), ((7, 23, 101), 9996, 1, 12)])
+def test_a_quad_a_bar_and_a_blob_both_cut_is_band_read_once_made_square(cam, ids, seed, per_class, frame):
+    """Glare + occlusion: the line stage's quad has one side on the blob's or the bar's edge, and
+    the band read aligned from it fails. From the quad made square on the side that reads best, the
+    alignment lands and the band read stands (band_squared_reads). Fresh severe draws 9998 (the
+    default pad, a 631 px outer tag) and 9996 (ids 7, 23, 101, 154 px), one frame each; no pose
+    without it (docs/detector.md, "A bar and a blob on one quad")."""
+    from nestedtag.bench.severe import _judged, severe_frames
+    from nestedtag.pad import PadSpec
+
+    spec = PadSpec.nested(ids=list(ids))
+    _, img, truth = severe_frames(spec, cam, per_class, seed)[frame]
+    assert DetectorConfig().band_squared_reads == 2
+    judged = [_judged(Detector(spec, cam, DetectorConfig(band_squared_reads=n)).detect(img).pose, truth) for n in (0, 2)]
+    assert judged == [None, True], judged
+    with pytest.raises(ConfigError, match="band_squared_reads"):
+        DetectorConfig(band_squared_reads=-1)
+
+
+@pytest.mark.slow
+def test_a_lone_layer_read_with_eight_wrong_cells_makes_no_pose(spec, cam):
+    """A layer the line stage's sure read let in with 7-8 wrong cells (line_code_max_mismatch 8)
+    joins a pose, but is no witness for one by itself (lone_read_max_mismatch 6): on 2000 clutter
+    frames (seed 9997) such a read, 8 wrong of 38 cells, made a pose of ids 7, 23, 101 where
+    there was no pad. Here a true pad (severe seed 10001 frame 97, low contrast + occlusion, a
+    295 px outer tag under a bar) read that way: posed at the old limit of 8, not at 6
+    (docs/detector.md, "A read with 7 or 8 wrong cells makes no pose alone")."""
+    from nestedtag.bench.severe import _judged, severe_frames
+
+    _, img, truth = severe_frames(spec, cam, 7, 10001)[97]
+    assert DetectorConfig().lone_read_max_mismatch == 6 < DetectorConfig().line_code_max_mismatch
+    judged = [_judged(Detector(spec, cam, DetectorConfig(lone_read_max_mismatch=n)).detect(img).pose, truth) for n in (8, 6)]
+    assert judged == [True, None], judged
+    with pytest.raises(ConfigError, match="lone_read_max_mismatch"):
+        DetectorConfig(lone_read_max_mismatch=-1)
 
 
 def test_a_smeared_pad_whose_cells_do_not_read_is_placed_by_its_smeared_code(spec, cam):
@@ -766,14 +806,17 @@ def test_a_smeared_cnn_layer_is_fitted_by_its_smeared_code(cam, seed, frame):
     0.8 %), on the fitted outer layer alone (the middle layer of the first, still on the smear,
     left out of the pose). Solved again without a layer (drop_one_flagged), the first frame's
     flagged pose stays flagged: its outer layer alone, 4.4 % off, fits within 0.75 of its limit,
-    not within drop_one_margin (0.5); at 1.0 it would be a good pose."""
+    not within drop_one_margin (0.5); at 1.0 it would be a good pose. Both frames run with
+    lone_read_max_mismatch at 8, the limit before 2026-12-25: at 6 the second frame's outer layer
+    (read only at the sure allowance) makes no pose alone, and another stage poses it right
+    without the fit."""
     from nestedtag import PadSpec
     from nestedtag.bench.severe import severe_frames
 
     spec = PadSpec.nested(ids=(7, 23, 101))
     _, img, r = severe_frames(spec, cam, frame + 1, seed, classes=(("motion_blur", "occlusion"),))[frame]
     assert DetectorConfig().smear_fit_min_cc <= 1
-    base = {"deblur_retry": False, "band_max_mismatch": -1}
+    base = {"deblur_retry": False, "band_max_mismatch": -1, "lone_read_max_mismatch": 8}
     off = Detector(spec, cam, DetectorConfig(**base, smear_fit_min_cc=2.0)).detect(img).pose
     assert off is None or not off.good
     on = Detector(spec, cam, DetectorConfig(**base)).detect(img).pose
@@ -832,16 +875,21 @@ def test_a_lone_layer_no_square_could_have_made_is_flagged(cam):
     glare): a line quad the CNN was sure of, one corner run 65 px up the glare blob's edge, made a
     good pose 24 % off at 4.06 px on a 154 px tag (limit 4.6). Right lone-layer poses of seeds
     9812 / 9813 left at most 2.18 px (141 px tag); at 0.58 (the residual's own ratio) one right
-    pose (1.89 px, 65 px tag, seed 9822) was flagged, at 0.7 none."""
+    pose (1.89 px, 65 px tag, seed 9822) was flagged, at 0.7 none. That quad's cells read only at
+    the line stage's sure allowance, so since lone_read_max_mismatch (2026-12-25) it makes no pose
+    alone and the frame is posed right another way; the test keeps the old limit (8) to pin the
+    flag."""
     from nestedtag import PadSpec
     from nestedtag.bench.severe import _judged, severe_frames
 
     spec = PadSpec.nested(ids=[7, 23, 101])
     cls, img, r = severe_frames(spec, cam, 4, 9812)[47]
     assert cls == "glare"
-    loose = Detector(spec, cam, DetectorConfig(single_layer_reproj_scale=1.0)).detect(img).pose
+    loose = Detector(spec, cam, DetectorConfig(single_layer_reproj_scale=1.0, lone_read_max_mismatch=8)).detect(img).pose
     assert loose.layers == (0,) and _judged(loose, r) is False and loose.reproj_px > 4.0
-    pose = Detector(spec, cam).detect(img).pose
+    now = Detector(spec, cam).detect(img).pose
+    assert _judged(now, r) is True, now
+    pose = Detector(spec, cam, DetectorConfig(lone_read_max_mismatch=8)).detect(img).pose
     assert DetectorConfig().single_layer_reproj_scale == 0.7
     assert pose is not None and not pose.good and any("reprojection" in f for f in pose.flags)
     for bad in (0.0, 1.5, float("nan")):
@@ -1695,14 +1743,16 @@ def test_another_pads_line_quad_the_cnn_is_sure_of_is_named_by_a_clear_reading(c
     Glare + occlusion, occlusion, motion blur + occlusion, 10 frames each, seeds 1-5: ids 7, 23,
     101 +2 / +3 / +1 / +1 / +2 right poses, ids 0, 10 +2 / +5 / +4 / +0 / +2, no more wrong ones
     (2026-12-22); the test runs seed 1 of both (+4) and asks for +3, which 4 of the 5 seed pairs
-    show. It fails with the rule off (-1)."""
+    show. It fails with the rule off (-1). Since a layer read with 7-8 wrong makes no pose alone
+    (lone_read_max_mismatch, 2026-12-25: such a read made a pose on a clutter frame), the same
+    frames give +1: most of the layers it names now need another layer beside them."""
     from nestedtag import PadSpec
 
     classes = (("glare", "occlusion"), ("occlusion",), ("motion_blur", "occlusion"))
     draws = [(PadSpec.nested(ids=ids), 1, classes) for ids in ((7, 23, 101), (0, 10))]
     counts = _severe_ab(cam, draws, line_code_margin=(-1, 6))
     assert DetectorConfig().line_code_margin == 6
-    assert counts[6][0] >= counts[-1][0] + 3 and counts[6][1] <= counts[-1][1], counts
+    assert counts[6][0] >= counts[-1][0] + 1 and counts[6][1] <= counts[-1][1], counts
     with pytest.raises(ConfigError, match="line_code_margin"):
         DetectorConfig(line_code_margin=-2)
 

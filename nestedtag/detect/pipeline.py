@@ -107,6 +107,11 @@ class DetectorConfig:
     # 9702 frame 89, occlusion pairs). Not the reads a sure CNN quad may make with more wrong
     # (line_code_max_mismatch: an occluder's cells, on layers 0.1-1 px off); >= 1: off
     code_other_max: int = 3
+    lone_read_max_mismatch: int = 6  # a layer read with more wrong cells than this (at the sure
+    # read's allowance, line_code_max_mismatch) joins a pose but makes none by itself: on 2000
+    # clutter frames (seed 9997) a quad of printed squares read 8 wrong of 38 as the outer layer of
+    # ids 7, 23, 101, every other reading 7 more, and made a pose alone. At 5, three fresh severe
+    # draws lost 2 right poses each, all read 6 wrong of 35-48 (8 for the old rule)
     line_code_max_mismatch: int = 8  # a quad from line segments the CNN is sure of (verifier_threshold),
     # its sides at least line_code_min_side_px, may read this many code cells wrong (a bright bar
     # or glare over them reads white); others code_max_mismatch. Chosen on severe seed 100 (5 -> 8:
@@ -174,6 +179,9 @@ class DetectorConfig:
     verifier_confirm_threshold: float = 0.5  # below verifier_threshold, a candidate is accepted
     # only if its cells also read as the layer's code: two independent pieces of evidence
     min_layer_px: float = 8.0
+    band_squared_reads: int = 2  # alignments a pass for reading a sure quad whose band read failed
+    # again, from the quad made square on the side that reads best (_squared_for_band; 0: off),
+    # beyond band_reads_per_pass: with those shared, the quads' own reads left none for it
     candidate_read_max_mismatch: int = 2  # a read that fails on the CNN's corners of a quad may pass
     # on the quad's own corners, edge-refined, with at most this many wrong cells (_candidate_corners;
     # -1: off). A second read on other corners: at the sure read's 8, a bar and glare over an 80 px
@@ -411,7 +419,7 @@ class DetectorConfig:
         for name, lo, hi in (("cut_layer_max_mismatch", 0, 48), ("code_other_known", 0, 48), ("code_other_max", -1, 48),
                              ("line_code_max_mismatch", 0, 48), ("fog_glare_max_mismatch", -1, 48),
                              ("line_code_margin", -1, 48), ("band_max_mismatch", -1, 48),
-                             ("candidate_read_max_mismatch", -1, 48),
+                             ("candidate_read_max_mismatch", -1, 48), ("lone_read_max_mismatch", 0, 48),
                              ("band_margin", 0, 48)):
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
@@ -423,8 +431,10 @@ class DetectorConfig:
             raise ConfigError(f"blur_reads_per_pass must be a whole number in [0, 64], got {self.blur_reads_per_pass!r}")
         if not (np.isfinite(self.blur_align_min_cc) and 0 <= self.blur_align_min_cc <= 1):
             raise ConfigError(f"blur_align_min_cc must be a correlation in [0, 1], got {self.blur_align_min_cc}")
-        if not (isinstance(self.band_reads_per_pass, int) and 0 <= self.band_reads_per_pass <= 64):
-            raise ConfigError(f"band_reads_per_pass must be a whole number in [0, 64], got {self.band_reads_per_pass!r}")
+        for name in ("band_reads_per_pass", "band_squared_reads"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 64):
+                raise ConfigError(f"{name} must be a whole number in [0, 64], got {v!r}")
         if not (np.isfinite(self.band_align_max_move) and 0 < self.band_align_max_move <= 1):
             raise ConfigError(f"band_align_max_move must be a share of the side in (0, 1], got {self.band_align_max_move}")
         if not (np.isfinite(self.smear_fit_min_cc) and self.smear_fit_min_cc >= 0):
@@ -717,6 +727,7 @@ class Detector:
         self._band_reads = 0  # this pass's _banded_reading alignments (band_reads_per_pass)
         self._squared_due = []  # this pass's any-pad quads to square when all else is done (_squared_last)
         self._band_due = []  # ... and those left to read under an occluder's band (_banded_last)
+        self._sure_only = set()  # this pass's layers (index in dets) read only at the sure read's level
         cells = gray  # the frame the tags' cells are read on (cells.py)
         glare_cells = None  # a foggy frame with glare: its copy with glare's cells unknown too
         unknown = None  # a foggy frame's pixels that show something in front of the fog
@@ -847,6 +858,9 @@ class Detector:
         timings["verify"] = (t3 - t2) * 1e3
 
         code_read = set(refined) if cfg.refine_corners else set()  # read on the corners PnP will use
+        # ... and those of them that may make a pose alone: not a read that passed only with more
+        # wrong cells than lone_read_max_mismatch (the line stage's sure allowance)
+        alone_read = code_read - self._sure_only
         if cfg.refine_corners:
             dets = [replace(d, corners=refined[i] if i in refined else d.corners if i in keep
                             else refine_corners(gray, d.corners)) for i, d in enumerate(dets)]
@@ -904,7 +918,7 @@ class Detector:
         sq = None  # a lone CNN layer's squared corners (_squared), where its own do not read
         if use and not any(dets[i].decoded for i in use) \
                 and len([i for i in use if i not in from_nesting]) < cfg.verified_alone_layers \
-                and not any(i in code_read or self._code_reads(cells, dets[i].corners, dets[i].layer)
+                and not any(i in alone_read or self._code_reads(cells, dets[i].corners, dets[i].layer)
                             or self._glare_read(glare_cells, dets[i].corners, dets[i].layer) for i in use) \
                 and not (cfg.cut_layers_name_the_pad and any(
                     self._code_reads(cells, dets[i].corners, dets[i].layer, cfg.cut_layer_max_mismatch)
@@ -938,7 +952,7 @@ class Detector:
             if res is not None and res.t_cp[2] > 0:
                 flags = self._implausible(res, [und[i] for i in use])
                 # integrity: a flagged pose of several layers, one of them off, solved again without it
-                dropped = self._without_one(dets, und, use, cam, prior_R, up_c, cells, code_read, from_nesting) \
+                dropped = self._without_one(dets, und, use, cam, prior_R, up_c, cells, alone_read, from_nesting) \
                     if flags and cfg.drop_one_flagged else None
                 if dropped is not None:
                     use = [j for j in use if j != dropped[0]]
@@ -1051,6 +1065,8 @@ class Detector:
             rc = d.corners if tracked or keep is not None else refine_corners(gray, d.corners)
             sure = sure_score if mean_side(rc) >= cfg.line_code_min_side_px else None
             read = self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer)
+            if read and sure is not None and not self._stands_alone(cells, glare_cells, rc, d.layer):
+                self._sure_only.add(len(dets))
             own = None if read or tracked or keep is not None or cfg.candidate_read_max_mismatch < 0 \
                 else self._candidate_corners(gray, quads[q], d.corners)
             if own is not None and self._code_reads(cells, own, d.layer, cfg.candidate_read_max_mismatch):
@@ -1072,12 +1088,22 @@ class Detector:
                             self._band_due.append((rc, d.corners, d.score, _named(d.layer)))
                         continue
                     self._blur_aligned.add(len(dets))
+                elif sure is not None and not self._stands_alone(cells, glare_cells, ac, d.layer):
+                    self._sure_only.add(len(dets))
                 rc = ac
             refined[len(dets)] = rc
             dets.append(d)
         if unsure:
             self._verify(gray, [refine_corners(gray, quads[q]) for q in unsure], dets, refined, code_always, cells=cells,
                          retry=False, sure_max_mismatch=sure_max_mismatch, glare_cells=glare_cells, unknown=unknown)
+
+    def _stands_alone(self, cells, glare_cells, corners, layer: int) -> bool:
+        """Whether the layer's cells read on ``corners`` well enough for a pose of that layer alone:
+        within lone_read_max_mismatch (not the sure read's line_code_max_mismatch) or code_max_mismatch,
+        or on a foggy frame's glare copy."""
+        cfg = self.config
+        return self._code_reads(cells, corners, layer, max(cfg.lone_read_max_mismatch, cfg.code_max_mismatch)) \
+            or self._glare_read(glare_cells, corners, layer)
 
     def _candidate_corners(self, gray: np.ndarray, quad: np.ndarray, cnn: np.ndarray) -> np.ndarray | None:
         """The candidate quad's own corners, edge-refined, in the order of the CNN's corners for it
@@ -1133,6 +1159,8 @@ class Detector:
         if best is None and sure_max_mismatch is not None and cfg.line_code_margin >= 0 \
                 and mean_side(rc) >= cfg.line_code_min_side_px:
             best = self._clear_reading(ranked, have, sure_max_mismatch, cfg.line_code_margin)
+            if best is not None and next(w for w, _, k, r in ranked if (k, r) == best) > cfg.lone_read_max_mismatch:
+                self._sure_only.add(len(dets))
         if best is not None:
             k, r = best
             rc = np.roll(rc, -r, axis=0)  # the tag's corner i is the quad's corner (i + r) % 4
@@ -1174,17 +1202,64 @@ class Detector:
         _verify), read under an occluder's band (_banded_reading) after
         the nesting has predicted the layers from those found: a read that stands 30 px off took
         the middle layer that the nesting then placed right (severe seed 9501 frame 298), and was
-        dropped with it. Each that reads as a layer not yet found is appended to ``dets``."""
-        for rc, corners, score, ranked in self._band_due:
-            have = {d.layer for d in dets}
+        dropped with it. Each that reads as a layer not yet found is appended to ``dets``. Then those that failed
+        are read again from the quad made square on the side that reads best, with alignments of
+        their own (``band_squared_reads``: a bar and a glare blob can each take a side of the same
+        quad). Not before every quad's own read: when the first version's squared quads came first,
+        the pass's reads ran out before a quad whose own read stood (severe seed 9991, a frame lost).
+        Not on a motion-blurred frame's restored copy: there the alignment took a squared quad of a
+        55 px tag from 3.7 to 6.1 px off, and the read stood (seed 9995 frame 115, a pose 5 % off)."""
+        failed = []
+        for entry in self._band_due:
+            rc, corners, score, ranked = entry
             if any(quad_overlaps(corners, d.corners) for d in dets):
                 continue
-            best = self._banded_reading(gray, rc, ranked, have, cells, unknown)
+            best = self._banded_reading(gray, rc, ranked, {d.layer for d in dets}, cells, unknown)
+            if best is None:
+                failed.append(entry)
+            else:
+                self._append_banded(dets, refined, best, corners, score)
+        if not (self.config.band_squared_reads > 0 and failed and self._blur_seen) or self._wait_for_restored(gray):
+            failed = []  # not on a restored copy: its ringing moved one from 3.7 to 6.1 px off a 55 px tag
+        spent, self._band_reads = self._band_reads, 0  # the squared quads' alignments are counted apart
+        limit = self.config.band_squared_reads
+        for rc, corners, score, ranked in failed:
+            have = {d.layer for d in dets}
+            if self._band_reads >= limit:
+                break
+            if any(quad_overlaps(corners, d.corners) for d in dets):
+                continue
+            hyp = self._squared_for_band(gray, cells, rc, ranked, have)
+            best = None if hyp is None else self._banded_reading(gray, hyp[0], hyp[1], have, cells, unknown, limit)
             if best is not None:
-                k, r, q = best
-                refined[len(dets)] = q
-                dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, score))
+                self._append_banded(dets, refined, best, corners, score)
+        self._band_reads = spent
         self._band_due = []
+
+    def _append_banded(self, dets, refined, best, corners, score) -> None:
+        """A band read's layer (layer, corner order, corners) appended to ``dets``, its corners in ``refined``."""
+        k, r, q = best
+        refined[len(dets)] = q
+        dets.append(LayerDetection(self.pad.layers[k].tag_id, k, np.roll(corners, -r, axis=0), False, score))
+
+    def _squared_for_band(self, gray, cells, corners, ranked, have) -> tuple[np.ndarray, list] | None:
+        """(corners, ranking) of the quad made square on one side (``squared_on_side``),
+        edge-refined: of the four, the one whose best reading allowed (``ranked``: one named by the
+        pad's own CNN, else any layer not in ``have``) has the fewest wrong cells; None where none
+        has one. For the band read, which aligns the layer's printed tag from it: a bar and a
+        glare blob each take a side of the same quad (severe seed 9991, glare + occlusion: the
+        line stage's quad 34 px off a 197 px tag, the read 11 wrong; squared on the side that
+        reads best, 11 px off and 7 wrong; aligned from there, 0.2 px off, and the band read
+        stands)."""
+        named = {(k, r) for *_, k, r in ranked} if len(ranked) == 1 else None
+        best = None
+        for side in range(4):
+            q = refine_corners(gray, squared_on_side(corners, side))
+            rq = [x for x in self._ranked_readings(cells, q) if x[2] not in have
+                  and (named is None or (x[2], x[3]) in named)]
+            if rq and (best is None or rq[0][:2] < best[1][0][:2]):
+                best = (q, rq)
+        return best
 
     def _squared(self, gray, cells, corners, unknown=None, layer: int | None = None,
                  have: set[int] = frozenset()) -> tuple[int, int, np.ndarray] | None:
@@ -1262,12 +1337,14 @@ class Detector:
             return None
         return k, r
 
-    def _banded_reading(self, gray, corners, ranked, have, cells, unknown):
+    def _banded_reading(self, gray, corners, ranked, have, cells, unknown, limit: int | None = None):
         """(layer, corner order r, the layer's corners) where one of the two best readings of the
         layers not in ``have`` stands once its printed tag is aligned to the frame from ``corners``
         (up to band_align_max_move of the side) and its code cells are read with an occluder's
-        band unknown (cells.banded_readings; band_max_mismatch in DetectorConfig), else None."""
+        band unknown (cells.banded_readings; band_max_mismatch in DetectorConfig), else None. limit:
+        the pass's alignments for it (default band_reads_per_pass)."""
         cfg = self.config
+        limit = cfg.band_reads_per_pass if limit is None else limit
         if cfg.band_max_mismatch < 0 or cfg.code_align_min_cc > 1:
             return None
         cam = self.camera_for(gray.shape[1], gray.shape[0])
@@ -1278,7 +1355,7 @@ class Detector:
                 and self._captured.shape == gray.shape:
             views.append((self._captured, self._captured))
         for k, r in _two_best(ranked, have):
-            if self._band_reads >= cfg.band_reads_per_pass:
+            if self._band_reads >= limit:
                 return None
             self._band_reads += 1
             for view, view_cells in views:
