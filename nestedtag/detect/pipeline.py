@@ -918,8 +918,7 @@ class Detector:
         sq = None  # a lone CNN layer's squared corners (_squared), where its own do not read
         if use and not any(dets[i].decoded for i in use) \
                 and len([i for i in use if i not in from_nesting]) < cfg.verified_alone_layers \
-                and not any(i in alone_read or self._code_reads(cells, dets[i].corners, dets[i].layer)
-                            or self._glare_read(glare_cells, dets[i].corners, dets[i].layer) for i in use) \
+                and not any(self._reads_alone(dets, i, alone_read, cells, glare_cells) for i in use) \
                 and not (cfg.cut_layers_name_the_pad and any(
                     self._code_reads(cells, dets[i].corners, dets[i].layer, cfg.cut_layer_max_mismatch)
                     for i in sorted(partial))) \
@@ -952,7 +951,8 @@ class Detector:
             if res is not None and res.t_cp[2] > 0:
                 flags = self._implausible(res, [und[i] for i in use])
                 # integrity: a flagged pose of several layers, one of them off, solved again without it
-                dropped = self._without_one(dets, und, use, cam, prior_R, up_c, cells, alone_read, from_nesting) \
+                dropped = self._without_one(dets, und, use, cam, prior_R, up_c, cells, glare_cells, alone_read,
+                                            from_nesting) \
                     if flags and cfg.drop_one_flagged else None
                 if dropped is not None:
                     use = [j for j in use if j != dropped[0]]
@@ -1064,8 +1064,8 @@ class Detector:
                 continue
             rc = d.corners if tracked or keep is not None else refine_corners(gray, d.corners)
             sure = sure_score if mean_side(rc) >= cfg.line_code_min_side_px else None
-            read = self._code_reads(cells, rc, d.layer, sure) or self._glare_read(glare_cells, rc, d.layer)
-            if read and sure is not None and not self._stands_alone(cells, glare_cells, rc, d.layer):
+            read, alone = self._read_on(cells, glare_cells, rc, d.layer, sure)
+            if read and not alone:
                 self._sure_only.add(len(dets))
             own = None if read or tracked or keep is not None or cfg.candidate_read_max_mismatch < 0 \
                 else self._candidate_corners(gray, quads[q], d.corners)
@@ -1073,8 +1073,8 @@ class Detector:
                 rc = own  # the candidate's own corners read where the CNN's do not
             elif not read:
                 ac = self._aligned(gray, rc, d.layer, unknown)
-                if ac is None or not (self._code_reads(cells, ac, d.layer, sure)
-                                      or self._glare_read(glare_cells, ac, d.layer)):
+                read, alone = (False, False) if ac is None else self._read_on(cells, glare_cells, ac, d.layer, sure)
+                if not read:
                     ac = None if tracked or keep is not None or d.score < cfg.verifier_threshold \
                         else self._blur_read(gray, rc, d.layer)
                     if ac is None:
@@ -1088,7 +1088,7 @@ class Detector:
                             self._band_due.append((rc, d.corners, d.score, _named(d.layer)))
                         continue
                     self._blur_aligned.add(len(dets))
-                elif sure is not None and not self._stands_alone(cells, glare_cells, ac, d.layer):
+                elif not alone:
                     self._sure_only.add(len(dets))
                 rc = ac
             refined[len(dets)] = rc
@@ -1097,13 +1097,23 @@ class Detector:
             self._verify(gray, [refine_corners(gray, quads[q]) for q in unsure], dets, refined, code_always, cells=cells,
                          retry=False, sure_max_mismatch=sure_max_mismatch, glare_cells=glare_cells, unknown=unknown)
 
-    def _stands_alone(self, cells, glare_cells, corners, layer: int) -> bool:
-        """Whether the layer's cells read on ``corners`` well enough for a pose of that layer alone:
-        within lone_read_max_mismatch (not the sure read's line_code_max_mismatch) or code_max_mismatch,
-        or on a foggy frame's glare copy."""
-        cfg = self.config
-        return self._code_reads(cells, corners, layer, max(cfg.lone_read_max_mismatch, cfg.code_max_mismatch)) \
-            or self._glare_read(glare_cells, corners, layer)
+    def _read_on(self, cells, glare_cells, corners, layer: int, sure: int | None) -> tuple[bool, bool]:
+        """(whether the layer's cells read as its code on ``corners``, within ``sure`` wrong cells
+        when given (the sure read's allowance) or on a foggy frame's glare copy; whether that read
+        may make a pose of the layer alone: within _lone_limit, or on the glare copy)."""
+        known, mism = cell_agreement(cells, corners, self.pad.layers[layer], data_only=True,
+                                     occluded_unknown=self.config.code_occluded_unknown)
+        if self._read_stands(known, mism, self.config.code_max_mismatch if sure is None else sure):
+            if sure is None or self._read_stands(known, mism, self._lone_limit()):
+                return True, True
+            return True, self._glare_read(glare_cells, corners, layer)
+        glared = self._glare_read(glare_cells, corners, layer)
+        return glared, glared
+
+    def _lone_limit(self) -> int:
+        """The wrong cells a read may have and still make a pose of its layer alone: a read within
+        code_max_mismatch always may; one the sure read let in with more, up to lone_read_max_mismatch."""
+        return max(self.config.lone_read_max_mismatch, self.config.code_max_mismatch)
 
     def _candidate_corners(self, gray: np.ndarray, quad: np.ndarray, cnn: np.ndarray) -> np.ndarray | None:
         """The candidate quad's own corners, edge-refined, in the order of the CNN's corners for it
@@ -1159,7 +1169,7 @@ class Detector:
         if best is None and sure_max_mismatch is not None and cfg.line_code_margin >= 0 \
                 and mean_side(rc) >= cfg.line_code_min_side_px:
             best = self._clear_reading(ranked, have, sure_max_mismatch, cfg.line_code_margin)
-            if best is not None and next(w for w, _, k, r in ranked if (k, r) == best) > cfg.lone_read_max_mismatch:
+            if best is not None and ranked[0][0] > self._lone_limit():  # _clear_reading takes ranked[0]
                 self._sure_only.add(len(dets))
         if best is not None:
             k, r = best
@@ -1716,7 +1726,7 @@ class Detector:
         limit = max(self.config.outlier_px, self.config.outlier_ratio * ref)
         return worst if rms[worst] > limit else None
 
-    def _without_one(self, dets, und, use, cam: Camera, prior_R, up_c, cells, code_read,
+    def _without_one(self, dets, und, use, cam: Camera, prior_R, up_c, cells, glare_cells, alone_read,
                      from_nesting) -> tuple[int, PnPResult] | None:
         """(the undecoded layer left out, the pose without it) for a flagged pose of two or more
         layers: of the poses solved without one undecoded layer, the one with the lowest residual
@@ -1733,7 +1743,7 @@ class Detector:
             rest = [j for j in use if j != i]
             apart = [j for j in rest if j not in from_nesting]
             if not (any(dets[j].decoded for j in rest) or len(apart) >= self.config.verified_alone_layers
-                    or any(j in code_read or self._code_reads(cells, dets[j].corners, dets[j].layer) for j in rest)):
+                    or any(self._reads_alone(dets, j, alone_read, cells, glare_cells) for j in rest)):
                 continue
             res = self._solve(dets, und, rest, cam, prior_R, up_c)
             if res is not None and res.t_cp[2] > 0 \
@@ -1741,6 +1751,14 @@ class Detector:
                     and (best is None or res.reproj_px < best[1].reproj_px):
                 best = (i, res)
         return best
+
+    def _reads_alone(self, dets, i: int, alone_read, cells, glare_cells) -> bool:
+        """Whether layer ``i``'s cells read as its code well enough to make a pose of CNN layers by
+        themselves: read so on the corners the pose uses (``alone_read``: not one only the sure
+        read let in), or within code_max_mismatch now, or on a foggy frame's glare copy."""
+        d = dets[i]
+        return i in alone_read or self._code_reads(cells, d.corners, d.layer) \
+            or self._glare_read(glare_cells, d.corners, d.layer)
 
     def _implausible(self, res: PnPResult, layers_px: list[np.ndarray], scale: float = 1.0) -> tuple[str, ...]:
         """Why a pose can't be trusted, or () for a good one: a reprojection error beyond what
