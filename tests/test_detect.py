@@ -778,6 +778,26 @@ def test_a_lone_layer_read_with_eight_wrong_cells_makes_no_pose(spec, cam):
         DetectorConfig(lone_read_max_mismatch=-1)
 
 
+@pytest.mark.slow
+def test_a_sure_cnn_layer_whose_cells_read_six_wrong_of_many_may_pose_alone(spec, cam):
+    """gate_read_max_mismatch 6: the last test before CNN layers alone are refused takes a read of
+    6 wrong cells from a layer the CNN is sure of, where cells at random come that near seldom
+    (code_read_max_chance). Severe seed 10051 frame 97 (low contrast + occlusion): the 19 px
+    middle layer, 0.6 px off, read 6 wrong of 48 on its corners and had no pose at 5; at 6 it is
+    posed right. 24 known with 6 wrong (a chance of 0.017) still does not stand."""
+    from nestedtag.bench.severe import _judged, severe_frames
+
+    _, img, truth = severe_frames(spec, cam, 7, 10051)[97]
+    assert DetectorConfig().gate_read_max_mismatch == 6 > DetectorConfig().code_max_mismatch
+    judged = [_judged(Detector(spec, cam, DetectorConfig(gate_read_max_mismatch=n)).detect(img).pose, truth)
+              for n in (5, 6)]
+    assert judged == [None, True], judged
+    det = Detector(spec, cam)
+    assert det._read_stands(48, 6, 6, chance=True) and not det._read_stands(24, 6, 6, chance=True)
+    with pytest.raises(ConfigError, match="gate_read_max_mismatch"):
+        DetectorConfig(gate_read_max_mismatch=-1)
+
+
 def test_a_smeared_pad_whose_cells_do_not_read_is_placed_by_its_smeared_code(spec, cam):
     """The opt-in blur read (blur_code_margin >= 0): a quad the CNN is sure of on a smeared frame,
     its cells unreadable, stands where its layer's code smeared by the frame's blur fits the

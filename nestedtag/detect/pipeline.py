@@ -112,6 +112,17 @@ class DetectorConfig:
     # clutter frames (seed 9997) a quad of printed squares read 8 wrong of 38 as the outer layer of
     # ids 7, 23, 101, every other reading 7 more, and made a pose alone. At 5, three fresh severe
     # draws lost 2 right poses each, all read 6 wrong of 35-48 (8 for the old rule)
+    gate_read_max_mismatch: int = 6  # the last test before CNN layers alone are refused (_reads_alone):
+    # a layer the CNN is sure of (verifier_threshold) whose cells read on the corners the pose would
+    # use with this many wrong or fewer, and only where cells at random come as near no more often
+    # than code_read_max_chance (40 known, 6 wrong: 4e-6; 24 known: 0.017, refused). On the corners
+    # the pose uses, not on a guess: code_max_mismatch 6 everywhere let a square made from two
+    # sides of a glared outer layer read 6 wrong of 37 with a corner 35 px off (severe seed 10042,
+    # frame 92 of the weak classes: a pose 7 % off). A/B 5 -> 6 on fresh draws (300 frames, every
+    # class): 10051-10056 5 poses gained, 1 right pose turned wrong (10055 frame 69, a 67 px tag
+    # on a restored frame: 4.4 -> 6.1 % off); 10044 and the other pads (10061 ids 7, 23, 101; 10062 ids
+    # 0, 10) unchanged; weak classes of 10042 (240 frames) +1. 0 false poses on 2000 clutter
+    # frames each (10047 default pad, 10048 ids 7, 23, 101). code_max_mismatch: off
     line_code_max_mismatch: int = 8  # a quad from line segments the CNN is sure of (verifier_threshold),
     # its sides at least line_code_min_side_px, may read this many code cells wrong (a bright bar
     # or glare over them reads white); others code_max_mismatch. Chosen on severe seed 100 (5 -> 8:
@@ -420,7 +431,7 @@ class DetectorConfig:
                              ("line_code_max_mismatch", 0, 48), ("fog_glare_max_mismatch", -1, 48),
                              ("line_code_margin", -1, 48), ("band_max_mismatch", -1, 48),
                              ("candidate_read_max_mismatch", -1, 48), ("lone_read_max_mismatch", 0, 48),
-                             ("band_margin", 0, 48)):
+                             ("gate_read_max_mismatch", 0, 48), ("band_margin", 0, 48)):
             v = getattr(self, name)
             if not (isinstance(v, int) and lo <= v <= hi):
                 raise ConfigError(f"{name} must be a whole number of code cells in [{lo}, {hi}], got {v!r}")
@@ -1327,16 +1338,17 @@ class Detector:
                 return (k, r) if self._read_stands(-neg_known, mism, max_mismatch) else None
         return None
 
-    def _read_stands(self, known: int, mism: int, limit: int) -> bool:
+    def _read_stands(self, known: int, mism: int, limit: int, chance: bool = False) -> bool:
         """Whether a read of ``known`` code cells, ``mism`` of them wrong, carries the code under a
         read's ``limit`` of wrong cells: at least code_min_known known, at most ``limit`` wrong, and,
         for a limit of code_max_mismatch or less, one cells at random come as near no more often
         than code_read_max_chance (sum_{j<=mism} C(known, j) / 2^known). A larger limit is a sure
-        CNN quad's (line_code_max_mismatch), where an occluder's cells read wrong: not held to it."""
+        CNN quad's (line_code_max_mismatch), where an occluder's cells read wrong: not held to it
+        unless ``chance`` (gate_read_max_mismatch)."""
         cfg = self.config
         if known < cfg.code_min_known or mism > limit:
             return False
-        return limit > cfg.code_max_mismatch or cfg.code_read_max_chance >= 1 or \
+        return (limit > cfg.code_max_mismatch and not chance) or cfg.code_read_max_chance >= 1 or \
             sum(math.comb(known, j) for j in range(mism + 1)) <= cfg.code_read_max_chance * 2.0 ** known
 
     def _clear_reading(self, ranked, have: set[int], max_mismatch: int, margin: int) -> tuple[int, int] | None:
@@ -1755,10 +1767,17 @@ class Detector:
     def _reads_alone(self, dets, i: int, alone_read, cells, glare_cells) -> bool:
         """Whether layer ``i``'s cells read as its code well enough to make a pose of CNN layers by
         themselves: read so on the corners the pose uses (``alone_read``: not one only the sure
-        read let in), or within code_max_mismatch now, or on a foggy frame's glare copy."""
-        d = dets[i]
-        return i in alone_read or self._code_reads(cells, d.corners, d.layer) \
-            or self._glare_read(glare_cells, d.corners, d.layer)
+        read let in), or within code_max_mismatch now (gate_read_max_mismatch where the CNN is sure
+        of it, held to code_read_max_chance), or on a foggy frame's glare copy."""
+        d, cfg = dets[i], self.config
+        if i in alone_read or self._glare_read(glare_cells, d.corners, d.layer):
+            return True
+        known, mism = cell_agreement(cells, d.corners, self.pad.layers[d.layer], data_only=True,
+                                     occluded_unknown=cfg.code_occluded_unknown)
+        if self._read_stands(known, mism, cfg.code_max_mismatch):
+            return True
+        return d.score >= cfg.verifier_threshold and \
+            self._read_stands(known, mism, max(cfg.gate_read_max_mismatch, cfg.code_max_mismatch), chance=True)
 
     def _implausible(self, res: PnPResult, layers_px: list[np.ndarray], scale: float = 1.0) -> tuple[str, ...]:
         """Why a pose can't be trusted, or () for a good one: a reprojection error beyond what
