@@ -784,7 +784,7 @@ def test_a_sure_cnn_layer_whose_cells_read_six_wrong_of_many_may_pose_alone(spec
     6 wrong cells from a layer the CNN is sure of, where cells at random come that near seldom
     (code_read_max_chance). Severe seed 10051 frame 97 (low contrast + occlusion): the 19 px
     middle layer, 0.6 px off, read 6 wrong of 48 on its corners and had no pose at 5; at 6 it is
-    posed right. 24 known with 6 wrong (a chance of 0.017) still does not stand."""
+    posed right. 24 known with 6 wrong (a chance of 0.011) still does not stand."""
     from nestedtag.bench.severe import _judged, severe_frames
 
     _, img, truth = severe_frames(spec, cam, 7, 10051)[97]

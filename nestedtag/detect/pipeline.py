@@ -115,7 +115,7 @@ class DetectorConfig:
     gate_read_max_mismatch: int = 6  # the last test before CNN layers alone are refused (_reads_alone):
     # a layer the CNN is sure of (verifier_threshold) whose cells read on the corners the pose would
     # use with this many wrong or fewer, and only where cells at random come as near no more often
-    # than code_read_max_chance (40 known, 6 wrong: 4e-6; 24 known: 0.017, refused). On the corners
+    # than code_read_max_chance (40 known, 6 wrong: 4e-6; 24 known: 0.011, refused). On the corners
     # the pose uses, not on a guess: code_max_mismatch 6 everywhere let a square made from two
     # sides of a glared outer layer read 6 wrong of 37 with a corner 35 px off (severe seed 10042,
     # frame 92 of the weak classes: a pose 7 % off). A/B 5 -> 6 on fresh draws (300 frames, every
