@@ -1583,12 +1583,14 @@ class Detector:
         H = homography_from_quads(L.corners_m[:, :2], und_corners)
         return _inside(_distorted(cam, apply_homography(H, L.outline_m[:, :2])), shape)
 
-    def _code_reads(self, gray: np.ndarray, corners: np.ndarray, layer: int, max_mismatch: int | None = None) -> bool:
+    def _code_reads(self, gray: np.ndarray, corners: np.ndarray, layer: int, max_mismatch: int | None = None,
+                    chance: bool = False) -> bool:
         """The quad's code cells read as this layer's code (cells.py): at least code_min_known
-        known, at most max_mismatch (default code_max_mismatch) wrong."""
+        known, at most max_mismatch (default code_max_mismatch) wrong (_read_stands, ``chance``)."""
         known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True,
                                      occluded_unknown=self.config.code_occluded_unknown)
-        return self._read_stands(known, mism, self.config.code_max_mismatch if max_mismatch is None else max_mismatch)
+        return self._read_stands(known, mism, self.config.code_max_mismatch if max_mismatch is None else max_mismatch,
+                                 chance)
 
     def _aligned(self, gray: np.ndarray, corners: np.ndarray, layer: int,
                  unknown: np.ndarray | None, max_move: float = 0.35, min_cc: float | None = None) -> np.ndarray | None:
@@ -1770,14 +1772,10 @@ class Detector:
         read let in), or within code_max_mismatch now (gate_read_max_mismatch where the CNN is sure
         of it, held to code_read_max_chance), or on a foggy frame's glare copy."""
         d, cfg = dets[i], self.config
-        if i in alone_read or self._glare_read(glare_cells, d.corners, d.layer):
-            return True
-        known, mism = cell_agreement(cells, d.corners, self.pad.layers[d.layer], data_only=True,
-                                     occluded_unknown=cfg.code_occluded_unknown)
-        if self._read_stands(known, mism, cfg.code_max_mismatch):
-            return True
-        return d.score >= cfg.verifier_threshold and \
-            self._read_stands(known, mism, max(cfg.gate_read_max_mismatch, cfg.code_max_mismatch), chance=True)
+        limit = max(cfg.gate_read_max_mismatch, cfg.code_max_mismatch) if d.score >= cfg.verifier_threshold \
+            else cfg.code_max_mismatch
+        return i in alone_read or self._code_reads(cells, d.corners, d.layer, limit, chance=True) \
+            or self._glare_read(glare_cells, d.corners, d.layer)
 
     def _implausible(self, res: PnPResult, layers_px: list[np.ndarray], scale: float = 1.0) -> tuple[str, ...]:
         """Why a pose can't be trusted, or () for a good one: a reprojection error beyond what
