@@ -869,8 +869,8 @@ def test_cnn_only_pose_covariance_is_widened(spec, cam, seed):
     from nestedtag.bench import severe
 
     frames = severe.severe_frames(spec, cam, 12, seed, classes=(("glare",), ("partial",)))
-    plain = Detector(spec, cam, DetectorConfig(cnn_cov_scale=1.0, adverse_range_sd=0.0))
-    wide = Detector(spec, cam, DetectorConfig(adverse_range_sd=0.0))  # the floor: the next test
+    plain = Detector(spec, cam, DetectorConfig(cnn_cov_scale=1.0, adverse_range_sd=0.0, unread_range_sd=0.0))
+    wide = Detector(spec, cam, DetectorConfig(adverse_range_sd=0.0, unread_range_sd=0.0))  # floors: the next tests
     seen = set()
     for _, img, _ in frames:
         plain.reset()
@@ -927,8 +927,8 @@ def test_poses_from_adverse_frames_carry_a_covariance_that_covers_them(spec, cam
     with it, 5 / 3 without (docs/detector.md, "Covariance under adverse frames")."""
     from nestedtag.bench import severe
 
-    floor = Detector(spec, cam)
-    bare = Detector(spec, cam, DetectorConfig(adverse_range_sd=0.0))
+    floor = Detector(spec, cam, DetectorConfig(unread_range_sd=0.0))  # that term: the next test
+    bare = Detector(spec, cam, DetectorConfig(adverse_range_sd=0.0, unread_range_sd=0.0))
     sd = floor.config.adverse_range_sd
     outside = {"with": 0, "without": 0}
     checked = {True: 0, False: 0}  # poses compared with the bare detector's, by adverse
@@ -959,6 +959,41 @@ def test_poses_from_adverse_frames_carry_a_covariance_that_covers_them(spec, cam
     assert adverse >= 25 and outside["with"] <= 1 and outside["without"] >= 3, (outside, adverse)
     with pytest.raises(ConfigError, match="adverse_range_sd"):
         DetectorConfig(adverse_range_sd=-0.1)
+
+
+def test_a_cnn_pose_no_cell_of_which_reads_carries_a_wider_covariance(spec, cam, rng):
+    """unread_range_sd: a pose of CNN layers alone, none of whose layers has code_min_known code
+    cells read on its corners, adds (unread_range_sd x range)^2 per axis to its position
+    covariance: nothing but the CNN vouches for its corners. On fresh severe runs 10072 / 10073
+    (other pads) five of seven wrong poses were such; with it 1 of the 7 lies outside the 99 %
+    ellipsoid, 3 without, and the right poses outside stay 5 / 5 (docs/detector.md). Here a clean
+    view posed from two CNN layers: its cells read (no term), and with the read made to fail the
+    term is added and nothing else changes."""
+    R, t = look_at((0.05, 0.02, 0.9), (0, 0, 0))
+    r = render_pad(spec, cam, R, t, 0.5)
+
+    def cnn_only(**cfg):
+        det = Detector(spec, cam, DetectorConfig(code_align_min_cc=2.0, **cfg), verifier=_TruthVerifier(r.layers, {}))
+        det._decoder = lambda gray, roi=None: []  # nothing decodes: the CNN alone
+        return det
+
+    base = cnn_only(unread_range_sd=0.0).detect(r.image).pose
+    now = cnn_only().detect(r.image).pose
+    assert base is not None and base.good and len(base.layers) >= 2 and not any(
+        cnn_only().detect(r.image).layer(k).decoded for k in base.layers)
+    np.testing.assert_allclose(now.cov, base.cov)  # its cells read: no term
+    unread = cnn_only()
+    unread._code_known = lambda *a, **k: False
+    pose = unread.detect(r.image).pose
+    sd = DetectorConfig().unread_range_sd
+    assert sd == 0.05
+    extra = np.zeros((6, 6))
+    extra[3:, 3:] = np.eye(3) * (sd * pose.range_m) ** 2
+    np.testing.assert_allclose(pose.t_cp, base.t_cp)
+    np.testing.assert_allclose(pose.cov, base.cov + extra, rtol=1e-9, atol=1e-15)
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(ConfigError, match="unread_range_sd"):
+            DetectorConfig(unread_range_sd=bad)
 
 
 def test_corners_from_the_printed_code_add_poses_where_nothing_decoded(spec, cam):

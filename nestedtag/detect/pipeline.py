@@ -210,6 +210,11 @@ class DetectorConfig:
     # outside the 99 % ellipsoid 15.9 -> 0.7 % / 20.9 -> 2.2 % (docs/detector.md, "Covariance
     # under adverse frames"); 0: off
     adverse_range_sd: float = 0.004
+    unread_range_sd: float = 0.05  # a pose of CNN layers alone none of whose layers has code_min_known
+    # code cells read (its corners are the CNN's, unchecked by any cell): its position covariance
+    # plus (unread_range_sd x range)^2 more. Fresh severe runs 10072 / 10073 (ids 7, 23, 101 and
+    # 0, 10): five of their seven wrong poses were such, 5.5-16 % off with position sd 1-9.5x under
+    # the error (docs/detector.md, "A sure layer whose cells read 6 wrong of many"); 0: off
     nest_from_verified: bool = True  # a CNN-accepted layer predicts the others, like a decoded one
     nest_agree: float = 0.03  # ... and its predictions keep their corners unless the edge refinement
     # moves none by more than this share of the side (glare pulls it 4-5 px off where the prediction
@@ -419,6 +424,8 @@ class DetectorConfig:
             raise ConfigError(f"deblur_every must be a whole number >= 1, got {self.deblur_every!r}")
         if not (np.isfinite(self.line_code_min_side_px) and self.line_code_min_side_px >= 0):
             raise ConfigError(f"line_code_min_side_px must be >= 0 (pixels), got {self.line_code_min_side_px}")
+        if not (np.isfinite(self.unread_range_sd) and 0 <= self.unread_range_sd < 1):
+            raise ConfigError(f"unread_range_sd must be in [0, 1) (a share of the range), got {self.unread_range_sd}")
         if not (np.isfinite(self.adverse_range_sd) and 0 <= self.adverse_range_sd < 1):
             raise ConfigError(f"adverse_range_sd must be in [0, 1) (a share of the range), got {self.adverse_range_sd}")
         if not (np.isfinite(self.cnn_cov_scale) and self.cnn_cov_scale >= 1):
@@ -978,6 +985,10 @@ class Detector:
                 if cfg.adverse_range_sd > 0 and (not decoded or seen_on != "captured"):
                     cov = cov.copy()
                     cov[3:, 3:] += np.eye(3) * (cfg.adverse_range_sd * float(np.linalg.norm(res.t_cp))) ** 2
+                if cfg.unread_range_sd > 0 and not decoded and not any(
+                        self._code_known(cells, dets[i].corners, dets[i].layer) for i in use):
+                    cov = cov.copy()
+                    cov[3:, 3:] += np.eye(3) * (cfg.unread_range_sd * float(np.linalg.norm(res.t_cp))) ** 2
                 pose = Pose(res.R_cp, res.t_cp, res.reproj_px, cov, res.ambiguity, layers_used, not flags, flags,
                             res.twin_prob, res.R_twin)
                 if pose.good:  # a flagged pose never becomes the next frame's prior
@@ -1591,6 +1602,12 @@ class Detector:
                                      occluded_unknown=self.config.code_occluded_unknown)
         return self._read_stands(known, mism, self.config.code_max_mismatch if max_mismatch is None else max_mismatch,
                                  chance)
+
+    def _code_known(self, cells: np.ndarray, corners: np.ndarray, layer: int) -> bool:
+        """Whether at least code_min_known of the layer's code cells read (right or wrong) on ``corners``."""
+        known, _ = cell_agreement(cells, corners, self.pad.layers[layer], data_only=True,
+                                  occluded_unknown=self.config.code_occluded_unknown)
+        return known >= self.config.code_min_known
 
     def _aligned(self, gray: np.ndarray, corners: np.ndarray, layer: int,
                  unknown: np.ndarray | None, max_move: float = 0.35, min_cc: float | None = None) -> np.ndarray | None:
