@@ -1,6 +1,7 @@
 """The detector end to end: render at seeded poses, detect, solve, compare with the truth."""
 
 import warnings
+from dataclasses import replace
 
 import cv2
 import numpy as np
@@ -639,6 +640,17 @@ def _severe_ab(cam, draws, **setting) -> dict:
     return counts
 
 
+def _frame_judged(spec, cam, frame, base=None, **setting) -> dict:
+    """{value: _judged} of one severe ``frame`` (class, image, truth) with a detector setting at each
+    of its values (a tuple), the rest of the config as ``base`` (DetectorConfig() by default)."""
+    from nestedtag.bench.severe import _judged
+
+    ((name, values),) = setting.items()
+    _, img, truth = frame
+    base = base or DetectorConfig()
+    return {v: _judged(Detector(spec, cam, replace(base, **{name: v})).detect(img).pose, truth) for v in values}
+
+
 def test_line_candidates_find_glared_and_occluded_pads(spec, cam, seed):
     """On glare and occlusion frames at the severities of `bench --hard --severe`, the line
     stage adds poses and no wrong one (seeds 1-5, 12345, 40 frames each: 10-14 poses
@@ -723,16 +735,14 @@ def test_a_read_that_fails_on_the_cnns_corners_is_tried_on_the_candidates_own(sp
     docs/detector.md). That second read is held to 2 wrong cells: at the line stage's sure read
     of 8, an 80 px tag under a dark bar and glare read on corners 7 px off made a pose 7.7 % off
     (seed 3 frame 9)."""
-    from nestedtag.bench.severe import _judged, severe_frames
+    from nestedtag.bench.severe import severe_frames
 
     glare_bar = (("glare", "occlusion"),)
     assert DetectorConfig().candidate_read_max_mismatch == 2
+    no_band = DetectorConfig(band_squared_reads=0)  # the band read from a squared quad poses frame 32 by itself
 
     def judged(frame, limits):
-        _, img, truth = frame
-        # the band read from a squared quad (band_squared_reads) poses frame 32 by itself
-        return {m: _judged(Detector(spec, cam, DetectorConfig(candidate_read_max_mismatch=m, band_squared_reads=0))
-                           .detect(img).pose, truth) for m in limits}
+        return _frame_judged(spec, cam, frame, no_band, candidate_read_max_mismatch=limits)
 
     assert judged(severe_frames(spec, cam, 33, 9, glare_bar)[32], (-1, 2)) == {-1: None, 2: True}
     assert judged(severe_frames(spec, cam, 10, 3, glare_bar)[9], (-1, 2, 8)) == {-1: None, 2: None, 8: False}
@@ -748,14 +758,13 @@ def test_a_quad_a_bar_and_a_blob_both_cut_is_band_read_once_made_square(cam, ids
     alignment lands and the band read stands (band_squared_reads). Fresh severe draws 9998 (the
     default pad, a 631 px outer tag) and 9996 (ids 7, 23, 101, 154 px), one frame each; no pose
     without it (docs/detector.md, "A bar and a blob on one quad")."""
-    from nestedtag.bench.severe import _judged, severe_frames
+    from nestedtag.bench.severe import severe_frames
     from nestedtag.pad import PadSpec
 
     spec = PadSpec.nested(ids=list(ids))
-    _, img, truth = severe_frames(spec, cam, per_class, seed)[frame]
     assert DetectorConfig().band_squared_reads == 2
-    judged = [_judged(Detector(spec, cam, DetectorConfig(band_squared_reads=n)).detect(img).pose, truth) for n in (0, 2)]
-    assert judged == [None, True], judged
+    judged = _frame_judged(spec, cam, severe_frames(spec, cam, per_class, seed)[frame], band_squared_reads=(0, 2))
+    assert judged == {0: None, 2: True}, judged
     with pytest.raises(ConfigError, match="band_squared_reads"):
         DetectorConfig(band_squared_reads=-1)
 
@@ -768,30 +777,29 @@ def test_a_lone_layer_read_with_eight_wrong_cells_makes_no_pose(spec, cam):
     there was no pad. Here a true pad (severe seed 10001 frame 97, low contrast + occlusion, a
     295 px outer tag under a bar) read that way: posed at the old limit of 8, not at 6
     (docs/detector.md, "A read with 7 or 8 wrong cells makes no pose alone")."""
-    from nestedtag.bench.severe import _judged, severe_frames
+    from nestedtag.bench.severe import severe_frames
 
-    _, img, truth = severe_frames(spec, cam, 7, 10001)[97]
     assert DetectorConfig().lone_read_max_mismatch == 6 < DetectorConfig().line_code_max_mismatch
-    judged = [_judged(Detector(spec, cam, DetectorConfig(lone_read_max_mismatch=n)).detect(img).pose, truth) for n in (8, 6)]
-    assert judged == [True, None], judged
+    judged = _frame_judged(spec, cam, severe_frames(spec, cam, 7, 10001)[97], lone_read_max_mismatch=(8, 6))
+    assert judged == {8: True, 6: None}, judged
     with pytest.raises(ConfigError, match="lone_read_max_mismatch"):
         DetectorConfig(lone_read_max_mismatch=-1)
 
 
 @pytest.mark.slow
-def test_a_sure_cnn_layer_whose_cells_read_six_wrong_of_many_may_pose_alone(spec, cam):
+@pytest.mark.parametrize("seed, per_class, frame", [(10051, 7, 97), (10053, 8, 114)])
+def test_a_sure_cnn_layer_whose_cells_read_six_wrong_of_many_may_pose_alone(spec, cam, seed, per_class, frame):
     """gate_read_max_mismatch 6: the last test before CNN layers alone are refused takes a read of
     6 wrong cells from a layer the CNN is sure of, where cells at random come that near seldom
     (code_read_max_chance). Severe seed 10051 frame 97 (low contrast + occlusion): the 19 px
     middle layer, 0.6 px off, read 6 wrong of 48 on its corners and had no pose at 5; at 6 it is
-    posed right. 24 known with 6 wrong (a chance of 0.011) still does not stand."""
-    from nestedtag.bench.severe import _judged, severe_frames
+    posed right. Seed 10053 frame 114 (motion blur + glare) the same on its restored copy. 24 known
+    with 6 wrong (a chance of 0.011) still does not stand."""
+    from nestedtag.bench.severe import severe_frames
 
-    _, img, truth = severe_frames(spec, cam, 7, 10051)[97]
     assert DetectorConfig().gate_read_max_mismatch == 6 > DetectorConfig().code_max_mismatch
-    judged = [_judged(Detector(spec, cam, DetectorConfig(gate_read_max_mismatch=n)).detect(img).pose, truth)
-              for n in (5, 6)]
-    assert judged == [None, True], judged
+    judged = _frame_judged(spec, cam, severe_frames(spec, cam, per_class, seed)[frame], gate_read_max_mismatch=(5, 6))
+    assert judged == {5: None, 6: True}, judged
     det = Detector(spec, cam)
     assert det._read_stands(48, 6, 6, chance=True) and not det._read_stands(24, 6, 6, chance=True)
     with pytest.raises(ConfigError, match="gate_read_max_mismatch"):
@@ -961,7 +969,7 @@ def test_poses_from_adverse_frames_carry_a_covariance_that_covers_them(spec, cam
         DetectorConfig(adverse_range_sd=-0.1)
 
 
-def test_a_cnn_pose_no_cell_of_which_reads_carries_a_wider_covariance(spec, cam, rng):
+def test_a_cnn_pose_no_cell_of_which_reads_carries_a_wider_covariance(spec, cam):
     """unread_range_sd: a pose of CNN layers alone, none of whose layers has code_min_known code
     cells read on its corners, adds (unread_range_sd x range)^2 per axis to its position
     covariance: nothing but the CNN vouches for its corners. On fresh severe runs 10072 / 10073

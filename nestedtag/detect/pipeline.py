@@ -1123,8 +1123,7 @@ class Detector:
         """(whether the layer's cells read as its code on ``corners``, within ``sure`` wrong cells
         when given (the sure read's allowance) or on a foggy frame's glare copy; whether that read
         may make a pose of the layer alone: within _lone_limit, or on the glare copy)."""
-        known, mism = cell_agreement(cells, corners, self.pad.layers[layer], data_only=True,
-                                     occluded_unknown=self.config.code_occluded_unknown)
+        known, mism = self._cell_read(cells, corners, layer)
         if self._read_stands(known, mism, self.config.code_max_mismatch if sure is None else sure):
             if sure is None or self._read_stands(known, mism, self._lone_limit()):
                 return True, True
@@ -1598,16 +1597,19 @@ class Detector:
                     chance: bool = False) -> bool:
         """The quad's code cells read as this layer's code (cells.py): at least code_min_known
         known, at most max_mismatch (default code_max_mismatch) wrong (_read_stands, ``chance``)."""
-        known, mism = cell_agreement(gray, corners, self.pad.layers[layer], data_only=True,
-                                     occluded_unknown=self.config.code_occluded_unknown)
+        known, mism = self._cell_read(gray, corners, layer)
         return self._read_stands(known, mism, self.config.code_max_mismatch if max_mismatch is None else max_mismatch,
                                  chance)
 
+    def _cell_read(self, cells: np.ndarray, corners: np.ndarray, layer: int) -> tuple[int, int]:
+        """(known, wrong) code cells of the layer read on ``corners`` (cells.py; every read of one
+        layer's code goes through here)."""
+        return cell_agreement(cells, corners, self.pad.layers[layer], data_only=True,
+                              occluded_unknown=self.config.code_occluded_unknown)
+
     def _code_known(self, cells: np.ndarray, corners: np.ndarray, layer: int) -> bool:
         """Whether at least code_min_known of the layer's code cells read (right or wrong) on ``corners``."""
-        known, _ = cell_agreement(cells, corners, self.pad.layers[layer], data_only=True,
-                                  occluded_unknown=self.config.code_occluded_unknown)
-        return known >= self.config.code_min_known
+        return self._cell_read(cells, corners, layer)[0] >= self.config.code_min_known
 
     def _aligned(self, gray: np.ndarray, corners: np.ndarray, layer: int,
                  unknown: np.ndarray | None, max_move: float = 0.35, min_cc: float | None = None) -> np.ndarray | None:
@@ -1623,9 +1625,8 @@ class Detector:
     def _reads_no_worse(self, cells: np.ndarray, corners: np.ndarray, before: np.ndarray, layer: int) -> bool:
         """The layer's code cells read on ``corners`` with no more wrong cells than on ``before``,
         and as many known (or code_min_known)."""
-        kw = dict(data_only=True, occluded_unknown=self.config.code_occluded_unknown)
-        known, mism = cell_agreement(cells, corners, self.pad.layers[layer], **kw)
-        known0, mism0 = cell_agreement(cells, before, self.pad.layers[layer], **kw)
+        known, mism = self._cell_read(cells, corners, layer)
+        known0, mism0 = self._cell_read(cells, before, layer)
         return mism <= mism0 and known >= min(known0, self.config.code_min_known)
 
     def _glare_read(self, glare_cells: np.ndarray | None, corners: np.ndarray, layer: int) -> bool:
