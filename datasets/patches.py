@@ -130,10 +130,11 @@ def _as_the_detector_sees(gray: np.ndarray) -> np.ndarray:
     default settings); any other frame as it is. The detector makes that copy only when nothing
     decoded in the frame, which on such frames is nearly always; a layer that did decode needs no
     CNN. Patch version 3 cut them from the foggy frame itself, which the CNN never sees then."""
-    from nestedtag.detect.pipeline import DetectorConfig, _low_contrast, normalise_contrast, unknown_pixels
+    from nestedtag.detect.config import DetectorConfig
+    from nestedtag.detect.contrast import low_contrast, normalise_contrast, unknown_pixels
 
     span = DetectorConfig().low_contrast_span
-    if not _low_contrast(gray, span):
+    if not low_contrast(gray, span):
         return gray
     return normalise_contrast(gray, unknown=unknown_pixels(gray, span / 2))
 

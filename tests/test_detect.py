@@ -1843,14 +1843,14 @@ def test_a_faint_pad_beside_a_glare_blob_is_found(spec, cam, seed):
     small layer's corners), none on the others."""
     from nestedtag.bench import severe
     from nestedtag.bench.hard import hard_frames
-    from nestedtag.detect.pipeline import _low_contrast
+    from nestedtag.detect.contrast import low_contrast
 
     frames = severe.severe_frames(spec, cam, 20, seed, classes=(("low_contrast", "glare"),))
     # measured on those seeds: 17-20 of the 20 foggy frames go to the enhanced copy, 0-1 of the 10
     # clear ones (the old gate sent 14-15 of 20 foggy ones, seeds 1, 7, 12345)
-    assert sum(_low_contrast(img, 80) for _, img, _ in frames) >= 0.8 * len(frames)
+    assert sum(low_contrast(img, 80) for _, img, _ in frames) >= 0.8 * len(frames)
     clear = [img for kind, img, _ in hard_frames(spec, cam, 40, seed) if kind == "glare"]
-    assert sum(_low_contrast(img, 80) for img in clear) <= 0.2 * len(clear)
+    assert sum(low_contrast(img, 80) for img in clear) <= 0.2 * len(clear)
     right, wrong = _severe_counts(spec, cam, frames)
     assert wrong <= 1 and right >= 3 + wrong, (right, wrong)
 
@@ -1867,12 +1867,12 @@ def test_a_faint_pad_behind_a_bar_is_found(spec, cam, seed):
     10)."""
     from nestedtag.bench import severe
     from nestedtag.detect.cells import cell_agreement
-    from nestedtag.detect.pipeline import _low_contrast, normalise_contrast, unknown_pixels
+    from nestedtag.detect.contrast import low_contrast, normalise_contrast, unknown_pixels
 
     frames = severe.severe_frames(spec, cam, 20, seed, classes=(("low_contrast", "occlusion"),))
-    assert sum(_low_contrast(img, 80) for _, img, _ in frames) >= 0.8 * len(frames)
+    assert sum(low_contrast(img, 80) for _, img, _ in frames) >= 0.8 * len(frames)
     clear = severe.severe_frames(spec, cam, 10, seed, classes=(("occlusion",),))
-    assert sum(_low_contrast(img, 80) for _, img, _ in clear) <= 0.2 * len(clear)
+    assert sum(low_contrast(img, 80) for _, img, _ in clear) <= 0.2 * len(clear)
     # the bar's pixels read as unknown, not as wrong cells
     plain = marked = 0
     for _, img, r in frames[:6]:
@@ -1892,7 +1892,7 @@ def test_a_faint_pad_behind_a_bar_is_found(spec, cam, seed):
 def test_unknown_pixels_are_the_occluder_not_the_pad():
     """On a foggy frame, the bar (dark or bright) and a clipped blob are unknown; the faint
     pattern beside them is not."""
-    from nestedtag.detect.pipeline import unknown_pixels
+    from nestedtag.detect.contrast import unknown_pixels
 
     rng = np.random.default_rng(0)
     img = np.full((360, 640), 120.0)
@@ -2108,7 +2108,7 @@ def test_a_pose_the_second_cnn_spoils_is_solved_again_without_it(spec, cam):
     """When layers the any-pad CNN accepted make the joint pose implausible, the frame is detected
     again without that CNN, and its pose is taken when it is good; what a frame leaves for the next
     (the prior, the counters) is then that second pass's, and the CNN is back for the next frame."""
-    from nestedtag.detect.pipeline import FrameResult, Pose
+    from nestedtag.detect.result import FrameResult, Pose
 
     def pose(good):
         return Pose(np.eye(3), np.array([0, 0, 5.0]), 0.1, np.eye(6), 1.0, (0,), good, () if good else ("x",))

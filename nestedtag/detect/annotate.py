@@ -7,7 +7,7 @@ import numpy as np
 from nestedtag.geometry.camera import Camera
 from nestedtag.pad import PadSpec
 
-from .pipeline import FrameResult
+from .result import FrameResult
 
 __all__ = ["annotate"]
 

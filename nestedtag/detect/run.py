@@ -22,7 +22,8 @@ from nestedtag.io import atomic_open, atomic_path
 from nestedtag.pad import PadSpec
 from nestedtag.sources import open_source
 
-from .pipeline import Detector, DetectorConfig
+from .config import DetectorConfig
+from .pipeline import Detector
 
 __all__ = ["DetectRun", "run_detection", "format_summary"]
 
