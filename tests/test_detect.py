@@ -787,21 +787,26 @@ def test_a_lone_layer_read_with_eight_wrong_cells_makes_no_pose(spec, cam):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("seed, per_class, frame", [(10051, 7, 97), (10053, 8, 114)])
-def test_a_sure_cnn_layer_whose_cells_read_six_wrong_of_many_may_pose_alone(spec, cam, seed, per_class, frame):
-    """gate_read_max_mismatch 6: the last test before CNN layers alone are refused takes a read of
-    6 wrong cells from a layer the CNN is sure of, where cells at random come that near seldom
-    (code_read_max_chance). Severe seed 10051 frame 97 (low contrast + occlusion): the 19 px
-    middle layer, 0.6 px off, read 6 wrong of 48 on its corners and had no pose at 5; at 6 it is
-    posed right. Seed 10053 frame 114 (motion blur + glare) the same on its restored copy. 24 known
-    with 6 wrong (a chance of 0.011) still does not stand."""
-    from nestedtag.bench.severe import severe_frames
+@pytest.mark.parametrize("seed, per_class, frame, classes, needs", [
+    (10051, 7, 97, None, 6), (10053, 8, 114, None, 6), (10111, 16, 15, (("glare", "occlusion"),), 7)])
+def test_a_sure_cnn_layer_whose_cells_read_six_or_seven_wrong_of_many_may_pose_alone(
+        spec, cam, seed, per_class, frame, classes, needs):
+    """gate_read_max_mismatch 7: the last test before CNN layers alone are refused takes a read of
+    up to 7 wrong cells from a layer the CNN is sure of, where cells at random come that near
+    seldom (code_read_max_chance). Severe seed 10051 frame 97 (low contrast + occlusion): the 19 px
+    middle layer, 0.6 px off, read 6 wrong of 48 on its corners and had no pose at 5. Seed 10053
+    frame 114 (motion blur + glare) the same on its restored copy. Seed 10111's glare + occlusion
+    frame 15: a close view, the outer layer cut, the 192 px middle layer read 7 wrong of 43. 24
+    known with 6 wrong (a chance of 0.011) still does not stand."""
+    from nestedtag.bench.severe import CLASSES, severe_frames
 
-    assert DetectorConfig().gate_read_max_mismatch == 6 > DetectorConfig().code_max_mismatch
-    judged = _frame_judged(spec, cam, severe_frames(spec, cam, per_class, seed)[frame], gate_read_max_mismatch=(5, 6))
-    assert judged == {5: None, 6: True}, judged
+    assert DetectorConfig().gate_read_max_mismatch == 7 > DetectorConfig().code_max_mismatch
+    frames = severe_frames(spec, cam, per_class, seed, classes or CLASSES)
+    judged = _frame_judged(spec, cam, frames[frame], gate_read_max_mismatch=(needs - 1, needs))
+    assert judged == {needs - 1: None, needs: True}, judged
     det = Detector(spec, cam)
     assert det._read_stands(48, 6, 6, chance=True) and not det._read_stands(24, 6, 6, chance=True)
+    assert det._read_stands(43, 7, 7, chance=True) and not det._read_stands(28, 7, 7, chance=True)
     with pytest.raises(ConfigError, match="gate_read_max_mismatch"):
         DetectorConfig(gate_read_max_mismatch=-1)
 

@@ -97,7 +97,7 @@ class DetectorConfig:
     # clutter frames (seed 9997) a quad of printed squares read 8 wrong of 38 as the outer layer of
     # ids 7, 23, 101, every other reading 7 more, and made a pose alone. At 5, three fresh severe
     # draws lost 2 right poses each, all read 6 wrong of 35-48 (8 for the old rule)
-    gate_read_max_mismatch: int = 6  # the last test before CNN layers alone are refused (_reads_alone):
+    gate_read_max_mismatch: int = 7  # the last test before CNN layers alone are refused (_reads_alone):
     # a layer the CNN is sure of (verifier_threshold) whose cells read on the corners the pose would
     # use with this many wrong or fewer, and only where cells at random come as near no more often
     # than code_read_max_chance (40 known, 6 wrong: 4e-6; 24 known: 0.011, refused). On the corners
@@ -107,7 +107,13 @@ class DetectorConfig:
     # class): 10051-10056 5 poses gained, 1 right pose turned wrong (10055 frame 69, a 67 px tag
     # on a restored frame: 4.4 -> 6.1 % off); 10044 and the other pads (10061 ids 7, 23, 101; 10062 ids
     # 0, 10) unchanged; weak classes of 10042 (240 frames) +1. 0 false poses on 2000 clutter
-    # frames each (10047 default pad, 10048 ids 7, 23, 101). code_max_mismatch: off
+    # frames each (10047 default pad, 10048 ids 7, 23, 101). 6 -> 7 (2026-12-25): glare + occlusion
+    # seed 10111 frame 15, a close view, the outer layer cut, the 192 px middle layer 0.9 px off read
+    # 7 wrong of 43 (chance 4e-6); A/B on 780 fresh frames (10111 glare + occlusion 60, the weak
+    # classes of 10093 120, 10113 ids 7, 23, 101 and 10116, every class) +2, none lost or wrong; 0
+    # false poses on 2000 clutter frames (10117, ids 7, 23, 101). 8 gained 5 and lost 1 of 1380: a
+    # quad 32 px off an 82 px glared tag read 8 wrong of 36 and took its layer (10113 frame 122, the
+    # pose then flagged): a grid shifted on the tag itself is no random read. code_max_mismatch: off
     line_code_max_mismatch: int = 8  # a quad from line segments the CNN is sure of (verifier_threshold),
     # its sides at least line_code_min_side_px, may read this many code cells wrong (a bright bar
     # or glare over them reads white); others code_max_mismatch. Chosen on severe seed 100 (5 -> 8:
