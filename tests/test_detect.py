@@ -624,17 +624,19 @@ def _severe_counts(spec, cam, frames, **config) -> tuple[int, int]:
     return judged.count(True), judged.count(False)
 
 
-def _severe_ab(cam, draws, **setting) -> dict:
+def _severe_ab(cam, draws, base: dict | None = None, **setting) -> dict:
     """{value: [right, wrong]} of one detector setting (its values, a tuple) on severe frames,
-    summed over draws of (spec, seed, classes), 10 frames a class each: the A/B of a rule."""
+    summed over draws of (spec, seed, classes), 10 frames a class each: the A/B of a rule, the
+    other settings ``base`` (over _severe_counts' own)."""
     from nestedtag.bench import severe
 
+    base = base or {}
     ((name, values),) = setting.items()
     counts = {v: [0, 0] for v in values}
     for spec, seed, classes in draws:
         frames = severe.severe_frames(spec, cam, 10, seed, classes=classes)
         for v in values:
-            right, wrong = _severe_counts(spec, cam, frames, **{name: v})
+            right, wrong = _severe_counts(spec, cam, frames, **{**base, name: v})
             counts[v][0] += right
             counts[v][1] += wrong
     return counts
@@ -817,13 +819,14 @@ def test_a_smeared_pad_whose_cells_do_not_read_is_placed_by_its_smeared_code(spe
     frame and beats every other code of the family. Motion blur (+ occlusion), glare +
     occlusion, occlusion, 10 frames each, seeds 1-10: +5 right poses (one lost), no wrong more;
     seeds 11-20: +0, +2 wrong, hence off by default. The test takes seeds 1 and 9 (+1 / +2 then,
-    +1 / +1 with the stages of 2026-12-24: frames 32 and 20; none wrong; since gate_read_max_mismatch
-    7 frame 20 is posed without the read, so +1 / +0): it shows the read finds layers, not that it
-    pays on every draw."""
+    +1 / +1 with the stages of 2026-12-24: frames 32 and 20; none wrong): it shows the read finds
+    layers, not that it pays on every draw. The gate at 6: at 7 (gate_read_max_mismatch) frame 20
+    is posed without the read, and the test would measure the overlap."""
     classes = (("motion_blur", "occlusion"), ("motion_blur",), ("glare", "occlusion"), ("occlusion",))
-    counts = _severe_ab(cam, [(spec, seed, classes) for seed in (1, 9)], blur_code_margin=(-1.0, 0.0))
+    counts = _severe_ab(cam, [(spec, seed, classes) for seed in (1, 9)], base={"gate_read_max_mismatch": 6},
+                        blur_code_margin=(-1.0, 0.0))
     assert DetectorConfig().blur_code_margin < 0
-    assert counts[0.0][0] >= counts[-1.0][0] + 1 and counts[0.0][1] <= counts[-1.0][1], counts
+    assert counts[0.0][0] >= counts[-1.0][0] + 2 and counts[0.0][1] <= counts[-1.0][1], counts
     for bad in ({"blur_code_margin": 2.0}, {"blur_align_min_cc": -0.1}, {"blur_reads_per_pass": -1}):
         with pytest.raises(ConfigError, match=next(iter(bad))):
             DetectorConfig(**bad)

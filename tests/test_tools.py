@@ -9,6 +9,8 @@ import cv2
 import numpy as np
 import pytest
 
+from nestedtag.io import _umask
+
 _PATH = Path(__file__).resolve().parents[1] / "tools" / "severe_misses.py"
 
 
@@ -50,13 +52,14 @@ def test_the_png_is_written_whole(misses, tmp_path):
     misses.write_png(str(out), img)
     assert np.array_equal(cv2.imread(str(out), cv2.IMREAD_UNCHANGED), img)
     assert os.listdir(tmp_path) == ["sheet.png"]  # no temporary file left beside it
+    assert (out.stat().st_mode & 0o777) == 0o666 & ~_umask()  # an ordinary file's permissions
 
 
 def test_a_bad_argument_is_one_line(misses, tmp_path, capsys):
     assert misses.main(["--per-class", "0", "--out", str(tmp_path / "x.png")]) == 2
     assert misses.main(["--classes", "fog", "--out", str(tmp_path / "x.png")]) == 2
-    assert misses.main(["--out", str(tmp_path / "no" / "x.png")]) == 2
+    assert misses.main(["--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(e.startswith("severe_misses: ") for e in err), err
-    assert "no severe class 'fog'" in err[1] and "does not exist" in err[2]
+    assert "no severe class 'fog'" in err[1] and "is a folder" in err[2]
     assert not (tmp_path / "x.png").exists()

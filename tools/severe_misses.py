@@ -14,9 +14,7 @@ Usage: python tools/severe_misses.py --seed 10093 --per-class 40 \\
 from __future__ import annotations
 
 import argparse
-import os
 import sys
-import tempfile
 
 import numpy as np
 
@@ -60,24 +58,15 @@ def sheet(tiles: list[np.ndarray], columns: int = COLUMNS) -> np.ndarray:
 
 
 def write_png(path: str, image: np.ndarray) -> None:
-    """``image`` to ``path`` as PNG, atomically (a temporary file beside it, then renamed)."""
+    """``image`` to ``path`` as PNG, whole or not at all (nestedtag.io's atomic write)."""
     import cv2
+
+    from nestedtag.io import atomic_write_bytes
 
     ok, data = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 9])
     if not ok:
         raise OSError(f"could not encode {path} as PNG")
-    folder = os.path.dirname(os.path.abspath(path))
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".png.tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data.tobytes())
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # as an ordinary new file (mkstemp makes it private)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+    atomic_write_bytes(path, data.tobytes())
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -87,6 +76,7 @@ def main(argv: list[str] | None = None) -> int:
     from nestedtag.bench.severe import _judged, _miss, parse_classes, severe_frames
     from nestedtag.detect import Detector
     from nestedtag.errors import ConfigError
+    from nestedtag.io import check_output_file
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=10093)
@@ -101,8 +91,7 @@ def main(argv: list[str] | None = None) -> int:
         if a.per_class < 1 or a.max_tiles < 1 or a.tile_px < 64:
             raise ConfigError(f"--per-class and --max-tiles must be >= 1 and --tile-px >= 64, got {a.per_class}, "
                               f"{a.max_tiles} and {a.tile_px}")
-        if not os.path.isdir(os.path.dirname(os.path.abspath(a.out))):
-            raise ConfigError(f"--out {a.out}: its folder does not exist; create it or name another")
+        check_output_file(a.out, "--out")
         classes = parse_classes(a.classes)
         spec = PadSpec.nested(ids=tuple(a.ids))
     except (ConfigError, ValueError) as e:
