@@ -150,3 +150,29 @@ def test_the_code_margin_names_the_pad_under_motion_blur(spec, cam):
         assert code_margin(img, r.layers[0].corners, spec, 0, blur) > 0.1
         img, r, blur, _ = _smeared_view(other, cam, seed)
         assert code_margin(img, r.layers[0].corners, spec, 0, blur) < -0.2
+
+
+def test_a_bar_and_a_glare_blob_left_out_of_the_alignment_place_the_tag(spec, cam):
+    """reject_outliers: a glare blob and a bar across a 50-95 px outer tag (the severe bench's own
+    adverse effects), the corners 2.5-4 px off and the clipped pixels masked as the detector
+    masks them. A fit over every other pixel settles where it explains the bar and the glare's
+    halo best; fitted again without the pixels it leaves unexplained, it lands within 1 px and
+    correlates at least 0.8 on most seeds (seeds 1-20 when written: 14 against 4)."""
+    from nestedtag.bench.severe import adverse
+    from nestedtag.detect.pipeline import _shown
+
+    good = {False: 0, True: 0}
+    for seed in range(1, 21):
+        rng = np.random.default_rng(seed)
+        R, t = random_view(rng, rng.uniform(5, 9), rng.uniform(0, 30), cam)
+        r = render_pad(spec, cam, R, t, water_background(cam.height, cam.width, rng))
+        img = r.image.astype(np.float32)
+        for kind in ("glare", "occlusion"):
+            img = adverse(img, kind, r.layers, rng)
+        img = np.clip(np.round(img + rng.normal(0, 2.5, img.shape)), 0, 255).astype(np.uint8)
+        truth = r.layers[0].corners
+        start = truth + rng.uniform(2.5, 4, (4, 2)) * rng.choice([-1, 1], (4, 2))
+        for robust in good:
+            found = align_to_code(img, start, spec, 0, _shown(img, None), reject_outliers=robust)
+            good[robust] += found is not None and found[1] >= 0.8 and np.abs(found[0] - truth).max() < 1.0
+    assert good[True] >= 12 and good[False] <= 6, good

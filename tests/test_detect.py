@@ -813,6 +813,22 @@ def test_a_sure_cnn_layer_whose_cells_read_six_or_seven_wrong_of_many_may_pose_a
         DetectorConfig(gate_read_max_mismatch=-1)
 
 
+@pytest.mark.parametrize("seed, per_class, frame, classes", [
+    (10131, 16, 15, ("glare+occlusion",)),
+    (10133, 7, 31, ("partial", "glare+partial", "motion_blur+partial", "occlusion+partial", "low_contrast+partial"))])
+def test_a_frame_with_only_cut_layers_found_is_searched_as_one_with_nothing_found(spec, cam, seed, per_class,
+                                                                                   frame, classes):
+    """search_past_cut_layers: CNN layers cut by the frame edge never enter the pose, so a frame
+    where they are all that was found (and their nesting found nothing whole) still gets the line
+    stage and the corner model. Fresh severe seed 10131, glare + occlusion frame 15: a close view,
+    the outer layer cut, a bar across the 115 px middle layer's border, no contour quad within
+    80 px of it; the line stage's quad poses it. Seed 10133 frame 31 (glare + partial) the same."""
+    from nestedtag.bench.severe import parse_classes, severe_frames
+
+    frames = severe_frames(spec, cam, per_class, seed, parse_classes(classes))
+    assert _frame_judged(spec, cam, frames[frame], search_past_cut_layers=(False, True)) == {False: None, True: True}
+
+
 def test_a_smeared_pad_whose_cells_do_not_read_is_placed_by_its_smeared_code(spec, cam):
     """The opt-in blur read (blur_code_margin >= 0): a quad the CNN is sure of on a smeared frame,
     its cells unreadable, stands where its layer's code smeared by the frame's blur fits the

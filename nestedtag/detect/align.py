@@ -68,7 +68,8 @@ def _template(spec: PadSpec, layer: int, ppc: int) -> tuple[np.ndarray, np.ndarr
 
 def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: int,
                   mask: np.ndarray | None = None, max_move: float = 0.35,
-                  blur: tuple[float, float] | None = None) -> tuple[np.ndarray, float] | None:
+                  blur: tuple[float, float] | None = None, reject_outliers: bool = False
+                  ) -> tuple[np.ndarray, float] | None:
     """(corners (4, 2), correlation) of the layer aligned to the frame from ``corners`` (the
     layer's, in its order), or None where ECC does not converge, moves a corner by more than
     ``max_move`` of the side (it went to another structure), or where the layer's printed tag
@@ -77,6 +78,10 @@ def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: i
     mask : (h, w) uint8, nonzero where the frame's pixels show the pad (None: all of them).
     blur : (length px, angle deg as for ``scene.degrade.motion_blur_kernel``) of a straight
         motion blur over the frame: the template is smeared by it (None: a sharp frame).
+    reject_outliers : fit a second time without the pixels the first fit leaves unexplained
+        (``_outliers``: a bar across the tag, a glare halo); the correlation is then the
+        second fit's, over the pixels kept, and None where under _OUTLIER_MIN_KEPT of the
+        tag's pixels are kept.
     """
     import cv2
 
@@ -111,6 +116,11 @@ def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: i
     try:
         cc, warp = cv2.findTransformECC(tpl, img, warp.astype(np.float32),
                                         cv2.MOTION_HOMOGRAPHY, criteria, mask, 1)
+        if reject_outliers:
+            kept = _outliers(img, tpl, warp, mask, side / 6)
+            if kept is None:
+                return None
+            cc, warp = cv2.findTransformECC(tpl, img, warp, cv2.MOTION_HOMOGRAPHY, criteria, kept, 1)
     except cv2.error:  # no convergence, or a singular system (a flat patch)
         return None
     out = cv2.perspectiveTransform(tc.reshape(-1, 1, 2).astype(np.float32), warp).reshape(4, 2) + [x0, y0]
@@ -118,6 +128,48 @@ def align_to_code(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: i
     if not np.all(np.isfinite(out)) or np.linalg.norm(out - c, axis=1).max() > max_move * side:
         return None
     return out, float(cc)
+
+
+_OUTLIER_SHARE = 0.5  # a pixel is unexplained this share of the tag's black-to-white span off the fitted template
+_OUTLIER_MIN_BLOB = 0.6  # cells: unexplained pixels count where they make a blob this wide
+_OUTLIER_MIN_KEPT = 0.3  # of the tag's pixels, for a fit without the unexplained ones
+
+
+def _outliers(img: np.ndarray, tpl: np.ndarray, warp: np.ndarray, mask: np.ndarray | None,
+              cell_px: float) -> np.ndarray | None:
+    """The mask (uint8) of the pixels of ``img`` a second fit may use: those ``mask`` allows
+    (all where None) less the ones the template warped by ``warp`` leaves unexplained. Gain and
+    offset are fitted by least squares over the printed tag; a pixel is unexplained more than
+    _OUTLIER_SHARE of the tag's black-to-white span off, and counts only in a blob at least
+    _OUTLIER_MIN_BLOB of a cell (``cell_px``) wide (not the thin lines a fit a few px off leaves
+    along every edge), grown by a pixel. None where under _OUTLIER_MIN_KEPT of the tag's pixels
+    are left.
+
+    A bar across the tag or a glare halo over it is not in the template: a fit over every
+    pixel settles where it explains them best, 3-4 px off on a 50-110 px tag, with a
+    correlation of 0.6-0.7 (glare + occlusion frames of a fresh severe draw, seed 10131)."""
+    import cv2
+
+    h, w = img.shape
+    pred = cv2.warpPerspective(tpl, warp, (w, h), flags=cv2.INTER_LINEAR)
+    tag = cv2.warpPerspective(np.ones_like(tpl, np.uint8), warp, (w, h), flags=cv2.INTER_NEAREST) > 0
+    use = tag if mask is None else tag & (mask > 0)
+    n = int(use.sum())
+    if n < 16:
+        return None
+    x, y = pred[use].astype(np.float64), img[use].astype(np.float64)
+    gain, offset = np.polyfit(x, y, 1)
+    res = np.abs(img - (gain * pred + offset))
+    bad = (use & (res > _OUTLIER_SHARE * abs(gain) * float(np.ptp(tpl)))).view(np.uint8)
+    # blobs and bars, not the thin lines along every edge a fit a few px off leaves
+    k = max(3, int(round(_OUTLIER_MIN_BLOB * cell_px)) | 1)
+    bad = cv2.morphologyEx(bad, cv2.MORPH_OPEN, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k)))
+    bad = cv2.dilate(bad, np.ones((3, 3), np.uint8)).view(bool)
+    if (use & ~bad).sum() < _OUTLIER_MIN_KEPT * tag.sum():
+        return None
+    out = np.ones((h, w), np.uint8) if mask is None else (mask > 0).astype(np.uint8)
+    out[bad] = 0
+    return out
 
 
 def code_margin(gray: np.ndarray, corners: np.ndarray, spec: PadSpec, layer: int,

@@ -122,6 +122,8 @@ class DetectorConfig:
     # error is 8 % of such a side): hence the side floor. Fresh seeds 7001 / 7002 / 7003: 230 / 231 /
     # 219 -> 236 / 235 / 224 right, 1 / 4 / 7 -> 3 / 4 / 8 wrong (docs/detector.md, "Broken borders")
     line_code_min_side_px: float = 60.0
+    line_quads_max: int = 8  # quads from three or four of the line stage's sides, best covered first
+    line_min_cover: float = 0.45  # ... each with its segments along this share of its perimeter
     line_corner_quads: int = 8  # squares guessed from two adjacent sides of the line stage's
     # segments (lines.py: a bar and a glare blob together hide the other two), read as any quad
     # (code_max_mismatch); 0: none. Severe seeds 100 / 101 +2 / +5 right of 300, +0 / +1 wrong;
@@ -143,6 +145,9 @@ class DetectorConfig:
     # > 1: off. Severe seeds 100 / 101 (chosen there): 240 -> 250 and 237 -> 242 right of 300,
     # wrong 4 -> 0 and 4 -> 1; fresh 8601 / 8602 232 -> 236 / 234 -> 251, wrong 2 / 3 -> 0
     # (docs/detector.md, "Corners from the printed code")
+    code_align_reject_outliers: bool = False  # where that alignment fails or correlates under
+    # code_align_min_cc, it is fitted again without the pixels the first fit leaves unexplained
+    # (align.py, _outliers: a bar across the tag, a glare halo), the correlation then over the rest
     band_max_mismatch: int = 2  # a quad the any-pad CNN is sure of whose cells name no layer, where
     # an occluder crosses the tag and glare lifts or saturates its cells: the layer's printed tag
     # aligned to the frame from each of its two best readings (ECC, the glare's pixels left out, a
@@ -215,6 +220,17 @@ class DetectorConfig:
     # nothing decoded or verified: quads from straight edge segments (lines.py), for borders a glare
     # blob or an occluder breaks (about 10 ms at any frame size, only on those frames)
     line_candidates: bool = True
+    # after the nesting: when every layer found is a CNN layer cut by the frame edge (never posed:
+    # its corners are guesses) and the nesting found none whole, the line stage and the corner
+    # model run as for a frame with nothing found (a close view, the outer layer cut, a bar across
+    # the middle layer's border); False: any layer found ends the search
+    search_past_cut_layers: bool = True
+    # the stages for a frame with nothing found (the tracked layers, the line stage, the corner
+    # model) also run when all that was found are CNN layers cut by the frame edge: those never
+    # enter the pose (their corners are guesses), so such a frame has nothing to pose from yet. A
+    # close view with the outer layer cut and a bar across the middle layer's border (no contour
+    # quad there) then gets the line stage's quads too; False: any layer found ends the search
+    search_past_cut_layers: bool = True
     line_every: int = 1  # video (capture times given): on a run of frames with nothing found, the
     # line stage runs on every this-many-th (it costs about 10 ms a frame, at any size, on its own
     # thread); frames without times get it every time. It was 3: once a layer found predicts the
@@ -455,6 +471,10 @@ class DetectorConfig:
                               f"got {self.smear_fit_max_blur}")
         if not (np.isfinite(self.band_align_min_cc) and 0 <= self.band_align_min_cc <= 1):
             raise ConfigError(f"band_align_min_cc must be a correlation in [0, 1], got {self.band_align_min_cc}")
+        if not (isinstance(self.line_quads_max, int) and 0 <= self.line_quads_max <= 64):
+            raise ConfigError(f"line_quads_max must be a whole number of quads in [0, 64], got {self.line_quads_max!r}")
+        if not (np.isfinite(self.line_min_cover) and 0 < self.line_min_cover <= 1):
+            raise ConfigError(f"line_min_cover must be a share of the perimeter in (0, 1], got {self.line_min_cover}")
         if not (isinstance(self.line_corner_quads, int) and 0 <= self.line_corner_quads <= 64):
             raise ConfigError(f"line_corner_quads must be a whole number of quads in [0, 64] (0: none), "
                               f"got {self.line_corner_quads!r}")

@@ -285,7 +285,8 @@ class Detector:
         lines_due = (not dets and self.verifier is not None and cfg.candidates.enabled and cfg.line_candidates
                      and self._search_now and (t is None or self._frames_since_lines + 1 >= cfg.line_every))
         line_args = (gray, cfg.candidates.min_side_px)
-        line_kw = {"max_corner_quads": cfg.line_corner_quads}
+        line_kw = {"max_corner_quads": cfg.line_corner_quads, "max_quads": cfg.line_quads_max,
+                   "min_cover": cfg.line_min_cover}
         pending = self._line_worker().submit(line_quads, *line_args, **line_kw) \
             if lines_due and cfg.parallel_lines else None
         quads: list[np.ndarray] = []
@@ -313,19 +314,20 @@ class Detector:
                 self._verify(gray, [q for _, q in tracked], dets, refined, layers_of=[k for k, _ in tracked],
                              tracked=True, cells=cells, glare_cells=glare_cells, unknown=unknown)
                 quads += [q for _, q in tracked]
-        if lines_due and not dets:
-            # nothing decoded or accepted: quads from straight edge segments, for a border that a
-            # glare blob or an occluder breaks (lines.py; on these frames only)
+        def lines_stage(wanted) -> None:
+            # quads from straight edge segments, for a border that a glare blob or an occluder
+            # breaks (lines.py; on these frames only). wanted(): whether the frame still has nothing
+            # to pose from
             self._frames_since_lines = 0
             found = pending.result() if pending is not None else line_quads(*line_args, **line_kw)
             # a line quad is new unless it matches a candidate corner for corner: one at the same
             # place and size with other corners (a skewed contour the CNN refused) deserves its try
             more = [q for q in found.sides if not any(_same_corners(q, o) for o in quads)]
-            quads += more
+            quads.extend(more)
             if more:
                 self._verify(gray, more[:cfg.max_verify], dets, refined, code_always=True, cells=cells,
                              sure_max_mismatch=cfg.line_code_max_mismatch, glare_cells=glare_cells, unknown=unknown)
-            if not dets:
+            if wanted():
                 # squares guessed from two sides: the CNN places their corners, and the cells must
                 # read as on any quad (severe seeds 100 / 101: with the sure read's 8 wrong cells
                 # 4 more wrong poses of 600, with 5 two). Only where the whole printed tag (10 / 6
@@ -333,21 +335,29 @@ class Detector:
                 # layer a cell off, and a nested one after it a wrong pose
                 more = [q for q in found.corners if not any(_same_corners(q, o) for o in quads)
                         and _inside(q.mean(0) + (q - q.mean(0)) * _OUTLINE_SCALE, gray.shape)]
-                quads += more
+                quads.extend(more)
                 if more:
                     self._verify(gray, more, dets, refined, code_always=True, cells=cells,
                                  glare_cells=glare_cells, unknown=unknown)
-        else:
-            self._frames_since_lines += 1
-        if not dets and self._proposer is not None and cfg.candidates.enabled and self._search_now:
-            # still nothing: the corner model's quads, but not one another stage found as well
+
+        proposer_due = self._proposer is not None and cfg.candidates.enabled and self._search_now
+
+        def proposer_stage() -> None:
+            # the corner model's quads, but not one another stage found as well
             more = [q for _, q in self._proposer(raw)
                     if _inside(q, gray.shape) and mean_side(q) >= cfg.candidates.min_side_px
                     and not any(_same_corners(q, o) for o in quads)]
             if more:
-                quads += more
+                quads.extend(more)
                 self._verify(gray, more[:cfg.max_verify], dets, refined, cells=cells, glare_cells=glare_cells,
                              unknown=unknown)
+
+        if lines_due and not dets:  # nothing decoded or accepted
+            lines_stage(lambda: not dets)
+        else:
+            self._frames_since_lines += 1
+        if not dets and proposer_due:  # still nothing
+            proposer_stage()
         if self._squared_due:
             self._squared_last(gray, cells, dets, refined)
 
@@ -375,6 +385,24 @@ class Detector:
             self._banded_last(gray, cells, dets, refined, unknown)
             if len(dets) > n and nest_due():
                 nest()  # from the layers the band reads found
+        if cfg.search_past_cut_layers and dets and (lines_due or proposer_due) \
+                and not self._poseable(dets, cam, gray.shape):
+            # every layer found is a CNN layer cut by the frame edge, and their nesting found no
+            # layer that is not: those never enter the pose (their corners are guesses), so the
+            # stages for a frame with nothing found run now. A close view with the outer layer cut
+            # and a bar across the middle layer's border (no contour quad there) gets the line
+            # stage's quads (search_past_cut_layers). After the nesting, not in place of it: line
+            # quads taken first for a layer the nesting places right took its place (a fresh glare
+            # + occlusion draw, 60 frames: +1 -3 that way)
+            n = len(dets)
+            if lines_due:
+                lines_stage(lambda: not self._poseable(dets, cam, gray.shape))
+            if proposer_due and not self._poseable(dets, cam, gray.shape):
+                proposer_stage()
+            if self._squared_due:
+                self._squared_last(gray, cells, dets, refined)
+            if len(dets) > n and nest_due():
+                nest()
         t3 = time.perf_counter()
         timings["verify"] = (t3 - t2) * 1e3
 
@@ -1089,6 +1117,11 @@ class Detector:
                 out.append((k, q))
         return out
 
+    def _poseable(self, dets: list[LayerDetection], cam: Camera, shape) -> bool:
+        """Whether any layer found could enter a pose: decoded, or its whole printed tag in view."""
+        return any(d.decoded or self._whole_tag_in_view(cam.undistort_pixels(d.corners), d.layer, cam, shape)
+                   for d in dets)
+
     def _whole_tag_in_view(self, und_corners: np.ndarray, layer: int, cam: Camera, shape) -> bool:
         """Whether all 10x10 cells of the layer whose border square is at ``und_corners``
         (undistorted px) lie inside the frame."""
@@ -1121,8 +1154,18 @@ class Detector:
         Left out of it: ``unknown`` (a foggy frame), else clipped pixels and a margin (glare)."""
         if self.config.code_align_min_cc > 1:
             return None
-        found = align_to_code(gray, corners, self.pad, layer, _shown(gray, unknown), max_move=max_move)
+        mask = _shown(gray, unknown)
+        found = align_to_code(gray, corners, self.pad, layer, mask, max_move=max_move)
         min_cc = self.config.code_align_min_cc if min_cc is None else min_cc
+        if self.config.code_align_reject_outliers and (found is None or found[1] < min_cc) and unknown is None \
+                and mean_side(corners) >= _OUTLIER_FIT_MIN_SIDE and not self._blurs_of(gray):
+            # a bar or a glare halo the template does not show pulled the fit: again without it.
+            # Not on a smeared frame (the sharp template leaves the whole smear unexplained: a
+            # fit 7 px off on an 85 px layer, seed 10137 frame 71), nor on a foggy one (its
+            # unknown mask has left out what is in front of the fog; in fog, smeared, the blur
+            # estimate can miss the smear: 4 px off on a 64 px layer, a pose 7 % off, seed 10141
+            # frame 245), nor on a small tag
+            found = align_to_code(gray, corners, self.pad, layer, mask, max_move=max_move, reject_outliers=True)
         return None if found is None or found[1] < min_cc else found[0]
 
     def _reads_no_worse(self, cells: np.ndarray, corners: np.ndarray, before: np.ndarray, layer: int) -> bool:
@@ -1362,6 +1405,9 @@ def _named(layer: int) -> list[tuple[int, int, int, int]]:
     """The ranking (as ``_ranked_readings``) of a quad whose layer and corner order the pad's
     own CNN named: that one reading."""
     return [(0, 0, layer, 0)]
+
+
+_OUTLIER_FIT_MIN_SIDE = 40.0  # px: a layer the code alignment may fit without unexplained pixels (4 px a cell)
 
 
 def _shown(gray: np.ndarray, unknown: np.ndarray | None) -> np.ndarray | None:
