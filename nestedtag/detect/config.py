@@ -122,8 +122,6 @@ class DetectorConfig:
     # error is 8 % of such a side): hence the side floor. Fresh seeds 7001 / 7002 / 7003: 230 / 231 /
     # 219 -> 236 / 235 / 224 right, 1 / 4 / 7 -> 3 / 4 / 8 wrong (docs/detector.md, "Broken borders")
     line_code_min_side_px: float = 60.0
-    line_quads_max: int = 8  # quads from three or four of the line stage's sides, best covered first
-    line_min_cover: float = 0.45  # ... each with its segments along this share of its perimeter
     line_corner_quads: int = 8  # squares guessed from two adjacent sides of the line stage's
     # segments (lines.py: a bar and a glare blob together hide the other two), read as any quad
     # (code_max_mismatch); 0: none. Severe seeds 100 / 101 +2 / +5 right of 300, +0 / +1 wrong;
@@ -471,10 +469,6 @@ class DetectorConfig:
                               f"got {self.smear_fit_max_blur}")
         if not (np.isfinite(self.band_align_min_cc) and 0 <= self.band_align_min_cc <= 1):
             raise ConfigError(f"band_align_min_cc must be a correlation in [0, 1], got {self.band_align_min_cc}")
-        if not (isinstance(self.line_quads_max, int) and 0 <= self.line_quads_max <= 64):
-            raise ConfigError(f"line_quads_max must be a whole number of quads in [0, 64], got {self.line_quads_max!r}")
-        if not (np.isfinite(self.line_min_cover) and 0 < self.line_min_cover <= 1):
-            raise ConfigError(f"line_min_cover must be a share of the perimeter in (0, 1], got {self.line_min_cover}")
         if not (isinstance(self.line_corner_quads, int) and 0 <= self.line_corner_quads <= 64):
             raise ConfigError(f"line_corner_quads must be a whole number of quads in [0, 64] (0: none), "
                               f"got {self.line_corner_quads!r}")

@@ -98,7 +98,7 @@ def _intersect(p1, d1, p2, d2):
     return p1 + s[:, None] * d1, np.abs(det)
 
 
-def _quads(P, D, seglen, seen, min_side, min_cover=_MIN_COVER):
+def _quads(P, D, seglen, seen, min_side):
     """(corners (m, 4, 2), coverage (m,)) of the valid quads among m candidates, each four
     lines (point P, direction D) around it, seglen the length of the segment on each side and
     seen whether there is one: each corner where neighbouring lines meet at a real angle, each
@@ -125,7 +125,7 @@ def _quads(P, D, seglen, seen, min_side, min_cover=_MIN_COVER):
         lo, hi = np.minimum(s0, s1), np.maximum(s0, s1)
         good &= (~seen[:, k] | ((lo > -0.1) & (hi < 1.1))) & (L >= min_side)
         cover += np.where(seen[:, k], np.clip(hi, 0, 1) * L - np.clip(lo, 0, 1) * L, 0.0)
-    good &= cover >= min_cover * np.maximum(perim, 1e-9)
+    good &= cover >= _MIN_COVER * np.maximum(perim, 1e-9)
     return corners[good], (cover / np.maximum(perim, 1e-9))[good]
 
 
@@ -140,8 +140,7 @@ class LineQuads(NamedTuple):
 
 
 def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
-               max_width_px: int = 640, max_segments: int | None = 400, max_corner_quads: int = 0,
-               min_cover: float = _MIN_COVER) -> LineQuads:
+               max_width_px: int = 640, max_segments: int | None = 400, max_corner_quads: int = 0) -> LineQuads:
     """Quads from straight edge segments (``LineQuads``), at most ``max_quads`` from three or
     four sides and ``max_corner_quads`` from two.
 
@@ -192,7 +191,7 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     ok = (np.abs(dd[i[a], i[b]]) <= _PERP_COS) & (sep[a] < 4 * sep[b]) & (sep[b] < 4 * sep[a])
     a, b = a[ok], b[ok]
     sides = np.stack([i[a], i[b], j[a], j[b]], axis=1)  # around the quad: A1, B1, A2, B2
-    c4, s4 = _quads(p[sides], d[sides], length[sides], np.ones((len(a), 4), bool), min_side, min_cover)
+    c4, s4 = _quads(p[sides], d[sides], length[sides], np.ones((len(a), 4), bool), min_side)
     # three sides seen (glare or an occluder over the fourth): an opposite pair and one segment
     # across it; the fourth side parallel to that one, as far from it as the pair is apart
     off = across[i]  # (pairs, n): how far segment k lies inside pair a, from its first side
@@ -204,7 +203,7 @@ def line_quads(gray: np.ndarray, min_side_px: float = 10.0, max_quads: int = 8,
     Ls = np.stack([length[i[a]], length[k], length[j[a]], np.zeros(len(a))], axis=1)
     seen = np.ones((len(a), 4), bool)
     seen[:, 3] = False
-    c3, s3 = _quads(P, D, Ls, seen, min_side, min_cover)
+    c3, s3 = _quads(P, D, Ls, seen, min_side)
     corners = np.concatenate([c4, c3])
     score = np.concatenate([s4, s3 - 1.0])  # any four-sided quad first
     out = _best(corners, score, scale, min_side, max_quads, [])

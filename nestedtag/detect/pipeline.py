@@ -285,8 +285,7 @@ class Detector:
         lines_due = (not dets and self.verifier is not None and cfg.candidates.enabled and cfg.line_candidates
                      and self._search_now and (t is None or self._frames_since_lines + 1 >= cfg.line_every))
         line_args = (gray, cfg.candidates.min_side_px)
-        line_kw = {"max_corner_quads": cfg.line_corner_quads, "max_quads": cfg.line_quads_max,
-                   "min_cover": cfg.line_min_cover}
+        line_kw = {"max_corner_quads": cfg.line_corner_quads}
         pending = self._line_worker().submit(line_quads, *line_args, **line_kw) \
             if lines_due and cfg.parallel_lines else None
         quads: list[np.ndarray] = []
