@@ -611,15 +611,24 @@ def test_a_line_quad_needs_its_code_to_read(spec, cam):
     assert not any(d.layer == 0 for d in res.rejected)
 
 
+# rules added after the tests below pinned their frames, each with its own test, that pose some of
+# those frames another way: off where a test isolates an older rule, so it measures that rule and
+# not the overlap (2026-12-25: the outlier-free code alignment, the search past cut layers, the
+# layer in view kept over a cut one)
+_LATER_RULES_OFF = {"code_align_reject_outliers": False, "search_past_cut_layers": False, "whole_layers_first": False}
+
+
 def _severe_counts(spec, cam, frames, **config) -> tuple[int, int]:
     """(right, wrong) good poses of a detector with these settings on severe frames, each alone.
     The motion-blur retry is off unless asked for: it has its own test, and on every frame left
     without a pose it costs a filter and a second pass (these tests each isolate another rule).
     So is the band read (band_max_mismatch, its own tests): it poses some of the frames the
-    rules these tests isolate gain, and with it on four of them measured the overlap instead."""
+    rules these tests isolate gain, and with it on four of them measured the overlap instead; and
+    so are _LATER_RULES_OFF."""
     from nestedtag.bench.severe import _judged
 
-    det = Detector(spec, cam, DetectorConfig(**{"deblur_retry": False, "band_max_mismatch": -1, **config}))
+    det = Detector(spec, cam, DetectorConfig(**{"deblur_retry": False, "band_max_mismatch": -1, **_LATER_RULES_OFF,
+                                                **config}))
     judged = [_judged(det.detect(img).pose, r) for _, img, r in frames]
     return judged.count(True), judged.count(False)
 
@@ -722,7 +731,7 @@ def test_a_quad_an_occluder_cut_is_squared_until_its_cells_read(cam, ids, seed, 
     assert DetectorConfig().squared_sides
     for on in (False, True):
         # the band read (band_max_mismatch) also poses some of these frames without squaring
-        det = Detector(spec, cam, DetectorConfig(squared_sides=on, band_max_mismatch=-1))
+        det = Detector(spec, cam, DetectorConfig(squared_sides=on, band_max_mismatch=-1, **_LATER_RULES_OFF))
         judged = [_judged(det.detect(draw[i][1]).pose, draw[i][2]) for i in frames]
         assert judged == [True if on else None] * len(frames), (on, judged)
 
@@ -827,6 +836,36 @@ def test_a_frame_with_only_cut_layers_found_is_searched_as_one_with_nothing_foun
 
     frames = severe_frames(spec, cam, per_class, seed, parse_classes(classes))
     assert _frame_judged(spec, cam, frames[frame], search_past_cut_layers=(False, True)) == {False: None, True: True}
+
+
+def test_of_two_layers_that_disagree_the_one_in_view_wins_over_a_cut_one(spec, cam):
+    """whole_layers_first: nothing decoded, two CNN layers that read as their code but disagree
+    (the cut one's corners are guesses); the one whose whole printed tag is in view is kept, so
+    the frame has a pose. Before, the CNN's higher score kept the cut one, which never enters the
+    pose. Fresh severe seed 10148 (the partial classes) frame 148, occlusion + partial."""
+    from nestedtag.bench.severe import parse_classes, severe_frames
+
+    classes = parse_classes(["partial", "glare+partial", "motion_blur+partial", "occlusion+partial",
+                             "low_contrast+partial"])
+    frames = severe_frames(spec, cam, 30, 10148, classes)
+    assert frames[148][0] == "occlusion+partial"
+    assert _frame_judged(spec, cam, frames[148], whole_layers_first=(False, True)) == {False: None, True: True}
+
+
+@pytest.mark.parametrize("frame", [5, 75])
+def test_a_bar_and_a_glare_halo_left_out_of_the_code_alignment_give_the_pose(spec, cam, frame):
+    """code_align_reject_outliers: on glare + occlusion frames the code alignment over every
+    pixel settles where it explains the bar and the halo best, 3-4 px off on a 50-110 px tag, its
+    correlation under code_align_min_cc; fitted again without the pixels it leaves unexplained, the
+    layer's cells read and the pose stands. Fresh severe seed 10139 (glare + occlusion 30 -> 37
+    of 40 right), frames 5 and 75."""
+    from nestedtag.bench.severe import parse_classes, severe_frames
+
+    classes = parse_classes(["glare+occlusion", "occlusion", "glare", "low_contrast+occlusion",
+                             "motion_blur+occlusion"])
+    frames = severe_frames(spec, cam, frame // len(classes) + 1, 10139, classes)
+    assert _frame_judged(spec, cam, frames[frame], code_align_reject_outliers=(False, True)) == \
+        {False: None, True: True}
 
 
 def test_a_smeared_pad_whose_cells_do_not_read_is_placed_by_its_smeared_code(spec, cam):
@@ -938,11 +977,12 @@ def test_a_lone_layer_no_square_could_have_made_is_flagged(cam):
     spec = PadSpec.nested(ids=[7, 23, 101])
     cls, img, r = severe_frames(spec, cam, 4, 9812)[47]
     assert cls == "glare"
-    loose = Detector(spec, cam, DetectorConfig(single_layer_reproj_scale=1.0, lone_read_max_mismatch=8)).detect(img).pose
+    loose = Detector(spec, cam, DetectorConfig(single_layer_reproj_scale=1.0, lone_read_max_mismatch=8,
+                                               **_LATER_RULES_OFF)).detect(img).pose
     assert loose.layers == (0,) and _judged(loose, r) is False and loose.reproj_px > 4.0
     now = Detector(spec, cam).detect(img).pose
     assert _judged(now, r) is True, now
-    pose = Detector(spec, cam, DetectorConfig(lone_read_max_mismatch=8)).detect(img).pose
+    pose = Detector(spec, cam, DetectorConfig(lone_read_max_mismatch=8, **_LATER_RULES_OFF)).detect(img).pose
     assert DetectorConfig().single_layer_reproj_scale == 0.7
     assert pose is not None and not pose.good and any("reprojection" in f for f in pose.flags)
     for bad in (0.0, 1.5, float("nan")):
@@ -1409,7 +1449,8 @@ def test_the_pads_own_cnn_has_its_sure_layers_read_under_a_band_too(spec, cam):
 
     classes = (("glare", "occlusion"), ("occlusion", "partial"), ("occlusion",), ("low_contrast", "occlusion"))
     shown = severe_frames(spec, cam, 8, 1, classes=classes)
-    dets = {on: Detector(spec, cam, DetectorConfig(deblur_retry=False, band_max_mismatch=2 if on else -1))
+    dets = {on: Detector(spec, cam, DetectorConfig(deblur_retry=False, band_max_mismatch=2 if on else -1,
+                                                   **_LATER_RULES_OFF))
             for on in (False, True)}
     for i in (12, 30):
         _, img, r = shown[i]

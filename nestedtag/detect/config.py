@@ -143,9 +143,12 @@ class DetectorConfig:
     # > 1: off. Severe seeds 100 / 101 (chosen there): 240 -> 250 and 237 -> 242 right of 300,
     # wrong 4 -> 0 and 4 -> 1; fresh 8601 / 8602 232 -> 236 / 234 -> 251, wrong 2 / 3 -> 0
     # (docs/detector.md, "Corners from the printed code")
-    code_align_reject_outliers: bool = False  # where that alignment fails or correlates under
+    code_align_reject_outliers: bool = True  # where that alignment fails or correlates under
     # code_align_min_cc, it is fitted again without the pixels the first fit leaves unexplained
-    # (align.py, _outliers: a bar across the tag, a glare halo), the correlation then over the rest
+    # (align.py, _outliers: a bar across the tag, a glare halo), the correlation then over the rest;
+    # not on smeared or foggy frames nor on layers under 40 px. Chosen on seed 10131's glare +
+    # occlusion frames (+3 of 60); fresh draws +18 -1 right of 1820 frames, one wrong pose fewer,
+    # glare + occlusion 30 -> 37 of 40 on seed 10139 (docs/detector.md, "A bar and a halo left out")
     band_max_mismatch: int = 2  # a quad the any-pad CNN is sure of whose cells name no layer, where
     # an occluder crosses the tag and glare lifts or saturates its cells: the layer's printed tag
     # aligned to the frame from each of its two best readings (ECC, the glare's pixels left out, a
@@ -223,12 +226,22 @@ class DetectorConfig:
     # model run as for a frame with nothing found (a close view, the outer layer cut, a bar across
     # the middle layer's border); False: any layer found ends the search
     search_past_cut_layers: bool = True
+    whole_layers_first: bool = True  # of CNN layers that disagree (consistent_layers), nothing
+    # decoded and both reading as their code, the one whose whole printed tag is in view wins
+    # over one cut by the frame edge (which never enters the pose), before the CNN's score. Fresh
+    # draws +2 right of 700 (10147 all 0 of 300, 10148 partial classes +2 of 200, 10149 ids 7, 23,
+    # 101 partial classes 0 of 200), none lost or wrong; 0 false poses on 2000 clutter frames
     # the stages for a frame with nothing found (the tracked layers, the line stage, the corner
     # model) also run when all that was found are CNN layers cut by the frame edge: those never
     # enter the pose (their corners are guesses), so such a frame has nothing to pose from yet. A
     # close view with the outer layer cut and a bar across the middle layer's border (no contour
     # quad there) then gets the line stage's quads too; False: any layer found ends the search
     search_past_cut_layers: bool = True
+    whole_layers_first: bool = True  # of CNN layers that disagree (consistent_layers), nothing
+    # decoded and both reading as their code, the one whose whole printed tag is in view wins
+    # over one cut by the frame edge (which never enters the pose), before the CNN's score. Fresh
+    # draws +2 right of 700 (10147 all 0 of 300, 10148 partial classes +2 of 200, 10149 ids 7, 23,
+    # 101 partial classes 0 of 200), none lost or wrong; 0 false poses on 2000 clutter frames
     line_every: int = 1  # video (capture times given): on a run of frames with nothing found, the
     # line stage runs on every this-many-th (it costs about 10 ms a frame, at any size, on its own
     # thread); frames without times get it every time. It was 3: once a layer found predicts the

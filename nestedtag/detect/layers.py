@@ -33,15 +33,17 @@ def prediction_error(pad: PadSpec, outer: LayerDetection, inner: LayerDetection,
 
 
 def consistent_layers(pad: PadSpec, dets: list[LayerDetection], undistorted: list[np.ndarray],
-                      tol: float = 0.2, read: frozenset = frozenset()) -> tuple[list[int], list[int]]:
+                      tol: float = 0.2, read: frozenset = frozenset(),
+                      whole: frozenset = frozenset()) -> tuple[list[int], list[int]]:
     """Indices into ``dets`` of the kept and of the rejected detections.
 
     One detection per layer survives (decoded first, then the higher score); a
     set is consistent when every pair passes :func:`prediction_error` < tol,
     predicting the smaller layer from the larger. Of consistent sets of one size,
     the one with the most decoded layers wins, then the most in ``read`` (indices of
-    undecoded layers whose cells read as their code: a witness the score is not), then
-    the highest score.
+    undecoded layers whose cells read as their code: a witness the score is not), then the
+    most in ``whole`` (indices of layers whose whole printed tag is in view: one cut by the
+    frame edge never enters the pose), then the highest score.
     """
     best_per_layer: dict[int, int] = {}
     for i, d in enumerate(dets):
@@ -58,7 +60,7 @@ def consistent_layers(pad: PadSpec, dets: list[LayerDetection], undistorted: lis
         for subset in itertools.combinations(cand, size):
             if all(ok_pair[p] for p in itertools.combinations(subset, 2)):
                 key = (size, sum(dets[i].decoded for i in subset), sum(i in read for i in subset),
-                       sum(dets[i].score for i in subset))
+                       sum(i in whole for i in subset), sum(dets[i].score for i in subset))
                 if key > best_key:
                     best, best_key = subset, key
         if best:

@@ -436,7 +436,11 @@ class Detector:
         # Only where nothing decoded (a decoded layer ranks first anyway; the reads cost 0.3-0.9 ms)
         read = frozenset(i for i, d in enumerate(dets) if i in code_read or self._code_reads(cells, d.corners, d.layer)) \
             if len(dets) > 1 and not any(d.decoded for d in dets) else frozenset()
-        kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol, read)
+        # ... and of those, the ones whose whole printed tag is in view (a cut one never enters the
+        # pose): of two CNN layers that disagree and both read, the one that can make a pose
+        whole = frozenset(i for i, d in enumerate(dets) if self._whole_tag_in_view(und[i], d.layer, cam, gray.shape)) \
+            if cfg.whole_layers_first and len(dets) > 1 and not any(d.decoded for d in dets) else frozenset()
+        kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol, read, whole)
         # integrity: a layer the CNN accepted whose printed tag is cut by the frame edge has corners
         # the CNN had to guess (2-26 px off, measured): it is reported, but never enters the pose
         partial = {i for i in kept if not dets[i].decoded
@@ -1164,7 +1168,8 @@ class Detector:
             # unknown mask has left out what is in front of the fog; in fog, smeared, the blur
             # estimate can miss the smear: 4 px off on a 64 px layer, a pose 7 % off, seed 10141
             # frame 245), nor on a small tag
-            found = align_to_code(gray, corners, self.pad, layer, mask, max_move=max_move, reject_outliers=True)
+            found = align_to_code(gray, corners, self.pad, layer, mask, max_move=min(max_move, _OUTLIER_FIT_MAX_MOVE),
+                                  reject_outliers=True)
         return None if found is None or found[1] < min_cc else found[0]
 
     def _reads_no_worse(self, cells: np.ndarray, corners: np.ndarray, before: np.ndarray, layer: int) -> bool:
@@ -1407,6 +1412,7 @@ def _named(layer: int) -> list[tuple[int, int, int, int]]:
 
 
 _OUTLIER_FIT_MIN_SIDE = 40.0  # px: a layer the code alignment may fit without unexplained pixels (4 px a cell)
+_OUTLIER_FIT_MAX_MOVE = 0.2  # of the side: how far that fit may move a corner (it mends a near quad)
 
 
 def _shown(gray: np.ndarray, unknown: np.ndarray | None) -> np.ndarray | None:
