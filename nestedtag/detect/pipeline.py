@@ -1154,7 +1154,9 @@ class Detector:
                  unknown: np.ndarray | None, max_move: float = 0.35, min_cc: float | None = None) -> np.ndarray | None:
         """The layer's corners with its printed code aligned to the frame from ``corners``
         (align.py), or None where the alignment fails or correlates under code_align_min_cc.
-        Left out of it: ``unknown`` (a foggy frame), else clipped pixels and a margin (glare)."""
+        Left out of it: ``unknown`` (a foggy frame), else clipped pixels and a margin (glare).
+        Where it fails or correlates under the limit on a sharp, clear frame, it is fitted once
+        more without the pixels it leaves unexplained (code_align_reject_outliers)."""
         if self.config.code_align_min_cc > 1:
             return None
         mask = _shown(gray, unknown)
