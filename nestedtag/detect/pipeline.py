@@ -436,15 +436,16 @@ class Detector:
         # Only where nothing decoded (a decoded layer ranks first anyway; the reads cost 0.3-0.9 ms)
         read = frozenset(i for i, d in enumerate(dets) if i in code_read or self._code_reads(cells, d.corners, d.layer)) \
             if len(dets) > 1 and not any(d.decoded for d in dets) else frozenset()
-        # ... and of those, the ones whose whole printed tag is in view (a cut one never enters the
-        # pose): of two CNN layers that disagree and both read, the one that can make a pose
-        whole = frozenset(i for i, d in enumerate(dets) if self._whole_tag_in_view(und[i], d.layer, cam, gray.shape)) \
-            if cfg.whole_layers_first and len(dets) > 1 and not any(d.decoded for d in dets) else frozenset()
+        # the CNN layers whose whole printed tag is in view. Integrity: one whose printed tag is cut
+        # by the frame edge has corners the CNN had to guess (2-26 px off, measured): it is
+        # reported, but never enters the pose; so of two that disagree and both read, the one in
+        # view ranks first (whole_layers_first)
+        in_view = {i for i, d in enumerate(dets)
+                   if not d.decoded and self._whole_tag_in_view(und[i], d.layer, cam, gray.shape)}
+        whole = frozenset(in_view) if cfg.whole_layers_first and len(dets) > 1 and not any(d.decoded for d in dets) \
+            else frozenset()
         kept, rejected = consistent_layers(self.pad, dets, und, cfg.layer_tol, read, whole)
-        # integrity: a layer the CNN accepted whose printed tag is cut by the frame edge has corners
-        # the CNN had to guess (2-26 px off, measured): it is reported, but never enters the pose
-        partial = {i for i in kept if not dets[i].decoded
-                   and not self._whole_tag_in_view(und[i], dets[i].layer, cam, gray.shape)}
+        partial = {i for i in kept if not dets[i].decoded and i not in in_view}
         t4 = time.perf_counter()
         timings["layers"] = (t4 - t3) * 1e3
 
