@@ -857,7 +857,7 @@ def test_a_bar_and_a_glare_halo_left_out_of_the_code_alignment_give_the_pose(spe
     """code_align_reject_outliers: on glare + occlusion frames the code alignment over every
     pixel settles where it explains the bar and the halo best, 3-4 px off on a 50-110 px tag, its
     correlation under code_align_min_cc; fitted again without the pixels it leaves unexplained, the
-    layer's cells read and the pose stands. Fresh severe seed 10139 (glare + occlusion 30 -> 37
+    layer's cells read and the pose stands. Fresh severe seed 10139 (glare + occlusion 30 -> 36
     of 40 right), frames 5 and 75."""
     from nestedtag.bench.severe import parse_classes, severe_frames
 

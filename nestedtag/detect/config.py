@@ -147,8 +147,8 @@ class DetectorConfig:
     # code_align_min_cc, it is fitted again without the pixels the first fit leaves unexplained
     # (align.py, _outliers: a bar across the tag, a glare halo), the correlation then over the rest;
     # not on smeared or foggy frames nor on layers under 40 px. Chosen on seed 10131's glare +
-    # occlusion frames (+3 of 60); fresh draws +18 -1 right of 1820 frames, one wrong pose fewer,
-    # glare + occlusion 30 -> 37 of 40 on seed 10139 (docs/detector.md, "A bar and a halo left out")
+    # occlusion frames (+3 of 60); fresh draws +13 -1 right of 1820 frames, one wrong pose fewer,
+    # glare + occlusion 30 -> 36 of 40 on seed 10139 (docs/detector.md, "A bar and a halo left out")
     band_max_mismatch: int = 2  # a quad the any-pad CNN is sure of whose cells name no layer, where
     # an occluder crosses the tag and glare lifts or saturates its cells: the layer's printed tag
     # aligned to the frame from each of its two best readings (ECC, the glare's pixels left out, a
@@ -224,18 +224,8 @@ class DetectorConfig:
     # after the nesting: when every layer found is a CNN layer cut by the frame edge (never posed:
     # its corners are guesses) and the nesting found none whole, the line stage and the corner
     # model run as for a frame with nothing found (a close view, the outer layer cut, a bar across
-    # the middle layer's border); False: any layer found ends the search
-    search_past_cut_layers: bool = True
-    whole_layers_first: bool = True  # of CNN layers that disagree (consistent_layers), nothing
-    # decoded and both reading as their code, the one whose whole printed tag is in view wins
-    # over one cut by the frame edge (which never enters the pose), before the CNN's score. Fresh
-    # draws +2 right of 700 (10147 all 0 of 300, 10148 partial classes +2 of 200, 10149 ids 7, 23,
-    # 101 partial classes 0 of 200), none lost or wrong; 0 false poses on 2000 clutter frames
-    # the stages for a frame with nothing found (the tracked layers, the line stage, the corner
-    # model) also run when all that was found are CNN layers cut by the frame edge: those never
-    # enter the pose (their corners are guesses), so such a frame has nothing to pose from yet. A
-    # close view with the outer layer cut and a bar across the middle layer's border (no contour
-    # quad there) then gets the line stage's quads too; False: any layer found ends the search
+    # the middle layer's border). Fresh draws +3 right of 680, none lost or wrong (docs/detector.md,
+    # "A frame with only cut layers found"); False: any layer found ends the search
     search_past_cut_layers: bool = True
     whole_layers_first: bool = True  # of CNN layers that disagree (consistent_layers), nothing
     # decoded and both reading as their code, the one whose whole printed tag is in view wins
