@@ -8,6 +8,7 @@ reported only; they never reach the pose.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -77,11 +78,11 @@ def find_candidates(gray: np.ndarray, cfg: CandidateConfig = CandidateConfig(),
             q = q[::-1].copy()
         quads.append((abs(area), q))
     quads.sort(key=lambda aq: -aq[0])
-    explained = [(_size(e), e.mean(axis=0)) for e in exclude]
+    explained = [_size_centre(e) for e in exclude]
     out: list[np.ndarray] = []
-    kept: list[tuple[float, np.ndarray]] = []
+    kept: list[tuple[float, tuple[float, float]]] = []
     for area, q in quads:
-        sq, cq = np.sqrt(area), q.mean(axis=0)
+        sq, cq = math.sqrt(area), _size_centre(q)[1]
         # an explained layer covers its own rings and outline (up to 10/6 of its size); among
         # candidates only near-duplicates go: an undecoded tag's outline (10 cells) must not
         # hide its border square (6 cells), the quad the verifier knows
@@ -96,22 +97,24 @@ def find_candidates(gray: np.ndarray, cfg: CandidateConfig = CandidateConfig(),
     return out
 
 
-def _size(q: np.ndarray) -> float:
-    """Square root of the quad's area (half the cross product of its diagonals: exact for any
-    simple quad, and cheaper than a contour call on this per-pair path)."""
+def _size_centre(q: np.ndarray) -> tuple[float, tuple[float, float]]:
+    """(square root of the quad's area, its centre (x, y)). The area: half the cross product of
+    its diagonals, exact for any simple quad. Plain floats: this is the per-pair path, where
+    numpy's per-call cost on four points was most of the time."""
     (x0, y0), (x1, y1), (x2, y2), (x3, y3) = np.asarray(q, float).tolist()
-    return float(np.sqrt(abs((x2 - x0) * (y3 - y1) - (y2 - y0) * (x3 - x1)) / 2))
+    return (math.sqrt(abs((x2 - x0) * (y3 - y1) - (y2 - y0) * (x3 - x1)) / 2),
+            ((x0 + x1 + x2 + x3) / 4, (y0 + y1 + y2 + y3) / 4))
 
 
-def _same(sa: float, ca: np.ndarray, sb: float, cb: np.ndarray, centre_tol: float = 0.25,
+def _same(sa: float, ca: tuple[float, float], sb: float, cb: tuple[float, float], centre_tol: float = 0.25,
           scale_tol: float = 1.8) -> bool:
     if sa <= 0 or sb <= 0:
         return False
-    d = ca - cb
-    return max(sa, sb) / min(sa, sb) < scale_tol and float(d @ d) < (centre_tol * max(sa, sb)) ** 2
+    dx, dy = ca[0] - cb[0], ca[1] - cb[1]
+    return max(sa, sb) / min(sa, sb) < scale_tol and dx * dx + dy * dy < (centre_tol * max(sa, sb)) ** 2
 
 
 def quad_overlaps(a: np.ndarray, b: np.ndarray, centre_tol: float = 0.25, scale_tol: float = 1.8) -> bool:
     """Same object: centres within centre_tol of the size, sizes within a factor scale_tol
     (``NEAR_DUPLICATE``: the same candidate)."""
-    return _same(_size(a), a.mean(axis=0), _size(b), b.mean(axis=0), centre_tol, scale_tol)
+    return _same(*_size_centre(a), *_size_centre(b), centre_tol, scale_tol)

@@ -23,13 +23,20 @@ _MIN_SAMPLES, _MAX_SAMPLES = 24, 96  # about one profile per pixel of that stret
 _MAX_REACH_PX = 6.0  # wider windows only add noise
 
 
-_NEXT, _PREV = [1, 2, 3, 0], [3, 0, 1, 2]
+_NEXT, _PREV = np.array([1, 2, 3, 0]), np.array([3, 0, 1, 2])
 
 
 @cache
 def _stations(n: int) -> np.ndarray:
     """Where along a side its n profiles are taken (fractions of the side)."""
     return np.linspace(_T0, _T1, n)
+
+
+@cache
+def _powers(n: int) -> np.ndarray:
+    """(n, 3): 1, t and t^2 at the n stations."""
+    t = _stations(n)
+    return np.stack([np.ones(n), t, t * t], axis=1)
 
 
 @cache
@@ -68,11 +75,16 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3
     step = 2 * reach / (n_off - 1)
     d = e / sides[:, None]
     # inward normal: perpendicular to the side, on the side of the quad's centre
-    nrm = d[:, ::-1] * (-1.0, 1.0)
-    nrm *= np.sign(((c.mean(axis=0) - c) * nrm).sum(axis=1))[:, None]
+    nrm = np.empty((4, 2))
+    nrm[:, 0], nrm[:, 1] = -d[:, 1], d[:, 0]
+    to_centre = 0.25 * c.sum(axis=0) - c
+    nrm[(to_centre[:, 0] * nrm[:, 0] + to_centre[:, 1] * nrm[:, 1]) < 0] *= -1.0
     # A side's profiles form a grid that is an affine image of the pixel grid (row: station along
     # the side, column: offset along the normal from -reach), so warpAffine samples it directly
-    M = np.stack([step * nrm, (ts[1] - ts[0]) * e, c + ts[0] * e - reach * nrm], axis=2)  # (4, 2, 3)
+    M = np.empty((4, 2, 3))  # (4, 2, 3)
+    M[:, :, 0] = step * nrm
+    M[:, :, 1] = (ts[1] - ts[0]) * e
+    M[:, :, 2] = c + ts[0] * e - reach * nrm
     prof = np.empty((4, n_ts, n_off), np.float32)
     for k in range(4):
         prof[k] = cv2.warpAffine(gray, M[k], (n_off, n_ts), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
@@ -88,19 +100,21 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3
     weight = np.where((contrast > 8.0) & (np.abs(pos) < reach), contrast, 0.0)
     wmax = weight.max(axis=1, keepdims=True)
     w = np.where(weight > 0.25 * wmax, weight, 0.0)
-    if wmax.min() <= 0 or (w > 0).sum(axis=1).min() < 6:
+    if wmax.min() <= 0 or np.add.reduce(w > 0, axis=1).min() < 6:
         return c.copy()
     # one weighted total-least-squares line per side, all four at once, in each side's own frame
     # (u along the side from corner k, v = pos along the normal): the line's normal is the
     # eigenvector of the smaller eigenvalue of the weighted 2x2 scatter (closed form)
-    u = ts[None, :] * sides[:, None]
-    wsum = w.sum(axis=1)
-    mu = (w * u).sum(axis=1) / wsum
-    mv = (w * pos).sum(axis=1) / wsum
-    du, dv = u - mu[:, None], pos - mv[:, None]
-    suu = (w * du * du).sum(axis=1)
-    svv = (w * dv * dv).sum(axis=1)
-    suv = (w * du * dv).sum(axis=1)
+    # the weighted moments of (u, v) per side from three products (u = t * side: the stations'
+    # powers are cached), then the central ones
+    s0, st, stt = (w @ _powers(n_ts)).T
+    wv = w * pos
+    sv, stv = (wv @ _powers(n_ts)[:, :2]).T
+    svv = np.einsum("ij,ij->i", wv, pos)
+    mu, mv = sides * st / s0, sv / s0
+    suu = sides * sides * (stt - st * st / s0)
+    svv = svv - sv * sv / s0
+    suv = sides * (stv - st * sv / s0)
     theta = 0.5 * np.arctan2(2 * suv, suu - svv)  # direction of the line from the u axis
     # its normal (-sin, cos) in (u, v), in the image: -sin * d + cos * nrm; a point on it: the mean
     sn, cs = np.sin(theta)[:, None], np.cos(theta)[:, None]
@@ -112,7 +126,9 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3
     pz = nx[j] * ny - ny[j] * nx
     if np.abs(pz).min() < 1e-12:
         return c.copy()
-    out = np.stack([(ny[j] * cl - cl[j] * ny) / pz, (cl[j] * nx - nx[j] * cl) / pz], axis=1)
+    out = np.empty((4, 2))
+    out[:, 0] = (ny[j] * cl - cl[j] * ny) / pz
+    out[:, 1] = (cl[j] * nx - nx[j] * cl) / pz
     if np.abs(out - c).max() > 0.5 * cell:  # the fit wandered off: keep the input
         return c.copy()
     return out

@@ -38,6 +38,7 @@ Inputs are undistorted pixels (see :meth:`nestedtag.geometry.camera.Camera.undis
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,11 +159,13 @@ def _residuals_jacobian(obj, img, K, rvec, tvec):
 
 def reprojection_rms(obj, img, K, R, t) -> float:
     """RMS pixel error of pose (R, t) over (N, 3) object and (N, 2) image points."""
-    import cv2
-
-    rvec, _ = cv2.Rodrigues(np.asarray(R, float))
-    r, _ = _residuals_jacobian(obj, img, K, rvec, np.asarray(t, float).reshape(3, 1))
-    return float(np.sqrt(np.mean(r.reshape(-1, 2) ** 2) * 2))
+    # the pinhole projection in numpy: a third of the time of cv2.projectPoints (which also
+    # builds the Jacobian) on the few corners of a pad
+    p = np.asarray(obj, float).reshape(-1, 3) @ np.asarray(R, float).T + np.asarray(t, float).reshape(3)
+    K = np.asarray(K, float)
+    px = (p[:, :2] / p[:, 2:3]) @ K[:2, :2].T + K[:2, 2]
+    r = px - np.asarray(img, float).reshape(-1, 2)
+    return math.sqrt(float(np.einsum("ij,ij->", r, r)) / len(r))
 
 
 def _evaluate(obj, img_flat, K, x, cfg: PnPConfig, sw=None):
@@ -201,7 +204,7 @@ def refine_pose(obj: np.ndarray, img: np.ndarray, K: np.ndarray, rvec0: np.ndarr
     V no longer decreases (Gauss-Newton: at the floating-point floor), or max_steps.
     """
     img_flat = np.ascontiguousarray(img, dtype=np.float64).reshape(-1)
-    x = np.concatenate([np.ravel(rvec0), np.ravel(tvec0)]).astype(float)
+    x = np.concatenate((np.ravel(rvec0), np.ravel(tvec0))).astype(float, copy=False)
     n_pts = img_flat.size // 2
     V, d, H = _evaluate(obj, img_flat, K, x, cfg, sw)
     if cfg.dt is not None:
@@ -350,9 +353,9 @@ def solve_pnp(obj: np.ndarray, img: np.ndarray, K: np.ndarray, cfg: PnPConfig = 
     sw = None
     if weights is not None:
         w = np.asarray(weights, dtype=np.float64).reshape(-1)
-        if w.shape[0] != obj.shape[0] or not np.all(np.isfinite(w)) or not np.all(w > 0):
+        if w.shape[0] != obj.shape[0] or not (np.isfinite(w).all() and (w > 0).all()):
             raise ValueError(f"weights must be {obj.shape[0]} finite values > 0, got {w.shape[0]}")
-        if not np.all(w == w[0]):
+        if not (w == w[0]).all():
             sw = np.repeat(np.sqrt(w / w.max()), 2)
     seeds = _planar_seeds(obj, img, K)
     if not seeds:

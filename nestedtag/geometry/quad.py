@@ -6,6 +6,8 @@ a homography H maps homogeneous points as x' ~ H x.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = ["homography_from_quads", "apply_homography", "mean_side", "squared_on_side"]
@@ -22,13 +24,18 @@ def homography_from_quads(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 def apply_homography(H: np.ndarray, points: np.ndarray) -> np.ndarray:
     """(N, 2) points mapped by H: (N, 2) -> (N, 2)."""
     pts = np.asarray(points, float).reshape(-1, 2)
-    p = np.hstack([pts, np.ones((len(pts), 1))]) @ np.asarray(H, float).T
+    H = np.asarray(H, float)
+    p = pts @ H[:, :2].T + H[:, 2]  # [x, y, 1] @ H.T without building the ones column
     return p[:, :2] / p[:, 2:3]
 
 
 def mean_side(quad: np.ndarray) -> float:
     """Mean side length of a closed polygon (4, 2): the size of a layer in pixels."""
     q = np.asarray(quad, float)
+    if q.shape == (4, 2):  # a quad, as nearly every call: plain floats are 8x cheaper than numpy here
+        (x0, y0), (x1, y1), (x2, y2), (x3, y3) = q.tolist()
+        return (math.hypot(x1 - x0, y1 - y0) + math.hypot(x2 - x1, y2 - y1) + math.hypot(x3 - x2, y3 - y2)
+                + math.hypot(x0 - x3, y0 - y3)) / 4
     d = q - np.concatenate([q[-1:], q[:-1]])  # each vertex minus the one before (np.roll, 4x cheaper)
     return float(np.sqrt(np.einsum("ij,ij->i", d, d)).mean())
 

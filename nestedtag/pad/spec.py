@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -115,14 +116,17 @@ class Layer:
     def cell_m(self) -> float:
         return self.total_width_m / TOTAL_CELLS
 
-    @property
+    @cached_property
     def corners_m(self) -> np.ndarray:
         """(4, 3) detection corners in the pad frame, libapriltag's order:
-        bottom-left, bottom-right, top-right, top-left as printed."""
+        bottom-left, bottom-right, top-right, top-left as printed. Read-only: computed once
+        (the detector asks for them several times a frame)."""
         h = self.tag_size_m / 2
         cx, cy = self.center_m
-        return np.array([[cx - h, cy - h, 0], [cx + h, cy - h, 0],
-                         [cx + h, cy + h, 0], [cx - h, cy + h, 0]], float)
+        c = np.array([[cx - h, cy - h, 0], [cx + h, cy - h, 0],
+                      [cx + h, cy + h, 0], [cx - h, cy + h, 0]], float)
+        c.setflags(write=False)
+        return c
 
     @property
     def outline_m(self) -> np.ndarray:
