@@ -20,6 +20,10 @@ def test_corners_in_pad_frame_x_right_y_up(spec):
     # counter-clockwise seen from +z (from the camera side)
     v1, v2 = c[1] - c[0], c[2] - c[1]
     assert np.cross(v1, v2)[2] > 0
+    # computed once per layer and shared: read-only, so no caller can move the pad for the others
+    assert spec.layers[0].corners_m is c
+    with pytest.raises(ValueError, match="read-only"):
+        c[0, 0] = 1.0
 
 
 def test_cell_corners_grid(spec):

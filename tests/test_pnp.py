@@ -263,3 +263,15 @@ def test_bad_input(obj, img, match):
 def test_config_validated(kw, match):
     with pytest.raises(ValueError, match=match):
         PnPConfig(**kw)
+
+
+def test_reprojection_rms_matches_cv2_project_points(rng, spec):
+    """The numpy pinhole projection against cv2.projectPoints, which the solver's residuals use:
+    with a skew term in K as well (projectPoints does not apply it, nor does the RMS)."""
+    obj, img, R, t = _view(rng, spec, rng.uniform(1, 20), layers=(0, 1), noise=0.7)
+    skewed = K.copy()
+    skewed[0, 1] = 3.0
+    for k in (K, skewed):
+        proj = cv2.projectPoints(obj, cv2.Rodrigues(R)[0], t, k, None)[0].reshape(-1, 2)
+        ref = float(np.sqrt(np.mean(np.sum((proj - img) ** 2, axis=1))))
+        assert reprojection_rms(obj, img, k, R, t) == pytest.approx(ref, rel=1e-9)

@@ -81,7 +81,7 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3
     nrm[(to_centre[:, 0] * nrm[:, 0] + to_centre[:, 1] * nrm[:, 1]) < 0] *= -1.0
     # A side's profiles form a grid that is an affine image of the pixel grid (row: station along
     # the side, column: offset along the normal from -reach), so warpAffine samples it directly
-    M = np.empty((4, 2, 3))  # (4, 2, 3)
+    M = np.empty((4, 2, 3))  # per side: [normal step | station step | first sample]
     M[:, :, 0] = step * nrm
     M[:, :, 1] = (ts[1] - ts[0]) * e
     M[:, :, 2] = c + ts[0] * e - reach * nrm
