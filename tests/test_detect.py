@@ -285,6 +285,37 @@ def test_refinement_takes_a_profile_per_pixel_of_side(spec, cam, seed, monkeypat
     assert mean["per_pixel"] < mean["fixed"] < 0.85 * mean["raw"], mean
 
 
+def test_small_decoded_layers_are_refined_too(spec, cam, seed):
+    """Debian's libapriltag 3.3 leaves a small tag's corners off (its refine_edges at decimate 2,
+    fixed upstream in 3.4: AprilRobotics/apriltag#346): decoded layers whose cells are 2-3 px
+    (sides 12-18 px, the outer layer beyond about 25 m) get the edge refinement too
+    (decoded_refine_min_cell_px). Sharp 24-30 m frames with 12-18 px sides, seeds 0-5 (6-17
+    frames each): median corner RMS 0.07-0.12 px -> 0.032-0.042; with the old floor of 3 px
+    cells they kept libapriltag's."""
+    from nestedtag.apriltag import AprilTagDetector
+    from nestedtag.bench.detector import BenchConfig, bench_frames
+
+    raw = AprilTagDetector(DetectorConfig().apriltag)
+    dets = {"now": Detector(spec, cam), "3 px cells": Detector(spec, cam, DetectorConfig(decoded_refine_min_cell_px=3.0))}
+    err = {"raw": [], "now": [], "3 px cells": []}
+    rms = lambda c, tr: float(np.sqrt(((c - tr) ** 2).sum(axis=1).mean()))
+    for f in bench_frames(spec, cam, BenchConfig(seed=seed, frames=40, min_height_m=24.0, max_height_m=30.0)):
+        truth = f.truth[0].corners
+        sides = np.linalg.norm(np.roll(truth, -1, axis=0) - truth, axis=1)
+        d = [d for d in raw.detect(f.image) if d.id == spec.layers[0].tag_id]
+        if f.degraded or not d or not 12 <= sides.min() < 18:
+            continue
+        err["raw"].append(rms(d[0].corners, truth))
+        for name, det in dets.items():
+            ours = [x for x in det.detect(f.image).layers if x.layer == 0 and x.decoded]
+            err[name].append(rms(ours[0].corners, truth))
+    raw.close()
+    med = {k: float(np.median(v)) for k, v in err.items()}
+    assert len(err["raw"]) >= 5, err
+    assert med["now"] < 0.7 * med["raw"], med
+    assert med["3 px cells"] == pytest.approx(med["raw"]), med
+
+
 def test_far_single_layer_reports_both_planar_solutions(spec, cam, seed):
     """At 18-30 m one ~30 px layer fits both planar solutions: the detector keeps one by
     residual (no prior without capture times) and reports the other as R_twin. The truth is

@@ -62,6 +62,12 @@ class DetectorConfig:
     candidates: CandidateConfig = field(default_factory=CandidateConfig)
     pnp: PnPConfig = field(default_factory=PnPConfig)
     refine_corners: bool = True
+    # a decoded layer's corners are refined on its edges down to cells of this many px (sides of
+    # 12 px); other quads from 3 px (refine.py). Debian's libapriltag 3.3 leaves a small tag's
+    # corners 0.09 px RMS off (median, sharp 15-18 px sides; pyapriltags' 3.4 gets 0.03): refined
+    # from 2 px cells, 0.04; 12-15 px 0.19 -> 0.12, blurred and noisy 15-18 px 0.27 -> 0.23 (bench
+    # seeds 21 and 23, docs/detector.md, "Small decoded layers refined")
+    decoded_refine_min_cell_px: float = 2.0
     layer_tol: float = 0.2
     prior_timeout_s: float = 0.5
     verified_alone_layers: int = 2  # a pose from CNN-verified layers only needs this many that agree
@@ -400,6 +406,9 @@ class DetectorConfig:
     def __post_init__(self) -> None:
         if not 0 < self.layer_tol < 1:
             raise ConfigError(f"layer_tol must be in (0, 1), got {self.layer_tol}")
+        if not (np.isfinite(self.decoded_refine_min_cell_px) and self.decoded_refine_min_cell_px >= 1):
+            raise ConfigError(f"decoded_refine_min_cell_px must be >= 1 (px per cell), got "
+                              f"{self.decoded_refine_min_cell_px}")
         if not 0 <= self.verifier_threshold <= 1:
             raise ConfigError(f"verifier_threshold must be in [0, 1], got {self.verifier_threshold}")
         for tier in self.large_frames:  # each checks its own settings (LargeFrames)

@@ -411,6 +411,7 @@ class Detector:
         alone_read = code_read - self._sure_only
         if cfg.refine_corners:
             dets = [replace(d, corners=refined[i] if i in refined else d.corners if i in keep
+                            else refine_corners(gray, d.corners, cfg.decoded_refine_min_cell_px) if d.decoded
                             else refine_corners(gray, d.corners)) for i, d in enumerate(dets)]
         smeared = set(self._blur_aligned)  # layers placed by their code smeared as the frame is
         if dets and not any(d.decoded for d in dets) and cfg.code_align_min_cc <= 1:
