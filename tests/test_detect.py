@@ -289,15 +289,18 @@ def test_small_decoded_layers_are_refined_too(spec, cam, seed):
     """Debian's libapriltag 3.3 leaves a small tag's corners off (its refine_edges at decimate 2,
     fixed upstream in 3.4: AprilRobotics/apriltag#346): decoded layers whose cells are 2-3 px
     (sides 12-18 px, the outer layer beyond about 25 m) get the edge refinement too
-    (decoded_refine_min_cell_px). Sharp 24-30 m frames with 12-18 px sides, seeds 0-5 (6-17
-    frames each): median corner RMS 0.07-0.12 px -> 0.032-0.042; with the old floor of 3 px
+    (decoded_refine_min_cell_px), and the largest decoded layer with cells under 4 px a second
+    pass, its profiles centred on the first fit's edge (decoded_recentre_cell_px). Sharp 24-30 m
+    frames with 12-18 px sides, seeds 0-5 (6-17 frames each): median corner RMS 0.07-0.12 px
+    (libapriltag) -> 0.032-0.042 (one pass) -> 0.022-0.026 (two); with the old floor of 3 px
     cells they kept libapriltag's."""
     from nestedtag.apriltag import AprilTagDetector
     from nestedtag.bench.detector import BenchConfig, bench_frames
 
     raw = AprilTagDetector(DetectorConfig().apriltag)
-    dets = {"now": Detector(spec, cam), "3 px cells": Detector(spec, cam, DetectorConfig(decoded_refine_min_cell_px=3.0))}
-    err = {"raw": [], "now": [], "3 px cells": []}
+    dets = {"now": Detector(spec, cam), "one pass": Detector(spec, cam, DetectorConfig(decoded_recentre_cell_px=0.0)),
+            "3 px cells": Detector(spec, cam, DetectorConfig(decoded_refine_min_cell_px=3.0, decoded_recentre_cell_px=0.0))}
+    err = {"raw": []} | {name: [] for name in dets}
     rms = lambda c, tr: float(np.sqrt(((c - tr) ** 2).sum(axis=1).mean()))
     for f in bench_frames(spec, cam, BenchConfig(seed=seed, frames=40, min_height_m=24.0, max_height_m=30.0)):
         truth = f.truth[0].corners
@@ -312,7 +315,8 @@ def test_small_decoded_layers_are_refined_too(spec, cam, seed):
     raw.close()
     med = {k: float(np.median(v)) for k, v in err.items()}
     assert len(err["raw"]) >= 5, err
-    assert med["now"] < 0.7 * med["raw"], med
+    assert med["one pass"] < 0.7 * med["raw"], med
+    assert med["now"] < 0.9 * med["one pass"], med
     assert med["3 px cells"] == pytest.approx(med["raw"]), med
 
 

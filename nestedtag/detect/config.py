@@ -68,6 +68,12 @@ class DetectorConfig:
     # from 2 px cells, 0.04; 12-15 px 0.19 -> 0.12, blurred and noisy 15-18 px 0.27 -> 0.23 (bench
     # seeds 21 and 23, docs/detector.md, "Small decoded layers refined")
     decoded_refine_min_cell_px: float = 2.0
+    # ... and the largest decoded layer refined twice where its cells are under this many px (24
+    # px sides: far frames, where it is most of the pose), the profiles centred on the first fit's
+    # edge (refine.py). Fresh bench seed 26: beyond 15 m median range error 0.090 -> 0.081 %,
+    # rotation 0.85 -> 0.70 deg, wrong poses 19 -> 16 (docs/detector.md, "Small decoded layers
+    # refined"). 0: once
+    decoded_recentre_cell_px: float = 4.0
     layer_tol: float = 0.2
     prior_timeout_s: float = 0.5
     verified_alone_layers: int = 2  # a pose from CNN-verified layers only needs this many that agree
@@ -406,6 +412,9 @@ class DetectorConfig:
     def __post_init__(self) -> None:
         if not 0 < self.layer_tol < 1:
             raise ConfigError(f"layer_tol must be in (0, 1), got {self.layer_tol}")
+        if not (np.isfinite(self.decoded_recentre_cell_px) and self.decoded_recentre_cell_px >= 0):
+            raise ConfigError(f"decoded_recentre_cell_px must be >= 0 (px per cell; 0: off), got "
+                              f"{self.decoded_recentre_cell_px}")
         if not (np.isfinite(self.decoded_refine_min_cell_px) and self.decoded_refine_min_cell_px >= 1):
             raise ConfigError(f"decoded_refine_min_cell_px must be >= 1 (px per cell), got "
                               f"{self.decoded_refine_min_cell_px}")

@@ -52,20 +52,38 @@ def _profile_weights(n_off: int) -> np.ndarray:
     return W
 
 
-def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3.0) -> np.ndarray:
+def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3.0,
+                   recentre_below_cell_px: float = 0.0) -> np.ndarray:
     """Refined (4, 2) corners, or the input unchanged where the tag is too small or the fit fails.
 
     corners : (4, 2) counter-clockwise in the image (libapriltag's order).
+    recentre_below_cell_px : a tag with cells under this is refined twice. Its profiles reach
+        less than half a cell either side of the edge, about a blurred edge's width, so a first
+        guess a few tenths of a pixel off biases the area under each profile; from the first
+        fit they are centred on the edge. Decoded layers of bench seeds 21 and 23, median
+        corner RMS once -> twice: sharp 18-21 px sides 0.030 -> 0.017 px, blurred and noisy
+        0.157 -> 0.135; above 24 px (4 px cells) no change.
     """
+    c = np.asarray(corners, float)
+    cell = float(np.hypot(*(c[_NEXT] - c).T).min()) / 6.0  # 6 cells across the border square
+    if cell < min_cell_px:
+        return c.copy()
+    out = _refined(gray, c)
+    if out is not None and cell < recentre_below_cell_px:
+        again = _refined(gray, out)
+        if again is not None and np.abs(again - c).max() <= 0.5 * cell:
+            out = again
+    return c.copy() if out is None else out
+
+
+def _refined(gray: np.ndarray, c: np.ndarray) -> np.ndarray | None:
+    """One refinement of (4, 2) float corners c; None where the fit fails or wanders off."""
     import cv2
 
-    c = np.asarray(corners, float)
     e = c[_NEXT] - c  # side k runs from corner k to corner k + 1
     sides = np.hypot(e[:, 0], e[:, 1])
     smin = float(sides.min())
-    cell = smin / 6.0  # 6 cells across the border square
-    if cell < min_cell_px:
-        return c.copy()
+    cell = smin / 6.0
     # one profile per pixel of side: on 1.5-5 m frames this cut the p95 range error of IPPE on
     # the refined corners from 0.023 % (a fixed 24 per side) to 0.017 %
     n_ts = int(min(max((_T1 - _T0) * smin, _MIN_SAMPLES), _MAX_SAMPLES))
@@ -101,7 +119,7 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3
     wmax = weight.max(axis=1, keepdims=True)
     w = np.where(weight > 0.25 * wmax, weight, 0.0)
     if wmax.min() <= 0 or np.add.reduce(w > 0, axis=1).min() < 6:
-        return c.copy()
+        return None
     # one weighted total-least-squares line per side, all four at once, in each side's own frame
     # (u along the side from corner k, v = pos along the normal): the line's normal is the
     # eigenvector of the smaller eigenvalue of the weighted 2x2 scatter (closed form)
@@ -125,10 +143,10 @@ def refine_corners(gray: np.ndarray, corners: np.ndarray, min_cell_px: float = 3
     j = _PREV
     pz = nx[j] * ny - ny[j] * nx
     if np.abs(pz).min() < 1e-12:
-        return c.copy()
+        return None
     out = np.empty((4, 2))
     out[:, 0] = (ny[j] * cl - cl[j] * ny) / pz
     out[:, 1] = (cl[j] * nx - nx[j] * cl) / pz
     if np.abs(out - c).max() > 0.5 * cell:  # the fit wandered off: keep the input
-        return c.copy()
+        return None
     return out
