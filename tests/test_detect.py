@@ -857,6 +857,21 @@ def test_a_sure_cnn_layer_whose_cells_read_six_or_seven_wrong_of_many_may_pose_a
         DetectorConfig(gate_read_max_mismatch=-1)
 
 
+def test_the_any_pad_reads_chance_counts_every_reading_it_chose_from(spec, cam):
+    """The any-pad read takes the best of every layer not yet found in four turns, so the chance
+    that cells at random come as near is that of the best of all those readings. A white box on
+    a low-contrast clutter frame (ids 7, 23, 101, clutter seed 10182, frame 1008) read 27 known
+    cells, 5 wrong, as layer 0: 7.6e-4 for one reading, under code_read_max_chance's 1e-3, but
+    about 9e-3 for the best of 12; it made a good pose from that one CNN layer."""
+    det = Detector(spec, cam)
+    assert det._read_stands(27, 5, 5) and not det._read_stands(27, 5, 5, tried=12)
+    assert det._read_stands(36, 5, 5, tried=12)  # 6.5e-6 a reading
+    # 27 known, 4 wrong: 1.6e-4 a reading; of 12 readings 1.9e-3 (refused), of one layer's 4 6.2e-4
+    ranked = sorted([(4, -27, 0, 1)] + [(20, -27, k, r) for k in range(3) for r in range(4) if (k, r) != (0, 1)])
+    assert det._best_reading(ranked, set(), 5) is None
+    assert det._best_reading(ranked, {1, 2}, 5) == (0, 1)
+
+
 @pytest.mark.parametrize("seed, per_class, frame, classes", [
     (10131, 16, 15, ("glare+occlusion",)),
     (10133, 7, 31, ("partial", "glare+partial", "motion_blur+partial", "occlusion+partial", "low_contrast+partial"))])

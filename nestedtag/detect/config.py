@@ -102,7 +102,10 @@ class DetectorConfig:
     # chance sum_{j<=m} C(k, j) / 2^k (24 known with 5 wrong: 3.3e-3; 33 with 5: 3.3e-5). A quad
     # 30-58 px off a 38 px tag read 5 wrong of 25 (2.0e-3) and made a pose 64 % off (severe seed
     # 9702 frame 89, occlusion pairs). Not the reads a sure CNN quad may make with more wrong
-    # (line_code_max_mismatch: an occluder's cells, on layers 0.1-1 px off); >= 1: off
+    # (line_code_max_mismatch: an occluder's cells, on layers 0.1-1 px off); >= 1: off. The any-pad
+    # read, the best of every layer not yet found in four turns, is held to it over all of them
+    # (the chance times the readings tried): a white box on clutter read 5 wrong of 27 as a layer
+    # (7.6e-4 a reading, 9e-3 of 12) and made a false pose (ids 7, 23, 101, clutter seed 10182)
     code_other_max: int = 3
     lone_read_max_mismatch: int = 6  # a layer read with more wrong cells than this (at the sure
     # read's allowance, line_code_max_mismatch) joins a pose but makes none by itself: on 2000

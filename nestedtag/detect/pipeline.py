@@ -883,23 +883,26 @@ class Detector:
         in ``have`` with code_min_known cells known and at most max_mismatch wrong, else None.
         At code_max_mismatch or fewer, the read must also be one cells at random seldom make
         (_read_stands): None where the best is not."""
+        # the chance is of the best of every reading tried (layers not yet found, four turns each)
+        tried = sum(1 for _, _, k, _ in ranked if k not in have)
         for mism, neg_known, k, r in ranked:
             if k not in have and -neg_known >= self.config.code_min_known and mism <= max_mismatch:
-                return (k, r) if self._read_stands(-neg_known, mism, max_mismatch) else None
+                return (k, r) if self._read_stands(-neg_known, mism, max_mismatch, tried=tried) else None
         return None
 
-    def _read_stands(self, known: int, mism: int, limit: int, chance: bool = False) -> bool:
+    def _read_stands(self, known: int, mism: int, limit: int, chance: bool = False, tried: int = 1) -> bool:
         """Whether a read of ``known`` code cells, ``mism`` of them wrong, carries the code under a
         read's ``limit`` of wrong cells: at least code_min_known known, at most ``limit`` wrong, and,
         for a limit of code_max_mismatch or less, one cells at random come as near no more often
         than code_read_max_chance (sum_{j<=mism} C(known, j) / 2^known). A larger limit is a sure
         CNN quad's (line_code_max_mismatch), where an occluder's cells read wrong: not held to it
-        unless ``chance`` (gate_read_max_mismatch)."""
+        unless ``chance`` (gate_read_max_mismatch). tried: the readings the best was chosen from
+        (layers and turns): the chance is held to code_read_max_chance / tried."""
         cfg = self.config
         if known < cfg.code_min_known or mism > limit:
             return False
         return (limit > cfg.code_max_mismatch and not chance) or cfg.code_read_max_chance >= 1 or \
-            sum(math.comb(known, j) for j in range(mism + 1)) <= cfg.code_read_max_chance * 2.0 ** known
+            sum(math.comb(known, j) for j in range(mism + 1)) * tried <= cfg.code_read_max_chance * 2.0 ** known
 
     def _clear_reading(self, ranked, have: set[int], max_mismatch: int, margin: int) -> tuple[int, int] | None:
         """(layer, corner order r) of the best reading where it has at most max_mismatch wrong cells
