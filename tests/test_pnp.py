@@ -266,8 +266,8 @@ def test_config_validated(kw, match):
 
 
 def test_reprojection_rms_matches_cv2_project_points(rng, spec):
-    """The numpy pinhole projection against cv2.projectPoints, which the solver's residuals use:
-    with a skew term in K as well (projectPoints does not apply it, nor does the RMS)."""
+    """The RMS is over the corners of the solver's own projection (cv2.projectPoints), with a skew
+    term in K as well (projectPoints does not apply it, nor does the RMS)."""
     obj, img, R, t = _view(rng, spec, rng.uniform(1, 20), layers=(0, 1), noise=0.7)
     skewed = K.copy()
     skewed[0, 1] = 3.0

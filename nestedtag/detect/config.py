@@ -64,8 +64,8 @@ class DetectorConfig:
     refine_corners: bool = True
     # a decoded layer's corners are refined on its edges down to cells of this many px (sides of
     # 12 px); other quads from 3 px (refine.py). Debian's libapriltag 3.3 leaves a small tag's
-    # corners 0.09 px RMS off (median, sharp 15-18 px sides; pyapriltags' 3.4 gets 0.03): refined
-    # from 2 px cells, 0.04; 12-15 px 0.19 -> 0.12, blurred and noisy 15-18 px 0.27 -> 0.23 (bench
+    # corners 0.085 px RMS off (median, sharp 15-18 px sides): refined from 2 px cells, 0.036;
+    # 12-15 px 0.19 -> 0.12, blurred and noisy 15-18 px 0.27 -> 0.23 (bench
     # seeds 21 and 23, docs/detector.md, "Small decoded layers refined")
     decoded_refine_min_cell_px: float = 2.0
     # ... and the largest decoded layer refined twice where its cells are under this many px (24

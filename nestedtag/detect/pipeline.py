@@ -413,10 +413,18 @@ class Detector:
             # the largest decoded layer, which the pose leans on most, refined twice where its cells
             # are small (decoded_recentre_cell_px)
             outer = min((d.layer for d in dets if d.decoded), default=None)
-            dets = [replace(d, corners=refined[i] if i in refined else d.corners if i in keep
-                            else refine_corners(gray, d.corners, cfg.decoded_refine_min_cell_px,
-                                                cfg.decoded_recentre_cell_px if d.layer == outer else 0.0)
-                            if d.decoded else refine_corners(gray, d.corners)) for i, d in enumerate(dets)]
+
+            def final_corners(i: int, d: LayerDetection) -> np.ndarray:
+                if i in refined:
+                    return refined[i]
+                if i in keep:
+                    return d.corners
+                if not d.decoded:
+                    return refine_corners(gray, d.corners)
+                return refine_corners(gray, d.corners, cfg.decoded_refine_min_cell_px,
+                                      cfg.decoded_recentre_cell_px if d.layer == outer else 0.0)
+
+            dets = [replace(d, corners=final_corners(i, d)) for i, d in enumerate(dets)]
         smeared = set(self._blur_aligned)  # layers placed by their code smeared as the frame is
         if dets and not any(d.decoded for d in dets) and cfg.code_align_min_cc <= 1:
             # nothing decoded: each CNN layer's corners from its printed code aligned to the frame,

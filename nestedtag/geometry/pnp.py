@@ -38,7 +38,6 @@ Inputs are undistorted pixels (see :meth:`nestedtag.geometry.camera.Camera.undis
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -159,14 +158,11 @@ def _residuals_jacobian(obj, img, K, rvec, tvec):
 
 def reprojection_rms(obj, img, K, R, t) -> float:
     """RMS pixel error of pose (R, t) over (N, 3) object and (N, 2) image points."""
-    # the pinhole projection in numpy: a third of the time of cv2.projectPoints (which also
-    # builds the Jacobian) on the few corners of a pad. As projectPoints, which the solver's
-    # residuals use, it takes fx, fy, cx, cy from K (a skew term is not applied)
-    p = np.asarray(obj, float).reshape(-1, 3) @ np.asarray(R, float).T + np.asarray(t, float).reshape(3)
-    K = np.asarray(K, float)
-    px = (p[:, :2] / p[:, 2:3]) * (K[0, 0], K[1, 1]) + (K[0, 2], K[1, 2])
-    r = px - np.asarray(img, float).reshape(-1, 2)
-    return math.sqrt(float(np.einsum("ij,ij->", r, r)) / len(r))
+    import cv2
+
+    rvec, _ = cv2.Rodrigues(np.asarray(R, float))
+    r, _ = _residuals_jacobian(obj, img, K, rvec, np.asarray(t, float).reshape(3, 1))
+    return float(np.sqrt(np.mean(r.reshape(-1, 2) ** 2) * 2))
 
 
 def _evaluate(obj, img_flat, K, x, cfg: PnPConfig, sw=None):
